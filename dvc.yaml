@@ -1,0 +1,15 @@
+# The pipeline, in the order the data flows. Each stage is a `hrp-pipeline` command; it lists
+# its own code under deps and exactly the params it reads.
+stages:
+  ingest:
+    cmd: hrp-pipeline ingest --params params.yaml --out data/clips
+    deps:
+      - stages/ingest.py
+      - hrp_pipeline/ingest
+      - hrp_pipeline/contract.py
+      - hrp_pipeline/config.py
+    params:
+      - future_offset
+      - ingest
+    outs:
+      - data/clips

@@ -1,0 +1,300 @@
+"""The data contract: every on-disk layout of the pipeline, in one place.
+
+Stages write and read their artifacts only through this module, and so can a notebook:
+paths, Zarr array names, dtypes, chunking, Parquet schemas and the schema version stored in
+each artifact live here. ``docs/data.md`` describes the same layouts for people.
+
+Versioning: every Parquet file carries ``SCHEMA_VERSION`` in its schema metadata under
+``hrp_schema_version`` (plus the artifact kind under ``hrp_artifact``) and every Zarr array carries
+it in its attributes. Readers check both and raise :class:`SchemaVersionError` on a mismatch, so
+that an artifact written by another version of the pipeline is never silently misread.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import zarr
+
+#: Bump when any layout below changes incompatibly.
+SCHEMA_VERSION = 1
+
+VERSION_KEY = "hrp_schema_version"
+ARTIFACT_KEY = "hrp_artifact"
+
+
+class SchemaVersionError(RuntimeError):
+    """An artifact was written with a different schema version (or by something else)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Paths. Stage outputs live under data/ (DVC-tracked, git-ignored).
+# ---------------------------------------------------------------------------------------------
+CLIPS_DIR = Path("data/clips")
+
+
+@dataclass(frozen=True)
+class ClipsLayout:
+    """Files of the ``ingest`` stage output directory (``data/clips`` by default)."""
+
+    root: Path
+
+    @property
+    def frames(self) -> Path:
+        """Zarr v3 array store with every frame of every clip, clips back to back."""
+        return self.root / "frames.zarr"
+
+    @property
+    def manifest(self) -> Path:
+        """One row per kept clip (``MANIFEST_SCHEMA``)."""
+        return self.root / "manifest.parquet"
+
+    @property
+    def rejects(self) -> Path:
+        """One row per clip that was skipped, with the reason (``REJECTS_SCHEMA``)."""
+        return self.root / "rejects.parquet"
+
+    @property
+    def ground_truth(self) -> Path:
+        """Synthetic source only: per-frame ground truth (``GROUND_TRUTH_SCHEMA``)."""
+        return self.root / "ground_truth.parquet"
+
+    @property
+    def summary(self) -> Path:
+        """Counts of the run, JSON (also printed by the stage)."""
+        return self.root / "summary.json"
+
+
+# ---------------------------------------------------------------------------------------------
+# Frames: one Zarr array, N x H x W x 3 uint8 RGB.
+# ---------------------------------------------------------------------------------------------
+FRAMES_DTYPE = np.dtype("uint8")
+#: Frames per shard file. Each frame is its own chunk inside a shard, so reading one random
+#: frame decodes one frame; grouping frames into shards keeps the file count (and DVC's
+#: per-file hashing) small at paper scale.
+FRAMES_PER_SHARD = 64
+
+
+def frames_codecs() -> list:
+    return [zarr.codecs.BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle")]
+
+
+# ---------------------------------------------------------------------------------------------
+# Parquet schemas.
+# ---------------------------------------------------------------------------------------------
+def _box() -> pa.DataType:
+    return pa.list_(pa.float32(), 4)
+
+
+def _point() -> pa.DataType:
+    return pa.list_(pa.float32(), 2)
+
+
+MANIFEST_SCHEMA = pa.schema(
+    [
+        pa.field("clip_id", pa.string(), nullable=False),
+        pa.field("source", pa.string(), nullable=False),  # synthetic | video_dir | ego4d
+        pa.field("video_path", pa.string()),  # null for synthetic clips
+        pa.field("start_sec", pa.float64(), nullable=False),  # in the source video
+        pa.field("end_sec", pa.float64(), nullable=False),
+        pa.field("fps", pa.float32(), nullable=False),  # sampling rate of the stored frames
+        pa.field("n_frames", pa.int32(), nullable=False),
+        pa.field("frame_offset", pa.int64(), nullable=False),  # index of frame 0 in frames.zarr
+        pa.field("height", pa.int32(), nullable=False),
+        pa.field("width", pa.int32(), nullable=False),
+        pa.field("content_hash", pa.string(), nullable=False),  # sha256 of the decoded frames
+    ]
+)
+
+#: Reasons a clip can be rejected, as written in ``rejects.parquet``.
+REJECT_REASONS = ("missing_file", "unreadable", "truncated", "empty", "too_short", "bad_annotation")
+
+REJECTS_SCHEMA = pa.schema(
+    [
+        pa.field("clip_id", pa.string()),
+        pa.field("source", pa.string(), nullable=False),
+        pa.field("video_path", pa.string()),
+        pa.field("start_sec", pa.float64()),
+        pa.field("end_sec", pa.float64()),
+        pa.field("reason", pa.string(), nullable=False),  # one of REJECT_REASONS
+        pa.field("detail", pa.string(), nullable=False),  # human-readable explanation
+    ]
+)
+
+GROUND_TRUTH_SCHEMA = pa.schema(
+    [
+        pa.field("clip_id", pa.string(), nullable=False),
+        pa.field("frame_index", pa.int32(), nullable=False),  # within the clip
+        pa.field("plane_to_frame", pa.list_(pa.float64(), 9), nullable=False),  # 3x3 row-major
+        pa.field("wrist_xy", _point(), nullable=False),  # pixels
+        pa.field("hand_box", _box(), nullable=False),  # x1, y1, x2, y2 pixels
+        pa.field("hand_side", pa.int8(), nullable=False),  # 0 left, 1 right
+        pa.field("contact_state", pa.int8(), nullable=False),  # 100DOH codes: 0 none, 3, 4
+        pa.field("object_box", _box(), nullable=False),
+        pa.field("contact_frame", pa.int32(), nullable=False),  # first contact frame, -1 none
+        pa.field("contact_points", pa.list_(_point()), nullable=False),  # pixels, may be empty
+    ]
+)
+
+_SCHEMAS = {
+    "manifest": MANIFEST_SCHEMA,
+    "rejects": REJECTS_SCHEMA,
+    "ground_truth": GROUND_TRUTH_SCHEMA,
+}
+
+
+def _with_metadata(schema: pa.Schema, artifact: str) -> pa.Schema:
+    return schema.with_metadata({VERSION_KEY: str(SCHEMA_VERSION), ARTIFACT_KEY: artifact})
+
+
+def write_table(path: Path, artifact: str, columns: dict[str, list | np.ndarray | pa.Array]) -> None:
+    """Write one artifact's table with its contract schema, atomically (temp file + rename)."""
+    schema = _with_metadata(_SCHEMAS[artifact], artifact)
+    table = pa.table({name: columns[name] for name in schema.names}, schema=schema)
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    pq.write_table(table, tmp, compression="zstd")
+    os.replace(tmp, path)
+
+
+def check_version(found: object, expected_artifact: str, found_artifact: object, where: Path) -> None:
+    if found is None:
+        raise SchemaVersionError(
+            f"{where} has no {VERSION_KEY!r}: it was not written by hrp-pipeline. "
+            f"Re-create it with `dvc repro`."
+        )
+    if str(found) != str(SCHEMA_VERSION):
+        raise SchemaVersionError(
+            f"{where} has schema version {found}, but this hrp-pipeline reads version "
+            f"{SCHEMA_VERSION}. Re-run the stage that wrote it (`dvc repro`), or install the "
+            f"hrp-pipeline version that wrote it."
+        )
+    if found_artifact is not None and found_artifact != expected_artifact:
+        raise SchemaVersionError(f"{where} holds a {found_artifact!r} table, expected {expected_artifact!r}.")
+
+
+def read_table(path: Path, artifact: str) -> pa.Table:
+    """Read one artifact's table, checking its schema version and columns."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist (has its stage run? try `dvc repro`).")
+    table = pq.read_table(path)
+    meta = table.schema.metadata or {}
+    version = meta.get(VERSION_KEY.encode())
+    kind = meta.get(ARTIFACT_KEY.encode())
+    check_version(
+        None if version is None else version.decode(),
+        artifact,
+        None if kind is None else kind.decode(),
+        path,
+    )
+    expected = _SCHEMAS[artifact]
+    missing = [name for name in expected.names if name not in table.schema.names]
+    if missing:
+        raise SchemaVersionError(f"{path} lacks columns {missing} of the {artifact!r} schema.")
+    return table
+
+
+# ---------------------------------------------------------------------------------------------
+# The frame store.
+# ---------------------------------------------------------------------------------------------
+class FrameStoreWriter:
+    """Appends frames to ``frames.zarr``, writing whole shards only (no read-modify-write)."""
+
+    def __init__(self, path: Path, height: int, width: int) -> None:
+        self.path = Path(path)
+        self.frame_shape = (height, width, 3)
+        self._array = zarr.create_array(
+            store=str(self.path),
+            shape=(0, *self.frame_shape),
+            chunks=(1, *self.frame_shape),
+            shards=(FRAMES_PER_SHARD, *self.frame_shape),
+            dtype=FRAMES_DTYPE,
+            compressors=frames_codecs(),
+            overwrite=True,
+        )
+        self._array.attrs.update({VERSION_KEY: SCHEMA_VERSION, ARTIFACT_KEY: "frames", "layout": "NHWC RGB"})
+        self._pending: list[np.ndarray] = []
+        self._n_pending = 0
+        self.n_frames = 0  # frames accepted so far (written or pending)
+
+    def append(self, frames: np.ndarray) -> int:
+        """Queue a clip's frames; returns the store offset of its first frame."""
+        if frames.dtype != FRAMES_DTYPE or frames.shape[1:] != self.frame_shape:
+            raise ValueError(
+                f"frames must be uint8 (T, {', '.join(map(str, self.frame_shape))}), "
+                f"got {frames.dtype} {frames.shape}"
+            )
+        offset = self.n_frames
+        self._pending.append(frames)
+        self._n_pending += len(frames)
+        self.n_frames += len(frames)
+        if self._n_pending >= FRAMES_PER_SHARD:
+            self._flush(final=False)
+        return offset
+
+    def _flush(self, final: bool) -> None:
+        if not self._pending:
+            return
+        buffer = np.concatenate(self._pending)
+        n_write = len(buffer) if final else (len(buffer) // FRAMES_PER_SHARD) * FRAMES_PER_SHARD
+        start = self._array.shape[0]
+        self._array.resize((start + n_write, *self.frame_shape))
+        self._array[start : start + n_write] = buffer[:n_write]
+        rest = buffer[n_write:]
+        self._pending = [rest] if len(rest) else []
+        self._n_pending = len(rest)
+
+    def close(self) -> None:
+        self._flush(final=True)
+
+
+def open_frames(path: Path) -> zarr.Array:
+    """Open ``frames.zarr`` read-only, checking its schema version."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist (has its stage run? try `dvc repro`).")
+    array = zarr.open_array(str(path), mode="r")
+    check_version(array.attrs.get(VERSION_KEY), "frames", array.attrs.get(ARTIFACT_KEY), path)
+    return array
+
+
+# ---------------------------------------------------------------------------------------------
+# Atomic directories and small JSON files.
+# ---------------------------------------------------------------------------------------------
+@contextmanager
+def atomic_directory(final: Path) -> Iterator[Path]:
+    """Yield a temporary sibling directory, renamed to ``final`` only if the block succeeds.
+
+    A killed or failed stage leaves at most a ``.<name>.tmp-<pid>`` directory, never something
+    that a later stage could mistake for complete output.
+    """
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(tmp, final)
+
+
+def write_json(path: Path, payload: dict) -> None:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps({VERSION_KEY: SCHEMA_VERSION, **payload}, indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, path)

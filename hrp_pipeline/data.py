@@ -1,0 +1,93 @@
+"""Reader API: open any pipeline artifact in one call (for stages and notebooks alike)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import zarr
+
+from hrp_pipeline import contract
+
+
+def read_manifest(clips_dir: str | Path = contract.CLIPS_DIR) -> pd.DataFrame:
+    """The clip manifest of an ``ingest`` output, one row per clip."""
+    return contract.read_table(contract.ClipsLayout(Path(clips_dir)).manifest, "manifest").to_pandas()
+
+
+def read_rejects(clips_dir: str | Path = contract.CLIPS_DIR) -> pd.DataFrame:
+    """The clips ``ingest`` skipped, with ``reason`` and ``detail``."""
+    return contract.read_table(contract.ClipsLayout(Path(clips_dir)).rejects, "rejects").to_pandas()
+
+
+def read_ground_truth(clips_dir: str | Path = contract.CLIPS_DIR) -> pd.DataFrame:
+    """Per-frame ground truth of synthetic clips (absent for real video sources)."""
+    layout = contract.ClipsLayout(Path(clips_dir))
+    if not layout.ground_truth.exists() and layout.manifest.exists():
+        raise FileNotFoundError(
+            f"{layout.ground_truth} does not exist: only the synthetic source has ground truth."
+        )
+    return contract.read_table(layout.ground_truth, "ground_truth").to_pandas()
+
+
+@dataclass
+class ClipStore:
+    """An ``ingest`` output directory: the manifest plus random access to every clip's frames."""
+
+    root: Path
+
+    @cached_property
+    def layout(self) -> contract.ClipsLayout:
+        return contract.ClipsLayout(Path(self.root))
+
+    @cached_property
+    def manifest(self) -> pd.DataFrame:
+        return read_manifest(self.root)
+
+    @cached_property
+    def frame_array(self) -> zarr.Array:
+        """All frames, N x H x W x 3 uint8 RGB; slice it lazily."""
+        return contract.open_frames(self.layout.frames)
+
+    @cached_property
+    def _rows(self) -> dict[str, int]:
+        return {clip_id: i for i, clip_id in enumerate(self.manifest["clip_id"])}
+
+    @property
+    def clip_ids(self) -> list[str]:
+        return list(self.manifest["clip_id"])
+
+    def clip(self, clip_id: str) -> pd.Series:
+        """The manifest row of one clip."""
+        try:
+            return self.manifest.iloc[self._rows[clip_id]]
+        except KeyError:
+            raise KeyError(f"clip {clip_id!r} is not in {self.layout.manifest}") from None
+
+    def frames(self, clip_id: str, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Frames ``start:stop`` of a clip, (T, H, W, 3) uint8 RGB."""
+        row = self.clip(clip_id)
+        n = int(row.n_frames)
+        stop = n if stop is None else min(stop, n)
+        offset = int(row.frame_offset)
+        return self.frame_array[offset + start : offset + stop]
+
+    def frame(self, clip_id: str, index: int) -> np.ndarray:
+        """One frame of a clip, (H, W, 3) uint8 RGB."""
+        row = self.clip(clip_id)
+        if not 0 <= index < int(row.n_frames):
+            raise IndexError(f"clip {clip_id!r} has {int(row.n_frames)} frames, asked for frame {index}")
+        return self.frame_array[int(row.frame_offset) + index]
+
+    def ground_truth(self) -> pd.DataFrame:
+        return read_ground_truth(self.root)
+
+
+def load_clips(clips_dir: str | Path = contract.CLIPS_DIR) -> ClipStore:
+    """Open an ``ingest`` output; the manifest and frame store are checked on first use."""
+    store = ClipStore(Path(clips_dir))
+    store.manifest  # noqa: B018 - fail early, with the contract's message, on a bad directory
+    return store

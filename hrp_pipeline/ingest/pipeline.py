@@ -1,0 +1,194 @@
+"""Run ``ingest``: decode or generate every clip, then write frames, manifest and rejects."""
+
+from __future__ import annotations
+
+import hashlib
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from hrp_pipeline import contract
+from hrp_pipeline.ingest.config import IngestConfig
+from hrp_pipeline.ingest.sources import ClipSpec, ListingReject, list_ego4d, list_video_dir
+from hrp_pipeline.ingest.synthetic import ClipTruth, generate_clip
+from hrp_pipeline.ingest.video import ClipRejected, decode_interval
+
+
+class IngestError(RuntimeError):
+    """Nothing usable remained: the stage fails instead of writing an empty output."""
+
+
+def content_hash(frames: np.ndarray) -> str:
+    """sha256 of the decoded frames (shape and bytes): later stages key their caches on it."""
+    digest = hashlib.sha256(repr(frames.shape).encode())
+    digest.update(np.ascontiguousarray(frames).data)
+    return digest.hexdigest()
+
+
+@dataclass
+class IngestSummary:
+    source: str
+    n_clips: int = 0
+    n_frames: int = 0
+    rejected: Counter = field(default_factory=Counter)
+    ego4d_filtered: int = 0
+
+    def as_dict(self) -> dict:
+        return {
+            "source": self.source,
+            "n_clips": self.n_clips,
+            "n_frames": self.n_frames,
+            "n_rejected": sum(self.rejected.values()),
+            "rejected_by_reason": dict(sorted(self.rejected.items())),
+            "ego4d_filtered_actions": self.ego4d_filtered,
+        }
+
+    def lines(self) -> list[str]:
+        lines = [f"ingest ({self.source}): kept {self.n_clips} clips, {self.n_frames} frames"]
+        if self.rejected:
+            reasons = ", ".join(f"{reason} {count}" for reason, count in sorted(self.rejected.items()))
+            lines.append(f"rejected {sum(self.rejected.values())} clips: {reasons}")
+        if self.ego4d_filtered:
+            lines.append(f"filtered {self.ego4d_filtered} Ego4D actions flagged rejected/invalid by annotators")
+        return lines
+
+
+@dataclass(frozen=True)
+class _Clip:
+    clip_id: str
+    source: str
+    video_path: str | None
+    start_sec: float
+    end_sec: float
+    frames: np.ndarray
+    truth: ClipTruth | None = None
+
+
+def _resolve(path: str, base_dir: Path) -> Path:
+    p = Path(path)
+    return p if p.is_absolute() else base_dir / p
+
+
+def _list_specs(config: IngestConfig, base_dir: Path) -> tuple[list[ClipSpec], list[ListingReject], int]:
+    if config.source == "video_dir":
+        csv_path = _resolve(config.video_dir.clips_csv, base_dir) if config.video_dir.clips_csv else None
+        specs, rejects = list_video_dir(_resolve(config.video_dir.path, base_dir), csv_path)
+        return specs, rejects, 0
+    return list_ego4d(
+        _resolve(config.ego4d.root, base_dir),
+        _resolve(config.ego4d.annotations, base_dir) if config.ego4d.annotations else None,
+        config.ego4d.video_subdir,
+    )
+
+
+def _iter_clips(config: IngestConfig, base_dir: Path, summary: IngestSummary, rejects: list[dict]) -> Iterator[_Clip]:
+    """Every clip of the configured source, decoded; rejects are appended as they happen."""
+    if config.source == "synthetic":
+        n = config.synthetic.n_clips
+        for index in tqdm(range(n), desc="ingest: generating synthetic clips", unit="clip"):
+            clip = generate_clip(config.synthetic, index)
+            duration = len(clip.frames) / config.fps
+            yield _Clip(clip.clip_id, "synthetic", None, 0.0, duration, clip.frames, clip.truth)
+        return
+    specs, listing_rejects, summary.ego4d_filtered = _list_specs(config, base_dir)
+    for reject in listing_rejects:
+        rejects.append(_reject_row(reject.clip_id, reject.source, reject.video_path, reject.start_sec,
+                                   reject.end_sec, reject.reason, reject.detail))
+    for spec in tqdm(specs, desc=f"ingest: decoding {config.source} clips", unit="clip"):
+        try:
+            frames, start, end = decode_interval(spec.video_path, spec.start_sec, spec.end_sec, config.fps,
+                                                 config.frame_size)
+        except ClipRejected as err:
+            rejects.append(_reject_row(spec.clip_id, spec.source, spec.video_path, spec.start_sec, spec.end_sec,
+                                       err.reason, err.detail))
+            continue
+        yield _Clip(spec.clip_id, spec.source, str(spec.video_path), start, end, frames)
+
+
+def _reject_row(clip_id, source, video_path, start_sec, end_sec, reason, detail) -> dict:
+    assert reason in contract.REJECT_REASONS, reason
+    return {
+        "clip_id": clip_id,
+        "source": source,
+        "video_path": None if video_path is None else str(video_path),
+        "start_sec": start_sec,
+        "end_sec": end_sec,
+        "reason": reason,
+        "detail": detail,
+    }
+
+
+def _truth_rows(clip_id: str, truth: ClipTruth, columns: dict[str, list]) -> None:
+    n = len(truth.contact_state)
+    columns["clip_id"].extend([clip_id] * n)
+    columns["frame_index"].extend(range(n))
+    columns["plane_to_frame"].extend(h.reshape(9).tolist() for h in truth.plane_to_frame)
+    columns["wrist_xy"].extend(truth.wrist_xy.tolist())
+    columns["hand_box"].extend(truth.hand_box.tolist())
+    columns["hand_side"].extend([int(truth.hand_side)] * n)
+    columns["contact_state"].extend(truth.contact_state.tolist())
+    columns["object_box"].extend(truth.object_box.tolist())
+    columns["contact_frame"].extend([int(truth.contact_frame)] * n)
+    columns["contact_points"].extend(points.tolist() for points in truth.contact_points)
+
+
+def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path(".")) -> IngestSummary:
+    """Ingest every clip of ``config.source`` into ``out_dir`` (replaced atomically).
+
+    Relative paths in ``config`` are taken relative to ``base_dir`` (the repository root).
+    Raises :class:`IngestError` when no clip is usable.
+    """
+    summary = IngestSummary(config.source)
+    rejects: list[dict] = []
+    manifest = {name: [] for name in contract.MANIFEST_SCHEMA.names}
+    truth = {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}
+    height, width = config.frame_size
+    with contract.atomic_directory(Path(out_dir)) as tmp:
+        layout = contract.ClipsLayout(tmp)
+        writer = contract.FrameStoreWriter(layout.frames, height, width)
+        for clip in _iter_clips(config, Path(base_dir), summary, rejects):
+            if len(clip.frames) <= config.future_offset:
+                rejects.append(_reject_row(
+                    clip.clip_id, clip.source, clip.video_path, clip.start_sec, clip.end_sec, "too_short",
+                    f"{len(clip.frames)} frames at {config.fps:g} fps, the label horizon future_offset "
+                    f"needs more than {config.future_offset}",
+                ))
+                continue
+            offset = writer.append(clip.frames)
+            row = {
+                "clip_id": clip.clip_id,
+                "source": clip.source,
+                "video_path": clip.video_path,
+                "start_sec": clip.start_sec,
+                "end_sec": clip.end_sec,
+                "fps": config.fps,
+                "n_frames": len(clip.frames),
+                "frame_offset": offset,
+                "height": height,
+                "width": width,
+                "content_hash": content_hash(clip.frames),
+            }
+            for name, value in row.items():
+                manifest[name].append(value)
+            if clip.truth is not None:
+                _truth_rows(clip.clip_id, clip.truth, truth)
+            summary.n_clips += 1
+            summary.n_frames += len(clip.frames)
+        summary.rejected = Counter(r["reason"] for r in rejects)
+        if summary.n_clips == 0:
+            examples = "; ".join(f"{r['clip_id'] or r['video_path']}: {r['detail']}" for r in rejects[:5])
+            raise IngestError(
+                f"ingest ({config.source}) found no usable clip ({len(rejects)} rejected). "
+                f"First reasons: {examples or 'the source lists no clips'}"
+            )
+        writer.close()
+        contract.write_table(layout.manifest, "manifest", manifest)
+        contract.write_table(layout.rejects, "rejects", {n: [r[n] for r in rejects] for n in contract.REJECTS_SCHEMA.names})
+        if config.source == "synthetic":
+            contract.write_table(layout.ground_truth, "ground_truth", truth)
+        contract.write_json(layout.summary, summary.as_dict())
+    return summary

@@ -1,0 +1,1 @@
+"""Classical vision building blocks: skin segmentation and friends."""

@@ -1,0 +1,86 @@
+"""Pictures for people: contact sheets of ingested clips with their ground truth drawn."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from hrp_pipeline.data import load_clips
+
+# RGB colours.
+HAND = (40, 220, 60)
+OBJECT = (60, 140, 255)
+WRIST = (255, 40, 40)
+CONTACT = (255, 230, 0)
+TEXT = (255, 255, 255)
+CONTACT_NAMES = {0: "none", 1: "self", 2: "other", 3: "portable", 4: "fixed"}
+
+
+def _box(image: np.ndarray, box, colour, scale: int) -> None:
+    x1, y1, x2, y2 = (int(round(v * scale)) for v in box)
+    cv2.rectangle(image, (x1, y1), (x2, y2), colour, 1)
+
+
+def _label(image: np.ndarray, text: str, y: int) -> None:
+    cv2.putText(image, text, (3, y), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 2, cv2.LINE_AA)
+    cv2.putText(image, text, (3, y), cv2.FONT_HERSHEY_SIMPLEX, 0.35, TEXT, 1, cv2.LINE_AA)
+
+
+def draw_truth(frame: np.ndarray, truth: pd.Series | None, scale: int, caption: str) -> np.ndarray:
+    """The frame upscaled by ``scale`` with the hand box, object box, wrist and contact points."""
+    image = cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    image = np.ascontiguousarray(image)
+    if truth is not None:
+        _box(image, truth.object_box, OBJECT, scale)
+        _box(image, truth.hand_box, HAND, scale)
+        for x, y in truth.contact_points:
+            cv2.circle(image, (int(round(x * scale)), int(round(y * scale))), 1, CONTACT, -1)
+        wx, wy = truth.wrist_xy
+        cv2.circle(image, (int(round(wx * scale)), int(round(wy * scale))), 3, WRIST, -1)
+        caption = f"{caption} {CONTACT_NAMES.get(int(truth.contact_state), '?')}"
+    _label(image, caption, 12)
+    return image
+
+
+def contact_sheet(clips_dir: str | Path, n_clips: int = 4, frames_per_clip: int = 6, scale: int = 2) -> np.ndarray:
+    """An RGB image: one row per clip (evenly spread over the manifest), frames evenly spaced."""
+    store = load_clips(clips_dir)
+    truth = None
+    if store.layout.ground_truth.exists():
+        truth = store.ground_truth().set_index(["clip_id", "frame_index"]).sort_index()
+    manifest = store.manifest
+    picks = np.unique(np.linspace(0, len(manifest) - 1, min(n_clips, len(manifest))).round().astype(int))
+    rows = []
+    for i in picks:
+        clip = manifest.iloc[i]
+        n = int(clip.n_frames)
+        indices = np.unique(np.linspace(0, n - 1, min(frames_per_clip, n)).round().astype(int))
+        tiles = []
+        for t in indices:
+            row_truth = None if truth is None else truth.loc[(clip.clip_id, int(t))]
+            tiles.append(draw_truth(store.frame(clip.clip_id, int(t)), row_truth, scale, f"{clip.clip_id} t={t}"))
+        while len(tiles) < frames_per_clip:
+            tiles.append(np.zeros_like(tiles[0]))
+        rows.append(np.concatenate([np.pad(t, ((1, 1), (1, 1), (0, 0))) for t in tiles], axis=1))
+    width = max(r.shape[1] for r in rows)
+    rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows]
+    sheet = np.concatenate(rows, axis=0)
+    legend = np.zeros((18, sheet.shape[1], 3), np.uint8)
+    if truth is not None:
+        x = 4
+        for name, colour in (("hand box", HAND), ("object box", OBJECT), ("wrist", WRIST), ("contact points", CONTACT)):
+            cv2.putText(legend, name, (x, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
+            x += 10 + 8 * len(name)
+    return np.concatenate([legend, sheet], axis=0)
+
+
+def write_contact_sheet(clips_dir: str | Path, out: str | Path, **kwargs) -> Path:
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sheet = contact_sheet(clips_dir, **kwargs)
+    if not cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
+        raise OSError(f"could not write {out}")
+    return out

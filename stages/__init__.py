@@ -1,0 +1,1 @@
+"""Thin Typer entry points, one per pipeline stage; ``hrp-pipeline <stage>`` runs them."""

@@ -1,0 +1,20 @@
+"""The ``hrp-pipeline`` command: every stage, as dvc.yaml calls it, plus the viewers."""
+
+from __future__ import annotations
+
+import typer
+
+from stages import ingest, show_clips
+
+app = typer.Typer(
+    name="hrp-pipeline",
+    help="HRP: mine affordance labels from human video and pre-train robot encoders on them.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.command("ingest")(ingest.main)
+app.command("show-clips")(show_clips.main)
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,34 @@
+import cv2
+import numpy as np
+from typer.testing import CliRunner
+
+from hrp_pipeline import load_clips
+from hrp_pipeline.viz import HAND, OBJECT, WRIST, contact_sheet
+from stages.cli import app
+
+
+def colour_pixels(image, colour):
+    return int(np.all(image == np.array(colour, np.uint8), axis=-1).sum())
+
+
+def test_show_clips_draws_the_ground_truth(write_params, tmp_path):
+    runner = CliRunner()
+    params = write_params({"synthetic": {"n_clips": 2, "frames_per_clip": 32}, "frame_size": [64, 64]})
+    assert runner.invoke(app, ["ingest", "--params", str(params), "--out", str(tmp_path / "clips")]).exit_code == 0
+    out = tmp_path / "sheet.png"
+    result = runner.invoke(app, ["show-clips", "--clips", str(tmp_path / "clips"), "--out", str(out),
+                                 "--n-clips", "2", "--frames-per-clip", "3", "--scale", "2"])
+    assert result.exit_code == 0, result.output
+    image = cv2.cvtColor(cv2.imread(str(out)), cv2.COLOR_BGR2RGB)
+    # Two rows of three 128 px tiles (plus 1 px borders), under an 18 px legend.
+    assert image.shape == (18 + 2 * 130, 3 * 130, 3)
+    sheet = contact_sheet(tmp_path / "clips", n_clips=2, frames_per_clip=3, scale=2)
+    np.testing.assert_array_equal(sheet, image)
+    tiles = sheet[18:]
+    assert colour_pixels(tiles, HAND) > 100 and colour_pixels(tiles, OBJECT) > 100
+    assert colour_pixels(tiles, WRIST) > 10
+    # The hand box is drawn where the ground truth says: check the first tile's top-left corner.
+    truth = load_clips(tmp_path / "clips").ground_truth().iloc[0]
+    x1, y1 = (int(round(v * 2)) for v in truth.hand_box[:2])
+    tile = tiles[1:129, 1:129]
+    assert np.all(tile[min(y1, 127), min(x1, 127)] == HAND)
