@@ -13,3 +13,20 @@ stages:
       - ingest
     outs:
       - data/clips
+  detect:
+    cmd: hrp-pipeline detect --params params.yaml --clips data/clips --out data/detections --metrics metrics/detect.json
+    deps:
+      - data/clips
+      - stages/detect.py
+      - hrp_pipeline/detect
+      - hrp_pipeline/vision
+      - hrp_pipeline/contract.py
+      - hrp_pipeline/config.py
+      - hrp_pipeline/data.py
+    params:
+      - detect
+    outs:
+      - data/detections
+    metrics:
+      - metrics/detect.json:
+          cache: false

@@ -24,3 +24,24 @@ ingest:
     root: ""
     annotations: ""        # "" = <root>/v2/annotations/fho_main.json
     video_subdir: v2/full_scale
+
+detect:
+  detector: classical      # classical | doh_arrays | epic_hoa
+  workers: 2               # worker processes
+  cache_dir: .cache/detect # per-clip cache, kept across `dvc repro` runs (see docs/detections.md)
+  classical:               # colour-segmentation detector (default for the synthetic source)
+    max_hands: 2
+    min_hand_area: 0.01    # share of the frame a skin component needs to be a hand
+    hand_length_ratio: 1.6 # wrist-to-fingertip length / widest cross-section (palm with thumb)
+    min_object_saturation: 130  # HSV saturation (0-255) of object pixels
+    min_object_area: 0.01  # share of the frame an object candidate needs
+    contact_margin_px: 2
+  doh_arrays:              # outputs of the public 100DOH detector, one <clip_id>.npz per clip
+    path: ""
+    hand_threshold: 0.5
+    object_threshold: 0.5
+  epic_hoa:                # EPIC-KITCHENS-100 detections, one <video_id>.pkl per video
+    path: ""
+    video_fps: 50.0
+    hand_threshold: 0.5
+    object_threshold: 0.5

@@ -40,6 +40,9 @@ class SchemaVersionError(RuntimeError):
 # Paths. Stage outputs live under data/ (DVC-tracked, git-ignored).
 # ---------------------------------------------------------------------------------------------
 CLIPS_DIR = Path("data/clips")
+DETECTIONS_DIR = Path("data/detections")
+#: Persistent per-clip detection cache: outside every DVC output, so `dvc repro` keeps it.
+DETECT_CACHE_DIR = Path(".cache/detect")
 
 
 @dataclass(frozen=True)
@@ -71,6 +74,30 @@ class ClipsLayout:
     @property
     def summary(self) -> Path:
         """Counts of the run, JSON (also printed by the stage)."""
+        return self.root / "summary.json"
+
+
+@dataclass(frozen=True)
+class DetectionsLayout:
+    """Files of the ``detect`` stage output directory (``data/detections`` by default).
+
+    A single run writes one part, ``detections.parquet``; a cluster job array run with
+    ``--num-shards N`` writes one part per shard, ``detections-shard-00003-of-00010.parquet``.
+    The parts together are the table; readers concatenate them in manifest order.
+    """
+
+    root: Path
+
+    def part(self, shard_index: int = 0, num_shards: int = 1) -> Path:
+        if num_shards == 1:
+            return self.root / "detections.parquet"
+        return self.root / f"detections-shard-{shard_index:05d}-of-{num_shards:05d}.parquet"
+
+    def parts(self) -> list[Path]:
+        return sorted(self.root.glob("detections*.parquet"))
+
+    @property
+    def summary(self) -> Path:
         return self.root / "summary.json"
 
 
@@ -145,7 +172,24 @@ GROUND_TRUTH_SCHEMA = pa.schema(
     ]
 )
 
+DETECTIONS_SCHEMA = pa.schema(
+    [
+        pa.field("clip_id", pa.string(), nullable=False),
+        pa.field("frame_index", pa.int32(), nullable=False),  # within the clip
+        pa.field("hand_side", pa.int8(), nullable=False),  # 0 left, 1 right
+        pa.field("hand_box", _box(), nullable=False),  # x1, y1, x2, y2 frame pixels
+        pa.field("hand_score", pa.float32(), nullable=False),
+        pa.field("contact_state", pa.int8(), nullable=False),  # 100DOH: 0 none .. 4 fixed
+        pa.field("has_object", pa.bool_(), nullable=False),  # a matched active object
+        pa.field("object_box", _box(), nullable=False),  # zeros when has_object is false
+        pa.field("object_score", pa.float32(), nullable=False),  # 0 when has_object is false
+        pa.field("wrist_xy", _point(), nullable=False),  # the detector's wrist, or the box centre
+        pa.field("wrist_from_detector", pa.bool_(), nullable=False),  # false: wrist_xy = box centre
+    ]
+)
+
 _SCHEMAS = {
+    "detections": DETECTIONS_SCHEMA,
     "manifest": MANIFEST_SCHEMA,
     "rejects": REJECTS_SCHEMA,
     "ground_truth": GROUND_TRUTH_SCHEMA,
@@ -156,9 +200,16 @@ def _with_metadata(schema: pa.Schema, artifact: str) -> pa.Schema:
     return schema.with_metadata({VERSION_KEY: str(SCHEMA_VERSION), ARTIFACT_KEY: artifact})
 
 
-def write_table(path: Path, artifact: str, columns: dict[str, list | np.ndarray | pa.Array]) -> None:
+def write_table(
+    path: Path,
+    artifact: str,
+    columns: dict[str, list | np.ndarray | pa.Array],
+    extra_metadata: dict[str, str] | None = None,
+) -> None:
     """Write one artifact's table with its contract schema, atomically (temp file + rename)."""
     schema = _with_metadata(_SCHEMAS[artifact], artifact)
+    if extra_metadata:
+        schema = schema.with_metadata({**schema.metadata, **{k.encode(): v.encode() for k, v in extra_metadata.items()}})
     table = pa.table({name: columns[name] for name in schema.names}, schema=schema)
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")

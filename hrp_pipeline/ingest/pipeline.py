@@ -122,7 +122,7 @@ def _reject_row(clip_id, source, video_path, start_sec, end_sec, reason, detail)
     }
 
 
-def _truth_rows(clip_id: str, truth: ClipTruth, columns: dict[str, list]) -> None:
+def append_truth_rows(clip_id: str, truth: ClipTruth, columns: dict[str, list]) -> None:
     n = len(truth.contact_state)
     columns["clip_id"].extend([clip_id] * n)
     columns["frame_index"].extend(range(n))
@@ -175,7 +175,7 @@ def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path(".")) 
             for name, value in row.items():
                 manifest[name].append(value)
             if clip.truth is not None:
-                _truth_rows(clip.clip_id, clip.truth, truth)
+                append_truth_rows(clip.clip_id, clip.truth, truth)
             summary.n_clips += 1
             summary.n_frames += len(clip.frames)
         summary.rejected = Counter(r["reason"] for r in rejects)

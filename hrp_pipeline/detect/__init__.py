@@ -1,0 +1,1 @@
+"""The ``detect`` stage: per-frame hand-object detections (100DOH conventions), cached per clip."""

@@ -1,0 +1,176 @@
+"""``classical``: a hand-object detector from colour segmentation, no learned weights.
+
+The default detector for the synthetic source (and a baseline anywhere skin and objects stand
+out from the background). Per frame:
+
+1. **Hands**: the skin mask of :mod:`hrp_pipeline.vision.skin`; each large connected component
+   is a hand with its forearm.
+2. **Side**: where the component meets the image border (the forearm enters the frame there):
+   entering on the right half means a right hand (100DOH side 1), on the left half a left one.
+3. **Axis and wrist**: the fingertip is the component pixel farthest from the entry point; the
+   hand axis runs from the entry to the fingertip. The widest cross-section of the distal part
+   (palm with thumb) gives the hand breadth ``B``; the wrist lies ``hand_length_ratio * B``
+   back from the fingertip along the axis (the hand length / breadth proportion of human hands).
+   The hand box is the box of the component's pixels beyond the wrist (palm and fingers).
+4. **Objects**: strongly saturated, non-skin regions (the table is duller), opened and closed,
+   large enough; the active object of a hand is the candidate nearest its fingertip.
+5. **Contact**: the hand (dilated by ``contact_margin_px``) touches that object. A single frame
+   cannot tell a portable from a fixed object, so contact is reported as ``portable`` (3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from hrp_pipeline.data import ClipStore
+from hrp_pipeline.detect.base import ClipInfo, Detector
+from hrp_pipeline.detect.types import LEFT, NO_CONTACT, PORTABLE, RIGHT, ClipDetections, HandDetection
+from hrp_pipeline.vision.skin import skin_mask
+
+
+@dataclass(frozen=True)
+class ClassicalConfig:
+    max_hands: int = 2
+    min_hand_area: float = 0.01  # share of the frame a skin component needs to count as a hand
+    hand_length_ratio: float = 1.6  # wrist-to-fingertip length / widest cross-section (palm with thumb)
+    min_object_saturation: int = 130  # HSV saturation (0-255) an object pixel needs
+    min_object_area: float = 0.01  # share of the frame an object candidate needs
+    contact_margin_px: int = 2
+
+    def __post_init__(self) -> None:
+        if self.max_hands < 1:
+            raise ValueError(f"max_hands must be >= 1, got {self.max_hands}")
+        for name in ("min_hand_area", "min_object_area"):
+            if not 0 < getattr(self, name) < 1:
+                raise ValueError(f"{name} must be in (0, 1), got {getattr(self, name)}")
+        if not self.hand_length_ratio > 0:
+            raise ValueError(f"hand_length_ratio must be positive, got {self.hand_length_ratio}")
+        if not 0 <= self.min_object_saturation <= 255:
+            raise ValueError(f"min_object_saturation must be in [0, 255], got {self.min_object_saturation}")
+        if self.contact_margin_px < 0:
+            raise ValueError(f"contact_margin_px must be >= 0, got {self.contact_margin_px}")
+
+
+@dataclass(frozen=True)
+class _Hand:
+    side: int
+    box: tuple[float, float, float, float]
+    wrist: tuple[float, float]
+    tip: np.ndarray
+    mask: np.ndarray  # the hand's pixels beyond the wrist (no forearm)
+    score: float
+
+
+def _components(mask: np.ndarray, min_area: int, limit: int) -> list[np.ndarray]:
+    """Boolean masks of the largest connected components with at least ``min_area`` pixels."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    order = sorted(range(1, n), key=lambda i: -stats[i, cv2.CC_STAT_AREA])
+    return [labels == i for i in order[:limit] if stats[i, cv2.CC_STAT_AREA] >= min_area]
+
+
+def _border_entry(component: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Mean (x, y) of the component's pixels on the image border, and whether there are any."""
+    h, w = component.shape
+    ys, xs = np.nonzero(component)
+    on_border = (xs == 0) | (ys == 0) | (xs == w - 1) | (ys == h - 1)
+    if on_border.any():
+        return np.array([xs[on_border].mean(), ys[on_border].mean()]), True
+    lowest = np.argmax(ys)  # no border contact: take the pixel nearest the bottom as the arm end
+    return np.array([xs[lowest], ys[lowest]], float), False
+
+
+def analyse_hand(component: np.ndarray, hand_length_ratio: float) -> _Hand | None:
+    """Side, wrist and hand box of one skin component (hand with forearm)."""
+    h, w = component.shape
+    ys, xs = np.nonzero(component)
+    points = np.stack([xs, ys], axis=1).astype(np.float64)
+    entry, touches_border = _border_entry(component)
+    far = np.argmax(((points - entry) ** 2).sum(axis=1))
+    tip = points[far]
+    axis = tip - entry
+    length = float(np.hypot(*axis))
+    if length < 4:
+        return None
+    d = axis / length
+    n = np.array([-d[1], d[0]])
+    s = (points - entry) @ d  # position along the axis
+    v = (points - entry) @ n  # across it
+    # Width of each 1-px slice across the axis; the distal part (3 x the arm's width) holds the palm.
+    bins = np.floor(s).astype(int)
+    n_bins = bins.max() + 1
+    lo = np.full(n_bins, np.inf)
+    hi = np.full(n_bins, -np.inf)
+    np.minimum.at(lo, bins, v)
+    np.maximum.at(hi, bins, v)
+    width = np.where(np.isfinite(lo), hi - lo + 1, 0)
+    arm_width = float(np.median(width[: max(1, n_bins // 4)]))
+    distal = width[max(0, n_bins - int(3 * arm_width)) :]
+    breadth = float(distal.max())
+    hand_length = hand_length_ratio * breadth
+    wrist_s = max(0.0, length - hand_length)
+    wrist = entry + wrist_s * d
+    hand_pixels = s >= wrist_s
+    hand_mask = np.zeros_like(component)
+    hand_mask[ys[hand_pixels], xs[hand_pixels]] = True
+    hx, hy = xs[hand_pixels], ys[hand_pixels]
+    box = (float(hx.min()), float(hy.min()), float(hx.max()), float(hy.max()))
+    side = RIGHT if entry[0] >= (w - 1) / 2 else LEFT
+    wrist_xy = (float(np.clip(wrist[0], 0, w - 1)), float(np.clip(wrist[1], 0, h - 1)))
+    score = 1.0 if touches_border else 0.75  # an arm that never meets the border is less hand-like
+    return _Hand(side, box, wrist_xy, tip, hand_mask, score)
+
+
+def object_candidates(frame: np.ndarray, skin: np.ndarray, config: ClassicalConfig) -> list[np.ndarray]:
+    """Masks of saturated, non-skin regions large enough to be objects."""
+    saturation = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)[..., 1]
+    mask = ((saturation >= config.min_object_saturation) & ~skin).astype(np.uint8)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    min_area = int(config.min_object_area * frame.shape[0] * frame.shape[1])
+    return _components(mask > 0, min_area, limit=8)
+
+
+def _box_of(mask: np.ndarray) -> tuple[float, float, float, float]:
+    ys, xs = np.nonzero(mask)
+    return float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())
+
+
+def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 0) -> list[HandDetection]:
+    """Hands (with contact and active object) in one RGB frame."""
+    skin = skin_mask(frame)
+    h, w = skin.shape
+    hands = [analyse_hand(c, config.hand_length_ratio)
+             for c in _components(skin, int(config.min_hand_area * h * w), config.max_hands)]
+    objects = object_candidates(frame, skin, config) if hands else []
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * config.contact_margin_px + 1,) * 2)
+    out = []
+    for hand in (x for x in hands if x is not None):
+        state, object_box = NO_CONTACT, None
+        if objects:
+            distances = []
+            for obj in objects:
+                oy, ox = np.nonzero(obj)
+                distances.append(np.min((ox - hand.tip[0]) ** 2 + (oy - hand.tip[1]) ** 2))
+            nearest = objects[int(np.argmin(distances))]
+            touching = cv2.dilate(hand.mask.astype(np.uint8), kernel).astype(bool) & nearest
+            if touching.any():
+                state, object_box = PORTABLE, _box_of(nearest)
+        out.append(HandDetection(frame_index, hand.side, hand.box, hand.score, state, object_box,
+                                 1.0 if object_box else 0.0, hand.wrist))
+    return out
+
+
+class ClassicalDetector(Detector):
+    name = "classical"
+    version = "1"
+
+    def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
+        frames = store.frames(clip.clip_id)
+        result = ClipDetections(clip.clip_id)
+        for t, frame in enumerate(frames):
+            result.hands.extend(detect_frame(frame, self.config, t))
+        return result

@@ -1,0 +1,115 @@
+"""Typed params of the ``detect`` stage and the detector registry."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+from hrp_pipeline.config import from_mapping
+from hrp_pipeline.data import ClipStore
+from hrp_pipeline.detect import doh_arrays, epic_hoa
+from hrp_pipeline.detect.base import ClipInfo, Detector, file_fingerprint
+from hrp_pipeline.detect.classical import ClassicalConfig, ClassicalDetector
+from hrp_pipeline.detect.doh import DetectionInputError
+from hrp_pipeline.detect.doh_arrays import DohArraysConfig
+from hrp_pipeline.detect.epic_hoa import EpicHoaConfig
+from hrp_pipeline.detect.types import ClipDetections
+
+
+class DohArraysDetector(Detector):
+    """Imports the public 100DOH detector's per-frame arrays (see docs/detections.md)."""
+
+    name = "doh_arrays"
+    version = "1"
+
+    def __init__(self, config: DohArraysConfig, folder: Path) -> None:
+        super().__init__(config)
+        self.folder = folder
+
+    def cache_config(self) -> dict:
+        return {"hand_threshold": self.config.hand_threshold, "object_threshold": self.config.object_threshold}
+
+    def input_fingerprint(self, clip: ClipInfo) -> dict:
+        return file_fingerprint(doh_arrays.clip_files(self.folder, clip.clip_id))
+
+    def check_inputs(self, clips: list[ClipInfo]) -> list[str]:
+        orphans = doh_arrays.orphan_files(self.folder, [c.clip_id for c in clips])
+        if not orphans:
+            return []
+        names = ", ".join(str(p.relative_to(self.folder)) for p in orphans[:5])
+        return [f"{len(orphans)} detection file(s) in {self.folder} match no ingested clip (ignored): {names}"]
+
+    def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
+        return doh_arrays.import_clip(self.folder, clip.clip_id, clip.n_frames, clip.frame_hw, self.config)
+
+
+class EpicHoaDetector(Detector):
+    """Imports EPIC-KITCHENS-100 hand-object detections, one pickle per video."""
+
+    name = "epic_hoa"
+    version = "1"
+
+    def __init__(self, config: EpicHoaConfig, folder: Path) -> None:
+        super().__init__(config)
+        self.folder = folder
+
+    @staticmethod
+    def video_id(clip: ClipInfo) -> str:
+        if clip.video_path is None:
+            raise DetectionInputError(
+                f"clip {clip.clip_id} has no video: epic_hoa needs clips ingested from EPIC-KITCHENS videos")
+        return Path(clip.video_path).stem
+
+    def cache_config(self) -> dict:
+        return {k: getattr(self.config, k) for k in ("video_fps", "hand_threshold", "object_threshold")}
+
+    def input_fingerprint(self, clip: ClipInfo) -> dict:
+        return file_fingerprint(epic_hoa.clip_files(self.folder, self.video_id(clip)))
+
+    def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
+        return epic_hoa.import_clip(self.folder, self.video_id(clip), clip.start_sec, clip.fps, clip.n_frames,
+                                    clip.frame_hw, self.config, clip_id=clip.clip_id)
+
+
+DETECTORS = ("classical", "doh_arrays", "epic_hoa")
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    detector: str = "classical"  # one of DETECTORS
+    workers: int = 2  # worker processes
+    cache_dir: str = ".cache/detect"  # persistent per-clip cache (outside DVC outputs)
+    classical: ClassicalConfig = field(default_factory=ClassicalConfig)
+    doh_arrays: DohArraysConfig = field(default_factory=DohArraysConfig)
+    epic_hoa: EpicHoaConfig = field(default_factory=EpicHoaConfig)
+
+    PARAMS: ClassVar[tuple[str, ...]] = ("detect",)
+
+    def __post_init__(self) -> None:
+        if self.detector not in DETECTORS:
+            raise ValueError(f"detector must be one of {', '.join(DETECTORS)}, got {self.detector!r}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        for name in ("doh_arrays", "epic_hoa"):
+            if self.detector == name and not getattr(self, name).path:
+                raise ValueError(f"detector {name!r} needs detect.{name}.path")
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> DetectConfig:
+        return from_mapping(cls, params.get("detect"), "detect")
+
+    def build(self, base_dir: Path = Path(".")) -> Detector:
+        """The configured detector; relative paths are taken from ``base_dir``."""
+        if self.detector == "classical":
+            return ClassicalDetector(self.classical)
+        section = getattr(self, self.detector)
+        folder = Path(section.path)
+        folder = folder if folder.is_absolute() else Path(base_dir) / folder
+        if not folder.is_dir():
+            raise FileNotFoundError(f"detect.{self.detector}.path: {folder} is not a directory")
+        return {"doh_arrays": DohArraysDetector, "epic_hoa": EpicHoaDetector}[self.detector](section, folder)
+
+    def cache_path(self, base_dir: Path = Path(".")) -> Path:
+        path = Path(self.cache_dir)
+        return path if path.is_absolute() else Path(base_dir) / path

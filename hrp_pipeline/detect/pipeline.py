@@ -1,0 +1,171 @@
+"""Run ``detect``: every clip through the chosen detector, cached per clip, in worker processes."""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+from tqdm import tqdm
+
+from hrp_pipeline import contract
+from hrp_pipeline.data import ClipStore, load_clips
+from hrp_pipeline.detect.base import ClipInfo, Detector, to_columns
+from hrp_pipeline.detect.cache import DetectionCache, cache_key
+from hrp_pipeline.detect.metrics import detection_metrics
+from hrp_pipeline.detect.types import ClipDetections
+
+
+@dataclass
+class DetectSummary:
+    detector: str
+    n_clips: int = 0
+    cache_hits: int = 0
+    cache_misses: int = 0
+    n_hands: int = 0
+    skipped: Counter = field(default_factory=Counter)
+    warnings: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {
+            "detector": self.detector,
+            "n_clips": self.n_clips,
+            "cache_hits": self.cache_hits,
+            "cache_misses": self.cache_misses,
+            "n_hand_detections": self.n_hands,
+            "skipped": dict(sorted(self.skipped.items())),
+            "warnings": self.warnings,
+        }
+
+    def lines(self) -> list[str]:
+        lines = [
+            f"detect ({self.detector}): {self.n_clips} clips, {self.n_hands} hand detections",
+            f"cache: {self.cache_hits} hits, {self.cache_misses} misses (detected now)",
+        ]
+        if self.skipped:
+            lines.append("skipped: " + ", ".join(f"{k} {v}" for k, v in sorted(self.skipped.items())))
+        lines.extend(f"warning: {w}" for w in self.warnings)
+        return lines
+
+
+def shard_of(clips: list[ClipInfo], shard_index: int, num_shards: int) -> list[ClipInfo]:
+    """Clips ``shard_index, shard_index + num_shards, ...`` of the manifest order."""
+    if num_shards < 1 or not 0 <= shard_index < num_shards:
+        raise ValueError(f"need 0 <= shard_index < num_shards, got {shard_index} of {num_shards}")
+    return clips[shard_index::num_shards]
+
+
+# Each worker process opens the clip store once, in the pool initializer.
+_WORKER_STORE: ClipStore | None = None
+
+
+def _init_worker(clips_dir: str) -> None:
+    global _WORKER_STORE
+    _WORKER_STORE = load_clips(clips_dir)
+
+
+def _detect_and_cache(detector: Detector, clip: ClipInfo, cache_root: str, key: str,
+                      store: ClipStore | None = None) -> str:
+    detections = detector.detect(clip, store if store is not None else _WORKER_STORE)
+    DetectionCache(Path(cache_root)).put(key, detections)
+    return clip.clip_id
+
+
+def run_detect(
+    detector: Detector,
+    clips_dir: Path,
+    out_dir: Path,
+    cache_dir: Path,
+    workers: int = 1,
+    shard_index: int = 0,
+    num_shards: int = 1,
+) -> DetectSummary:
+    """Detect every clip of this shard (cache first) and write its part of ``out_dir``.
+
+    A single run (``num_shards=1``) replaces ``out_dir`` atomically. A shard run writes only its
+    own part file into ``out_dir`` (atomically), so the shards of a job array can share it.
+    """
+    store = load_clips(clips_dir)
+    all_clips = [ClipInfo.from_row(row) for _, row in store.manifest.iterrows()]
+    clips = shard_of(all_clips, shard_index, num_shards)
+    summary = DetectSummary(detector.name, n_clips=len(clips))
+    summary.warnings.extend(detector.check_inputs(all_clips))
+    cache = DetectionCache(cache_dir)
+    keys = {clip.clip_id: cache_key(detector, clip) for clip in clips}
+    misses = [clip for clip in clips if keys[clip.clip_id] not in cache]
+    summary.cache_misses = len(misses)
+    summary.cache_hits = len(clips) - len(misses)
+
+    desc = f"detect ({detector.name}): {len(misses)} clips to detect, {summary.cache_hits} cached"
+    if workers > 1 and len(misses) > 1:
+        # spawn, not fork: the parent holds Zarr's I/O thread, which a forked child must not inherit.
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(misses)), mp_context=context,
+                                 initializer=_init_worker, initargs=(str(clips_dir),)) as pool:
+            futures = [pool.submit(_detect_and_cache, detector, clip, str(cache_dir), keys[clip.clip_id])
+                       for clip in misses]
+            for future in tqdm(as_completed(futures), total=len(futures), desc=desc, unit="clip"):
+                future.result()
+    else:
+        for clip in tqdm(misses, desc=desc, unit="clip"):
+            _detect_and_cache(detector, clip, str(cache_dir), keys[clip.clip_id], store)
+
+    parts = [cache.get(keys[clip.clip_id], clip.clip_id) for clip in clips]
+    for detections in parts:
+        summary.n_hands += len(detections.hands)
+        summary.skipped.update(detections.skipped)
+    columns = _concat([to_columns(d) for d in parts])
+
+    if num_shards == 1:
+        with contract.atomic_directory(Path(out_dir)) as tmp:
+            layout = contract.DetectionsLayout(tmp)
+            contract.write_table(layout.part(), "detections", columns)
+            contract.write_json(layout.summary, summary.as_dict())
+    else:
+        layout = contract.DetectionsLayout(Path(out_dir))
+        layout.root.mkdir(parents=True, exist_ok=True)
+        contract.write_table(layout.part(shard_index, num_shards), "detections", columns)
+    return summary
+
+
+def _concat(parts: list[dict[str, list]]) -> dict[str, list]:
+    names = contract.DETECTIONS_SCHEMA.names
+    return {name: [v for part in parts for v in part[name]] for name in names}
+
+
+def read_detections(detections_dir: str | Path = contract.DETECTIONS_DIR, clips_dir: str | Path | None = None) -> pd.DataFrame:
+    """The detections table (all parts), in manifest order when ``clips_dir`` is given."""
+    layout = contract.DetectionsLayout(Path(detections_dir))
+    parts = layout.parts()
+    if not parts:
+        raise FileNotFoundError(f"no detections*.parquet in {layout.root} (has `detect` run? try `dvc repro`)")
+    df = pd.concat([contract.read_table(p, "detections").to_pandas() for p in parts], ignore_index=True)
+    if clips_dir is not None:
+        order = {clip_id: i for i, clip_id in enumerate(load_clips(clips_dir).manifest.clip_id)}
+        df = df.assign(_order=df.clip_id.map(order)).sort_values(["_order", "frame_index", "hand_side"], kind="stable")
+        df = df.drop(columns="_order").reset_index(drop=True)
+    return df
+
+
+def write_detect_metrics(detections_dir: Path, clips_dir: Path, path: Path) -> dict | None:
+    """Accuracy against the synthetic ground truth into ``path`` (JSON); None without ground truth.
+
+    The file is written either way, so that DVC always finds its metrics output.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    store = load_clips(clips_dir)
+    if not store.layout.ground_truth.exists():
+        contract.write_json(path, {"ground_truth": False, "note": "the clips have no ground truth (not synthetic)"})
+        return None
+    result = detection_metrics(read_detections(detections_dir, clips_dir), store.ground_truth())
+    contract.write_json(path, {"ground_truth": True, **result})
+    return result
+
+
+def collect(detections: list[ClipDetections]) -> pd.DataFrame:
+    """A list of per-clip detections as one DataFrame with the table's columns."""
+    return pd.DataFrame(_concat([to_columns(d) for d in detections]))

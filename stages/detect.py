@@ -1,0 +1,41 @@
+"""``hrp-pipeline detect``: per-frame hand-object detections for every ingested clip."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from hrp_pipeline.config import load_params
+from hrp_pipeline.contract import CLIPS_DIR, DETECTIONS_DIR
+from hrp_pipeline.detect.config import DetectConfig
+from hrp_pipeline.detect.doh import DetectionInputError
+from hrp_pipeline.detect.pipeline import run_detect, write_detect_metrics
+from stages.common import ParamsOption, user_errors
+
+
+def main(
+    params: ParamsOption = Path("params.yaml"),
+    clips: Annotated[Path, typer.Option(help="The ingest output.")] = CLIPS_DIR,
+    out: Annotated[Path, typer.Option(help="Output directory.")] = DETECTIONS_DIR,
+    metrics: Annotated[Path, typer.Option(help="Accuracy against synthetic ground truth (JSON).")] = Path(
+        "metrics/detect.json"),
+    shard_index: Annotated[int, typer.Option(min=0, help="This job's shard (cluster job arrays).")] = 0,
+    num_shards: Annotated[int, typer.Option(min=1, help="Number of shards the clip list is split into.")] = 1,
+) -> None:
+    """Detect hands, contact and active objects in every frame (detect.detector), cached per clip."""
+    with user_errors(DetectionInputError):
+        config = DetectConfig.from_params(load_params(params))
+        base = params.resolve().parent
+        detector = config.build(base)
+        summary = run_detect(detector, clips, out, config.cache_path(base), workers=config.workers,
+                             shard_index=shard_index, num_shards=num_shards)
+        for line in summary.lines():
+            typer.echo(line)
+        if num_shards == 1:
+            result = write_detect_metrics(out, clips, metrics)
+            if result is not None:
+                typer.echo(f"accuracy vs ground truth ({metrics}): " + ", ".join(
+                    f"{k} {v:.3f}" for k, v in result.items() if k.endswith(("median", "accuracy"))))
+    typer.echo(f"wrote {out}")

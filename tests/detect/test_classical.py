@@ -1,0 +1,66 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from hrp_pipeline import contract
+from hrp_pipeline.detect.classical import ClassicalConfig, detect_frame
+from hrp_pipeline.detect.metrics import box_iou, detection_metrics
+from hrp_pipeline.detect.pipeline import collect
+from hrp_pipeline.detect.types import LEFT, RIGHT, ClipDetections
+from hrp_pipeline.ingest.pipeline import append_truth_rows
+from hrp_pipeline.ingest.synthetic import SyntheticConfig, generate_clip
+
+
+@pytest.fixture(scope="module")
+def synthetic_run():
+    """Classical detections and ground truth of 6 default-size synthetic clips."""
+    config = SyntheticConfig(n_clips=6, frames_per_clip=40)
+    detections, truth = [], {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}
+    for index in range(config.n_clips):
+        clip = generate_clip(config, index)
+        found = ClipDetections(clip.clip_id)
+        for t, frame in enumerate(clip.frames):
+            found.hands.extend(detect_frame(frame, ClassicalConfig(), t))
+        detections.append(found)
+        append_truth_rows(clip.clip_id, clip.truth, truth)
+    return collect(detections), pd.DataFrame(truth)
+
+
+def test_classical_matches_the_synthetic_ground_truth(synthetic_run):
+    detections, truth = synthetic_run
+    m = detection_metrics(detections, truth)
+    assert m["hand_recall"] >= 0.98  # found, and on the right side (matched by side)
+    assert m["hand_box_iou_median"] >= 0.8
+    assert m["wrist_error_px_median"] <= 2.5  # 2% of the 128 px frame
+    assert m["contact_state_accuracy"] >= 0.93
+    assert m["object_box_iou_median"] >= 0.75
+    assert m["n_contact_frames"] > 50
+
+
+def test_sides_follow_the_forearm(synthetic_run):
+    detections, truth = synthetic_run
+    sides = truth.groupby("clip_id").hand_side.first()
+    assert {LEFT, RIGHT} <= set(sides)  # the sample has both hands
+    found = detections.groupby("clip_id").hand_side.agg(lambda s: s.mode()[0])
+    assert (found == sides).all()
+
+
+def test_no_skin_no_hand():
+    rng = np.random.default_rng(0)
+    table = rng.integers(60, 90, (96, 96, 3), dtype=np.uint8)
+    table[..., 2] += 40  # bluish grey: outside both skin boxes
+    assert detect_frame(table, ClassicalConfig()) == []
+
+
+def test_box_iou_by_hand():
+    a = np.array([[0, 0, 9, 9]])  # 100 px
+    b = np.array([[5, 0, 14, 9]])  # 100 px, overlapping 50
+    assert box_iou(a, b)[0] == pytest.approx(50 / 150)
+    assert box_iou(a, a)[0] == 1.0
+    assert box_iou(a, np.array([[20, 20, 30, 30]]))[0] == 0.0
+
+
+@pytest.mark.parametrize("field, value", [("max_hands", 0), ("min_hand_area", 1.5), ("hand_length_ratio", 0)])
+def test_config_validation(field, value):
+    with pytest.raises(ValueError, match=field):
+        ClassicalConfig(**{field: value})
