@@ -8,6 +8,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import pandas as pd
 from tqdm import tqdm
 
@@ -64,6 +65,9 @@ _WORKER_STORE: ClipStore | None = None
 
 def _init_worker(clips_dir: str) -> None:
     global _WORKER_STORE
+    # One thread per worker: the pool provides the parallelism, and OpenCV's own threads would
+    # oversubscribe the cores.
+    cv2.setNumThreads(1)
     _WORKER_STORE = load_clips(clips_dir)
 
 
