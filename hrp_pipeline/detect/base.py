@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
@@ -70,15 +71,23 @@ class Detector(ABC):
         """Detections for every frame of one clip."""
 
 
+@functools.lru_cache(maxsize=256)
+def _digest(path: str, size: int, mtime_ns: int) -> str:
+    # Keyed by size and mtime too, so a rewritten file is hashed again; an EPIC pickle serves
+    # every clip of its video and is hashed once per run.
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def file_fingerprint(paths: list[Path]) -> dict:
     """sha256 of each input file, by file name: the cache follows content, not timestamps."""
     out = {}
     for path in paths:
-        digest = hashlib.sha256()
-        with open(path, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                digest.update(block)
-        out[Path(path).name] = digest.hexdigest()
+        stat = Path(path).stat()
+        out[Path(path).name] = _digest(str(path), stat.st_size, stat.st_mtime_ns)
     return out
 
 

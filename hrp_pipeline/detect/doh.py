@@ -39,14 +39,25 @@ Kind = Literal["hand", "object"]
 
 class DetectionInputError(ValueError):
     """A detection file cannot be used as it is; the message names the file and, where it
-    matters, the frame."""
+    matters, the frame: ``DetectionInputError(path, detail, frame)`` reads
+    ``"<path>, frame <frame>: <detail>"``. With one argument it is the whole message, for input
+    problems that concern no file (``path`` is then None)."""
 
-    def __init__(self, path: str | Path, detail: str, frame: int | str | None = None) -> None:
+    def __init__(self, path: str | Path, detail: str | None = None, frame: int | str | None = None) -> None:
+        if detail is None:
+            self.path, self.frame, self.detail = None, frame, str(path)
+            super().__init__(self.detail)
+            return
         self.path = Path(path)
         self.frame = frame
         self.detail = detail
         where = f"{self.path}" if frame is None else f"{self.path}, frame {frame}"
         super().__init__(f"{where}: {detail}")
+
+    def __reduce__(self):  # keep path and frame when a worker process sends the error back
+        if self.path is None:
+            return type(self), (self.detail, None, self.frame)
+        return type(self), (str(self.path), self.detail, self.frame)
 
 
 def _check_hw(hw: tuple[int, int] | tuple[float, float], name: str) -> tuple[float, float]:

@@ -151,7 +151,9 @@ def nearest_box(boxes: np.ndarray, point: np.ndarray) -> int:
     return int(np.lexsort((to_centre, to_edge))[0])
 
 
-def _read_wrists(path: Path, n_frames: int, image_hw, frame_hw, skipped: Counter) -> dict[tuple[int, int], tuple[float, float]]:
+def _read_wrists(
+    path: Path, n_frames: int, image_hw, frame_hw, skipped: Counter
+) -> dict[tuple[int, int], tuple[float, float]]:
     """(frame, side) -> wrist (x, y) in ingested-frame pixels, from the wrist side file."""
     height, width = frame_hw
     wrists = {}
@@ -162,8 +164,9 @@ def _read_wrists(path: Path, n_frames: int, image_hw, frame_hw, skipped: Counter
         frame = _frame_of(match, key, path, n_frames)
         value = np.asarray(value)
         if value.dtype.kind not in "iuf" or value.shape not in ((N_JOINTS, 2), (N_JOINTS, 3)):
-            raise DetectionInputError(path, f"key {key!r} must be a ({N_JOINTS}, 2) or ({N_JOINTS}, 3) numeric "
-                                      f"array of x, y[, score] with joint 0 = wrist, got {value.dtype} {value.shape}", frame)
+            raise DetectionInputError(
+                path, f"key {key!r} must be a ({N_JOINTS}, 2) or ({N_JOINTS}, 3) numeric array of "
+                f"x, y[, score] with joint 0 = wrist, got {value.dtype} {value.shape}", frame)
         wrist = value[0].astype(np.float64)
         if not np.isfinite(wrist).all() or (len(wrist) == 3 and wrist[2] <= 0):
             skipped["wrist_invalid"] += 1  # OpenPose writes (0, 0, 0) for a joint it did not find

@@ -166,7 +166,7 @@ def decode_message(data: bytes, schema: Schema) -> dict:
             if repeated:
                 values.setdefault(name, []).append(decode_message(value, kind))
             else:
-                values[name] = value  # merge: decoded below
+                values[name] = values.get(name, b"") + value  # merge: decoded below
         elif repeated:
             values.setdefault(name, []).append(_scalar(kind, value))
         else:

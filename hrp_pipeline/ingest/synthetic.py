@@ -21,11 +21,12 @@ the frame's size in each direction) and then imaged with a per-frame homography:
   from the bottom right, a left one from the bottom left), in a per-clip skin tone that lies in
   both skin boxes, with darker edges as shading. The hand is drawn over the object.
 
-Timeline: the hand starts away from the object and eases towards it; its fingertips cross the
-object's near edge at the first contact frame (about 35-60 % into the clip). In *portable*
-clips (contact state 3) hand and object then move away together; in *fixed* clips (state 4)
-the hand stays on the object with a small jitter and the object does not move. In no-contact
-clips the hand stops short of the object and then withdraws. Contact never ends once begun.
+Timeline: the hand idles away from the object, then reaches for it briskly (about 1-2 s at
+10 fps); its fingertips cross the object's near edge at the first contact frame (about 38-62 %
+into the clip) and end up well over it. In *portable* clips (contact state 3) hand and object
+then move away together; in *fixed* clips (state 4) the hand stays on the object with a small
+jitter and the object does not move. In no-contact clips the hand stops short of the object and
+then withdraws. Contact never ends once begun.
 
 The camera: ``plane_to_frame[t]`` maps plane coordinates to frame pixels. It is a smooth,
 bounded random walk of translation (up to 8 % of the frame side), rotation (up to 5 degrees),
@@ -46,8 +47,15 @@ warped masks, ``(x_min, y_min, x_max, y_max)`` of covered pixel centres, so they
 the frame; the object box covers the whole object, including the part under the hand. Contact
 points are the plane pixels of the hand mask within one pixel of the object (mask intersected
 with the object mask dilated by a 3x3 square), each mapped into the frame by the homography
-(sub-pixel ``float32``; those outside the frame are dropped). A frame is in contact exactly
-when it has contact points, and ``contact_state`` is then the clip's contact kind.
+(sub-pixel ``float32``; those outside the frame are dropped). A frame is in contact when it
+has at least 12 such points (per 128x128 frame, scaled with the frame area; fewer is a graze of
+the edge and counts as no contact), and then ``contact_state`` is the clip's contact kind and
+the points are kept; otherwise the state is 0 and there are none. ``segmentation`` gives the
+visible layer of every frame pixel (table, object, hand, forearm) for tests and diagnostics.
+
+The generator checks every clip before returning it (wrist, fingertips and object centre in
+view in every frame; no contact before the first contact frame and contact after it; no touch
+at all in no-contact clips) and redraws the scene layout when a check fails.
 
 Randomness: clip ``k`` draws from ``np.random.SeedSequence(seed, spawn_key=(k,))`` (the
 ``k``-th child of ``SeedSequence(seed).spawn``), so it does not depend on ``n_clips``. The
@@ -64,6 +72,11 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+__all__ = [
+    "CONTACT_FIXED", "CONTACT_NONE", "CONTACT_PORTABLE", "SEG_ARM", "SEG_HAND", "SEG_OBJECT", "SEG_TABLE",
+    "ClipTruth", "SyntheticClip", "SyntheticConfig", "generate_clip", "iter_clips",
+]
 
 #: 100DOH contact-state codes used by the generator.
 CONTACT_NONE = 0
@@ -87,7 +100,7 @@ _MIN_CONTACT_POINTS = 12
 
 @dataclass(frozen=True)
 class SyntheticConfig:
-    """What to generate. Every field is a ``params.yaml`` key under ``ingest.synthetic``."""
+    """What to generate (``params.yaml``: ``ingest.synthetic``; ``frame_size`` is ``ingest.frame_size``)."""
 
     n_clips: int = 16
     frames_per_clip: int = 64
@@ -103,7 +116,10 @@ class SyntheticConfig:
             raise ValueError(f"n_clips must be a positive integer, got {self.n_clips!r}")
         if not isinstance(self.frames_per_clip, int) or self.frames_per_clip < 2:
             raise ValueError(f"frames_per_clip must be an integer >= 2, got {self.frames_per_clip!r}")
-        size = tuple(self.frame_size)
+        try:
+            size = tuple(self.frame_size)
+        except TypeError:
+            size = ()
         if len(size) != 2 or not all(isinstance(s, (int, np.integer)) and s >= 32 for s in size):
             raise ValueError(f"frame_size must be (height, width) with integer sides >= 32, got {self.frame_size!r}")
         object.__setattr__(self, "frame_size", (int(size[0]), int(size[1])))
@@ -182,6 +198,20 @@ _HAND_PARTS = (
     *(_finger(*f) for f in _FINGERS),
     _finger((0.20, 0.15), 0.80, 0.30, 0.056),  # thumb
 )
+
+
+def _creases() -> tuple[np.ndarray, ...]:
+    """Short segments between neighbouring fingers, drawn darker so the fingers read apart."""
+    out = []
+    for (b0, a0, l0, _), (b1, a1, l1, _) in zip(_FINGERS, _FINGERS[1:]):
+        base = 0.5 * (np.array(b0) + np.array(b1))
+        ang = 0.5 * (a0 + a1)
+        direction = np.array([math.cos(ang), math.sin(ang)])
+        out.append(np.array([base + 0.1 * direction, base + (min(l0, l1) + 0.02) * direction]))
+    return tuple(out)
+
+
+_CREASES = _creases()
 #: Local u of the farthest point of the hand (middle fingertip).
 _TIP_U = max(float(p[:, 0].max()) for p in _HAND_PARTS)
 
@@ -273,7 +303,7 @@ def _table_texture(rng: np.random.Generator, height: int, width: int, scale: flo
     # Fine grain, equal in all channels (keeps B - R).
     grain = cv2.GaussianBlur(rng.normal(0.0, 9.0, (height, width)).astype(np.float32), (0, 0), 0.7)
     tex += grain[..., None]
-    return np.clip(_not_skin(tex), 45.0, 250.0)
+    return _not_skin(np.clip(tex, 45.0, 250.0))
 
 
 def _object_patch(rng: np.random.Generator, w: float, h: float, scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -450,7 +480,9 @@ def _sample_layout(rng: np.random.Generator, config: SyntheticConfig, kind: int,
     # centred camera), then mirrored left-right for a left hand.
     L = rng.uniform(0.30, 0.36) * side
     ow, oh = rng.uniform(0.2, 0.3) * side, rng.uniform(0.15, 0.24) * side
-    obj_c = np.array([rng.uniform(0.3, 0.55) * width, rng.uniform(0.25, 0.42) * height])
+    # A no-contact hand stops short of the object: the object lies a little farther away.
+    y_range = (0.2, 0.34) if kind == CONTACT_NONE else (0.25, 0.42)
+    obj_c = np.array([rng.uniform(0.3, 0.55) * width, rng.uniform(*y_range) * height])
     obj_a = rng.uniform(-0.5, 0.5)
     w0 = np.array([rng.uniform(0.64, 0.78) * width, rng.uniform(0.7, 0.8) * height])
     # Aim at a point of the object near its centre; the fingers enter along the aim ray.
@@ -467,8 +499,8 @@ def _sample_layout(rng: np.random.Generator, config: SyntheticConfig, kind: int,
     else:
         depth = max(3.0, rng.uniform(0.15, 0.25) * L)  # fingertips this far over the near edge
     travel = s_enter + depth - tip_u  # wrist path length from w0 to the end of the reach
-    if travel < 0.4 * L:
-        return None
+    if travel < (0.15 if kind == CONTACT_NONE else 0.4) * L:
+        return None  # the object is too close to the start of the reach
     wc = w0 + travel * d
     angle_0 = angle_c + rng.uniform(-0.2, 0.2)
     n_perp = np.array([-d[1], d[0]])
@@ -477,7 +509,7 @@ def _sample_layout(rng: np.random.Generator, config: SyntheticConfig, kind: int,
     # brisk pace (trapezoidal speed profile), so that contact begins with a clear overlap.
     # t_start puts the moment the fingertips cross the object's edge (path fraction
     # 1 - depth / travel) at a target frame 38-60 % into the clip.
-    reach = max(1.0, round(rng.uniform(0.14, 0.26) * T))
+    reach = float(np.clip(round(rng.uniform(9, 17)), 1, max(1, round(0.4 * T))))  # ~1-2 s at 10 fps
     target = rng.uniform(0.38, 0.6) * (T - 1)
     x_cross = _ease_inverse(max(0.0, 1.0 - abs(depth) / travel))
     t_start = float(np.clip(target - x_cross * reach, 0.0, max(0.0, T - 1 - reach)))
@@ -563,6 +595,11 @@ def _roi(pts: np.ndarray, hw: tuple[int, int], pad: int = 2) -> tuple[int, int, 
     return x0, y0, max(x0, x1), max(y0, y1)
 
 
+def _intersect(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    x0, y0 = max(a[0], b[0]), max(a[1], b[1])
+    return x0, y0, max(x0, min(a[2], b[2])), max(y0, min(a[3], b[3]))
+
+
 class _Renderer:
     """Draws one clip's frames and truth for a layout; see :func:`generate_clip`."""
 
@@ -570,7 +607,7 @@ class _Renderer:
         self.config = config
         self.table = table
         self.canvas_hw = table.shape[:2]
-        self.patch_rgba = np.ascontiguousarray(np.dstack([patch[0] * patch[1][..., None], patch[1]]))
+        self.patch_rgba = np.ascontiguousarray(np.dstack([patch[0], patch[1]]))
         self.dilate = np.ones((3, 3), np.uint8)
         height, width = config.frame_size
         self.min_points = max(3, round(_MIN_CONTACT_POINTS * height * width / 128**2))
@@ -595,7 +632,12 @@ class _Renderer:
         hand_a = np.zeros((hc, wc), np.uint8)
         arm_a = np.zeros((hc, wc), np.uint8)
         flags = np.zeros((hc, wc), np.uint8)  # bit 0 object, bit 1 hand, bit 2 forearm
+        crease_colour = tuple(float(v) for v in 0.7 * layout.tone)
+        frame_corners = np.array([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]], float)
         for t in range(T):
+            h = hs[t]
+            # Only the part of the plane that the camera sees is composited.
+            view_roi = _roi(_apply(np.linalg.inv(h), frame_corners), (hc, wc), 3)
             canvas = self.table.copy()
             hand_a[:] = 0
             arm_a[:] = 0
@@ -604,14 +646,13 @@ class _Renderer:
             c, s = math.cos(layout.obj_angle[t]), math.sin(layout.obj_angle[t])
             rot = np.array([[c, -s], [s, c]])
             m = np.hstack([rot, (layout.obj_centre[t] - rot @ patch_centre)[:, None]])
-            x0, y0, x1, y1 = _roi(patch_corners @ rot.T + m[:, 2], (hc, wc))
+            x0, y0, x1, y1 = _intersect(_roi(patch_corners @ rot.T + m[:, 2], (hc, wc)), view_roi)
             m_roi = m - np.array([[0, 0, x0], [0, 0, y0]])
             rgba = cv2.warpAffine(self.patch_rgba, m_roi, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
-            a = rgba[..., 3:]
+            a = np.ascontiguousarray(rgba[..., 3])
             view = canvas[y0:y1, x0:x1]
-            view *= 1.0 - a
-            view += rgba[..., :3]  # premultiplied colour
-            obj = (a[..., 0] >= 0.5).view(np.uint8)
+            view[:] = cv2.blendLinear(view, np.ascontiguousarray(rgba[..., :3]), 1.0 - a, a)
+            obj = (a >= 0.5).view(np.uint8)
             flags[y0:y1, x0:x1] = obj
             # Hand and forearm, drawn part by part (fillPoly of several parts is even-odd).
             parts = [_to_plane(p, layout.wrist[t], layout.hand_angle[t], layout.hand_len, layout.right)
@@ -620,21 +661,24 @@ class _Renderer:
             for p in parts:
                 cv2.fillPoly(hand_a, [np.round(p * _ONE).astype(np.int32)], 255, cv2.LINE_AA, _SHIFT)
             cv2.fillPoly(arm_a, [np.round(arm_pts * _ONE).astype(np.int32)], 255, cv2.LINE_AA, _SHIFT)
-            hx0, hy0, hx1, hy1 = _roi(np.concatenate(parts + [np.clip(arm_pts, -1, max(hc, wc) + 1)]), (hc, wc), 4)
+            hand_roi = _roi(np.concatenate(parts + [np.clip(arm_pts, -1, max(hc, wc) + 1)]), (hc, wc), 4)
+            hx0, hy0, hx1, hy1 = _intersect(hand_roi, view_roi)
             ha, aa = hand_a[hy0:hy1, hx0:hx1], arm_a[hy0:hy1, hx0:hx1]
             alpha = cv2.max(ha, aa).astype(np.float32) * (1.0 / 255.0)
             # Shading: darker towards the outline (a blurred alpha is ~1 inside, ~0.5 on edges).
             inner = cv2.GaussianBlur(alpha, (0, 0), max(0.8, 0.05 * layout.hand_len))
-            shade = (0.62 + 0.38 * inner)[..., None]
+            colour = (inner * np.float32(0.38) + np.float32(0.62))[..., None] * layout.tone
             view = canvas[hy0:hy1, hx0:hx1]
-            view *= 1.0 - alpha[..., None]
-            view += (alpha[..., None] * shade) * layout.tone
+            view[:] = cv2.blendLinear(view, colour, 1.0 - alpha, alpha)
+            for crease in _CREASES:
+                p0, p1 = np.round(_to_plane(crease, layout.wrist[t], layout.hand_angle[t], layout.hand_len,
+                                            layout.right) * _ONE).astype(np.int32)
+                cv2.line(canvas, tuple(p0), tuple(p1), crease_colour, 1, cv2.LINE_AA, _SHIFT)
             hand = ha >= 128
             flags[hy0:hy1, hx0:hx1] |= (hand.view(np.uint8) << 1) | ((aa >= 128).view(np.uint8) << 2)
             # Contact in plane coordinates: hand pixels within 1 px of the object.
             touch = hand & (cv2.dilate(flags[hy0:hy1, hx0:hx1] & 1, self.dilate) > 0)
             ys, xs = np.nonzero(touch)
-            h = hs[t]
             if len(xs):
                 q = _apply(h, np.stack([xs + hx0, ys + hy0], 1))
                 inside = (q[:, 0] >= -0.5) & (q[:, 0] < width - 0.5) & (q[:, 1] >= -0.5) & (q[:, 1] < height - 0.5)
@@ -699,8 +743,8 @@ def generate_clip(config: SyntheticConfig, index: int) -> SyntheticClip:
     camera_rng = np.random.default_rng(camera_ss)
     noise_rng = np.random.default_rng(noise_ss)
 
-    u = scene_rng.random()
-    if u < config.p_no_contact:
+    # Each clip draws its contact kind independently: p_no_contact, p_fixed_contact are rates.
+    if scene_rng.random() < config.p_no_contact:
         kind = CONTACT_NONE
     elif scene_rng.random() < config.p_fixed_contact:
         kind = CONTACT_FIXED
