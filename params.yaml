@@ -36,6 +36,7 @@ detect:
     min_object_saturation: 130  # HSV saturation (0-255) of object pixels
     min_object_area: 0.01  # share of the frame an object candidate needs
     contact_margin_px: 2
+    min_contact_area: 0.001  # share of the frame the hand-object overlap needs to be contact
   doh_arrays:              # outputs of the public 100DOH detector, one <clip_id>.npz per clip
     path: ""
     hand_threshold: 0.5

@@ -14,7 +14,8 @@ out from the background). Per frame:
    The hand box is the box of the component's pixels beyond the wrist (palm and fingers).
 4. **Objects**: strongly saturated, non-skin regions (the table is duller), opened and closed,
    large enough; the active object of a hand is the candidate nearest its fingertip.
-5. **Contact**: the hand (dilated by ``contact_margin_px``) touches that object. A single frame
+5. **Contact**: the hand (dilated by ``contact_margin_px``) overlaps that object on at least
+   ``min_contact_area`` of the frame (a graze is not a grasp). A single frame
    cannot tell a portable from a fixed object, so contact is reported as ``portable`` (3).
 """
 
@@ -39,6 +40,7 @@ class ClassicalConfig:
     min_object_saturation: int = 130  # HSV saturation (0-255) an object pixel needs
     min_object_area: float = 0.01  # share of the frame an object candidate needs
     contact_margin_px: int = 2
+    min_contact_area: float = 0.001  # share of the frame the hand-object touching region needs
 
     def __post_init__(self) -> None:
         if self.max_hands < 1:
@@ -157,7 +159,7 @@ def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 
                 distances.append(np.min((ox - hand.tip[0]) ** 2 + (oy - hand.tip[1]) ** 2))
             nearest = objects[int(np.argmin(distances))]
             touching = cv2.dilate(hand.mask.astype(np.uint8), kernel).astype(bool) & nearest
-            if touching.any():
+            if touching.sum() >= config.min_contact_area * h * w:
                 state, object_box = PORTABLE, _box_of(nearest)
         out.append(HandDetection(frame_index, hand.side, hand.box, hand.score, state, object_box,
                                  1.0 if object_box else 0.0, hand.wrist))

@@ -120,3 +120,30 @@ def test_unknown_detector_is_a_clear_error(project):
     root, setup, detect = project
     result = detect(setup(detect={"detector": "yolo"}))
     assert result.exit_code == 1 and "detector must be one of classical, doh_arrays, epic_hoa" in result.output
+
+
+def test_epic_hoa_through_ingest_and_detect(write_video, write_params, tmp_path):
+    from tests.detect.test_epic_hoa import frame, hand, obj
+    from tests.detect.test_epic_hoa import write_video as write_epic
+
+    write_video(tmp_path / "videos" / "P01_01.mp4", n_frames=60, fps=30)  # 2 s -> 20 frames at 10 fps
+    # Ingested frame t is video frame floor(t / 10 * 30) + 1 = 3 t + 1: put a detection at t = 2.
+    contact = frame("P01_01", 7, hands=[hand((0.1, 0.25, 0.3, 0.75), state=3, offset=(0.4, 0.0))],
+                    objects=[obj((0.45, 0.25, 0.55, 0.75)), obj((0.8, 0.1, 0.9, 0.2), score=0.3)])
+    write_epic(tmp_path / "epic", "P01_01", 60, {7: contact})
+    params = write_params({"source": "video_dir", "fps": 10, "frame_size": [64, 96],
+                           "video_dir": {"path": "videos"}}, future_offset=10,
+                          detect={"detector": "epic_hoa", "workers": 1,
+                                  "epic_hoa": {"path": "epic", "video_fps": 30.0}})
+    assert runner.invoke(app, ["ingest", "--params", str(params), "--out", str(tmp_path / "clips")]).exit_code == 0
+    result = run("detect", "--params", params, "--clips", tmp_path / "clips", "--out", tmp_path / "dets",
+                 "--metrics", tmp_path / "m.json")
+    assert result.exit_code == 0, result.output
+    table = read_detections(tmp_path / "dets")
+    assert len(table) == 1
+    row = table.iloc[0]
+    assert row.clip_id == "P01_01" and row.frame_index == 2 and row.contact_state == 3
+    np.testing.assert_allclose(row.hand_box, [9.6, 16, 28.8, 48], atol=1e-4)  # normalised x 96 / 64
+    assert row.has_object
+    np.testing.assert_allclose(row.object_box, [43.2, 16, 52.8, 48], atol=1e-4)
+    assert json.loads((tmp_path / "m.json").read_text())["ground_truth"] is False
