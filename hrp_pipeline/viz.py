@@ -15,6 +15,8 @@ HAND = (40, 220, 60)
 OBJECT = (60, 140, 255)
 WRIST = (255, 40, 40)
 CONTACT = (255, 230, 0)
+DETECTED_HAND = (255, 0, 255)
+DETECTED_OBJECT = (0, 255, 255)
 TEXT = (255, 255, 255)
 CONTACT_NAMES = {0: "none", 1: "self", 2: "other", 3: "portable", 4: "fixed"}
 
@@ -45,9 +47,33 @@ def draw_truth(frame: np.ndarray, truth: pd.Series | None, scale: int, caption: 
     return image
 
 
-def contact_sheet(clips_dir: str | Path, n_clips: int = 4, frames_per_clip: int = 6, scale: int = 2) -> np.ndarray:
-    """An RGB image: one row per clip (evenly spread over the manifest), frames evenly spaced."""
+def draw_detections(image: np.ndarray, rows: pd.DataFrame, scale: int) -> None:
+    """Detected hands (magenta, wrist as a cross) and their active objects (cyan), in place."""
+    for row in rows.itertuples():
+        _box(image, row.hand_box, DETECTED_HAND, scale)
+        if row.has_object:
+            _box(image, row.object_box, DETECTED_OBJECT, scale)
+        wx, wy = (int(round(v * scale)) for v in row.wrist_xy)
+        cv2.drawMarker(image, (wx, wy), DETECTED_HAND, cv2.MARKER_CROSS, 7, 1)
+
+
+def contact_sheet(
+    clips_dir: str | Path,
+    n_clips: int = 4,
+    frames_per_clip: int = 6,
+    scale: int = 2,
+    detections_dir: str | Path | None = None,
+) -> np.ndarray:
+    """An RGB image: one row per clip (evenly spread over the manifest), frames evenly spaced.
+
+    Ground truth is drawn where the clips have it; detections too when ``detections_dir`` is given.
+    """
+    from hrp_pipeline.detect.pipeline import read_detections  # the detect stage is optional here
+
     store = load_clips(clips_dir)
+    detections = None
+    if detections_dir is not None:
+        detections = read_detections(detections_dir).groupby(["clip_id", "frame_index"])
     truth = None
     if store.layout.ground_truth.exists():
         truth = store.ground_truth().set_index(["clip_id", "frame_index"]).sort_index()
@@ -61,7 +87,10 @@ def contact_sheet(clips_dir: str | Path, n_clips: int = 4, frames_per_clip: int 
         tiles = []
         for t in indices:
             row_truth = None if truth is None else truth.loc[(clip.clip_id, int(t))]
-            tiles.append(draw_truth(store.frame(clip.clip_id, int(t)), row_truth, scale, f"{clip.clip_id} t={t}"))
+            tile = draw_truth(store.frame(clip.clip_id, int(t)), row_truth, scale, f"{clip.clip_id} t={t}")
+            if detections is not None and (clip.clip_id, int(t)) in detections.groups:
+                draw_detections(tile, detections.get_group((clip.clip_id, int(t))), scale)
+            tiles.append(tile)
         while len(tiles) < frames_per_clip:
             tiles.append(np.zeros_like(tiles[0]))
         rows.append(np.concatenate([np.pad(t, ((1, 1), (1, 1), (0, 0))) for t in tiles], axis=1))
@@ -69,11 +98,15 @@ def contact_sheet(clips_dir: str | Path, n_clips: int = 4, frames_per_clip: int 
     rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows]
     sheet = np.concatenate(rows, axis=0)
     legend = np.zeros((18, sheet.shape[1], 3), np.uint8)
+    entries = []
     if truth is not None:
-        x = 4
-        for name, colour in (("hand box", HAND), ("object box", OBJECT), ("wrist", WRIST), ("contact points", CONTACT)):
-            cv2.putText(legend, name, (x, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
-            x += 10 + 8 * len(name)
+        entries += [("hand box", HAND), ("object box", OBJECT), ("wrist", WRIST), ("contact points", CONTACT)]
+    if detections is not None:
+        entries += [("detected hand + wrist", DETECTED_HAND), ("detected object", DETECTED_OBJECT)]
+    x = 4
+    for name, colour in entries:
+        cv2.putText(legend, name, (x, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
+        x += 10 + 8 * len(name)
     return np.concatenate([legend, sheet], axis=0)
 
 

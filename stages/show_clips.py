@@ -18,8 +18,12 @@ def main(
     n_clips: Annotated[int, typer.Option(min=1, help="Clips to show, one per row.")] = 4,
     frames_per_clip: Annotated[int, typer.Option(min=1, help="Frames per row, evenly spaced.")] = 6,
     scale: Annotated[int, typer.Option(min=1, help="Upscaling factor of each frame.")] = 2,
+    detections: Annotated[
+        Path | None, typer.Option(help="A detect output to draw over the frames (e.g. data/detections).")
+    ] = None,
 ) -> None:
-    """Draw frames (rows: clips) with the synthetic ground truth where there is one."""
+    """Draw frames (rows: clips) with the synthetic ground truth where there is one, and detections."""
     with user_errors():
-        path = write_contact_sheet(clips, out, n_clips=n_clips, frames_per_clip=frames_per_clip, scale=scale)
+        path = write_contact_sheet(clips, out, n_clips=n_clips, frames_per_clip=frames_per_clip, scale=scale,
+                                   detections_dir=detections)
     typer.echo(f"wrote {path}")

@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from hrp_pipeline import load_clips
+from hrp_pipeline.detect.pipeline import read_detections
 from tests.conftest import REPO
 
 pytestmark = [pytest.mark.dvc, pytest.mark.slow]
@@ -50,13 +51,21 @@ def test_repro_then_nothing_to_do_then_param_change(repo_copy):
     root, run = repo_copy
     out = dvc(run, "repro")
     assert "Running stage 'ingest'" in out and "kept 2 clips" in out
+    assert "Running stage 'detect'" in out and "cache: 0 hits, 2 misses" in out
     assert len(load_clips(root / "data" / "clips").manifest) == 2
-    assert "data/clips" in (root / "dvc.lock").read_text()
+    assert len(read_detections(root / "data" / "detections")) > 0
+    assert "hand_box_iou_median" in dvc(run, "metrics", "show")
 
     out = dvc(run, "repro")
-    assert "Stage 'ingest' didn't change" in out and "Running stage" not in out
+    assert "Stage 'ingest' didn't change" in out and "Stage 'detect' didn't change" in out
+    assert "Running stage" not in out
     assert "Data and pipelines are up to date" in dvc(run, "status")
 
+    # One more clip: both stages re-run, and the detection cache survives `dvc repro`.
     out = dvc(run, "exp", "run", "-S", "ingest.synthetic.n_clips=3")
-    assert "Running stage 'ingest'" in out
+    assert "Running stage 'ingest'" in out and "cache: 2 hits, 1 misses" in out
     assert len(load_clips(root / "data" / "clips").manifest) == 3
+
+    # A detector param re-runs detect only.
+    out = dvc(run, "exp", "run", "-S", "detect.classical.contact_margin_px=3")
+    assert "Stage 'ingest' didn't change" in out and "Running stage 'detect'" in out

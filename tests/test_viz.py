@@ -32,3 +32,17 @@ def test_show_clips_draws_the_ground_truth(write_params, tmp_path):
     x1, y1 = (int(round(v * 2)) for v in truth.hand_box[:2])
     tile = tiles[1:129, 1:129]
     assert np.all(tile[min(y1, 127), min(x1, 127)] == HAND)
+
+
+def test_show_clips_draws_detections_too(write_params, tmp_path):
+    from hrp_pipeline.viz import DETECTED_HAND
+
+    runner = CliRunner()
+    params = write_params({"synthetic": {"n_clips": 1, "frames_per_clip": 32}}, detect={"workers": 1})
+    assert runner.invoke(app, ["ingest", "--params", str(params), "--out", str(tmp_path / "clips")]).exit_code == 0
+    result = runner.invoke(app, ["detect", "--params", str(params), "--clips", str(tmp_path / "clips"),
+                                 "--out", str(tmp_path / "dets"), "--metrics", str(tmp_path / "m.json")])
+    assert result.exit_code == 0, result.output
+    plain = contact_sheet(tmp_path / "clips", n_clips=1, frames_per_clip=2)
+    drawn = contact_sheet(tmp_path / "clips", n_clips=1, frames_per_clip=2, detections_dir=tmp_path / "dets")
+    assert colour_pixels(plain[18:], DETECTED_HAND) == 0 and colour_pixels(drawn[18:], DETECTED_HAND) > 100
