@@ -23,6 +23,7 @@ stages:
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/data.py
+      - hrp_pipeline/parallel.py
     params:
       - detect
     outs:

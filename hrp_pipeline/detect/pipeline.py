@@ -2,22 +2,19 @@
 
 from __future__ import annotations
 
-import multiprocessing
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import pandas as pd
-from tqdm import tqdm
 
 from hrp_pipeline import contract
-from hrp_pipeline.data import ClipStore, load_clips
+from hrp_pipeline.data import load_clips
 from hrp_pipeline.detect.base import ClipInfo, Detector, to_columns
 from hrp_pipeline.detect.cache import DetectionCache, cache_key
 from hrp_pipeline.detect.metrics import detection_metrics
 from hrp_pipeline.detect.types import ClipDetections
+from hrp_pipeline.parallel import map_in_workers
 
 
 @dataclass
@@ -60,21 +57,16 @@ def shard_of(clips: list[ClipInfo], shard_index: int, num_shards: int) -> list[C
 
 
 # Each worker process opens the clip store once, in the pool initializer.
-_WORKER_STORE: ClipStore | None = None
+_WORKER: dict = {}
 
 
-def _init_worker(clips_dir: str) -> None:
-    global _WORKER_STORE
-    # One thread per worker: the pool provides the parallelism, and OpenCV's own threads would
-    # oversubscribe the cores.
-    cv2.setNumThreads(1)
-    _WORKER_STORE = load_clips(clips_dir)
+def _init_worker(detector: Detector, clips_dir: str, cache_root: str) -> None:
+    _WORKER.update(detector=detector, store=load_clips(clips_dir), cache=DetectionCache(Path(cache_root)))
 
 
-def _detect_and_cache(detector: Detector, clip: ClipInfo, cache_root: str, key: str,
-                      store: ClipStore | None = None) -> str:
-    detections = detector.detect(clip, store if store is not None else _WORKER_STORE)
-    DetectionCache(Path(cache_root)).put(key, detections)
+def _detect_and_cache(job: tuple[ClipInfo, str]) -> str:
+    clip, key = job
+    _WORKER["cache"].put(key, _WORKER["detector"].detect(clip, _WORKER["store"]))
     return clip.clip_id
 
 
@@ -104,18 +96,10 @@ def run_detect(
     summary.cache_hits = len(clips) - len(misses)
 
     desc = f"detect ({detector.name}): {len(misses)} clips to detect, {summary.cache_hits} cached"
-    if workers > 1 and len(misses) > 1:
-        # spawn, not fork: the parent holds Zarr's I/O thread, which a forked child must not inherit.
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(misses)), mp_context=context,
-                                 initializer=_init_worker, initargs=(str(clips_dir),)) as pool:
-            futures = [pool.submit(_detect_and_cache, detector, clip, str(cache_dir), keys[clip.clip_id])
-                       for clip in misses]
-            for future in tqdm(as_completed(futures), total=len(futures), desc=desc, unit="clip"):
-                future.result()
-    else:
-        for clip in tqdm(misses, desc=desc, unit="clip"):
-            _detect_and_cache(detector, clip, str(cache_dir), keys[clip.clip_id], store)
+    jobs = [(clip, keys[clip.clip_id]) for clip in misses]
+    for _ in map_in_workers(_detect_and_cache, jobs, workers, desc, _init_worker,
+                            (detector, str(clips_dir), str(cache_dir))):
+        pass
 
     parts = [cache.get(keys[clip.clip_id], clip.clip_id) for clip in clips]
     for detections in parts:
