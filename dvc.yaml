@@ -31,3 +31,27 @@ stages:
     metrics:
       - metrics/detect.json:
           cache: false
+  extract:
+    cmd: hrp-pipeline extract --params params.yaml --clips data/clips --detections data/detections --out data/labels --metrics metrics/labels.json --qa metrics/labels_qa.json
+    deps:
+      - data/clips
+      - data/detections
+      - stages/extract.py
+      - hrp_pipeline/extract
+      - hrp_pipeline/detect/smoothing.py
+      - hrp_pipeline/detect/pipeline.py
+      - hrp_pipeline/vision
+      - hrp_pipeline/contract.py
+      - hrp_pipeline/config.py
+      - hrp_pipeline/data.py
+      - hrp_pipeline/parallel.py
+    params:
+      - future_offset
+      - extract
+    outs:
+      - data/labels
+    metrics:
+      - metrics/labels.json:
+          cache: false
+      - metrics/labels_qa.json:
+          cache: false

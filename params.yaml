@@ -46,3 +46,22 @@ detect:
     video_fps: 50.0
     hand_threshold: 0.5
     object_threshold: 0.5
+
+extract:                   # affordance labels; future_offset (top level) is the hand-label horizon
+  contact_modes: 5         # GMM components of the contact label (10 numbers)
+  min_contact_points: 10   # fewer contact points: contact label masked
+  smoothing_window: 7      # Savitzky-Golay window (odd, frames) for the hand tracks
+  smoothing_polyorder: 2
+  contact_label_frames: before_contact  # before_contact (t < first contact, as the paper) | all
+  sample_frames: labelled  # labelled (rows with at least one label) | all
+  frame_stride: 1          # every n-th frame becomes a sample
+  rows_per_shard: 50000
+  workers: 2
+  seed: 0                  # GMM initialisation
+  homography:              # SIFT on the background (hands and active objects masked out)
+    ratio: 0.7             # Lowe ratio test
+    ransac_px: 4.0         # RANSAC reprojection threshold
+    min_inliers: 15        # fewer: no homography, and every label needing it is masked
+    max_features: 0        # SIFT features per frame (0: all)
+    mask_margin_px: 4      # margin around masked boxes
+    max_chain: 60          # longest chain of frame-to-frame homographies composed

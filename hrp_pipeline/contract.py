@@ -41,6 +41,7 @@ class SchemaVersionError(RuntimeError):
 # ---------------------------------------------------------------------------------------------
 CLIPS_DIR = Path("data/clips")
 DETECTIONS_DIR = Path("data/detections")
+LABELS_DIR = Path("data/labels")
 #: Persistent per-clip detection cache: outside every DVC output, so `dvc repro` keeps it.
 DETECT_CACHE_DIR = Path(".cache/detect")
 
@@ -95,6 +96,23 @@ class DetectionsLayout:
 
     def parts(self) -> list[Path]:
         return sorted(self.root.glob("detections*.parquet"))
+
+    @property
+    def summary(self) -> Path:
+        return self.root / "summary.json"
+
+
+@dataclass(frozen=True)
+class LabelsLayout:
+    """Files of the ``extract`` stage output directory (``data/labels`` by default)."""
+
+    root: Path
+
+    def shard(self, index: int) -> Path:
+        return self.root / f"shard-{index:05d}.parquet"
+
+    def shards(self) -> list[Path]:
+        return sorted(self.root.glob("shard-*.parquet"))
 
     @property
     def summary(self) -> Path:
@@ -188,7 +206,29 @@ DETECTIONS_SCHEMA = pa.schema(
     ]
 )
 
+#: Number of GMM means in the contact label (``extract.contact_modes``; the paper uses 5).
+LABELS_SCHEMA = pa.schema(
+    [
+        pa.field("clip_id", pa.string(), nullable=False),
+        pa.field("frame_index", pa.int32(), nullable=False),  # the input frame, in data/clips
+        # Labels, normalised to [0, 1] by the frame width (x) and height (y); zeros when masked.
+        pa.field("contact", pa.list_(pa.float32()), nullable=False),  # 2 x contact_modes: x0, y0, x1, ...
+        pa.field("contact_mask", pa.bool_(), nullable=False),
+        pa.field("hand", pa.list_(pa.float32(), 2), nullable=False),  # future wrist x, y
+        pa.field("hand_mask", pa.bool_(), nullable=False),
+        pa.field("object", pa.list_(pa.float32(), 4), nullable=False),  # active object x1, y1, x2, y2
+        pa.field("object_mask", pa.bool_(), nullable=False),
+        # Homography quality: the fewest RANSAC inliers along the chain each label used (0: none).
+        pa.field("contact_inliers", pa.int32(), nullable=False),
+        pa.field("hand_inliers", pa.int32(), nullable=False),
+        pa.field("object_inliers", pa.int32(), nullable=False),
+        pa.field("contact_frame", pa.int32(), nullable=False),  # the clip's first contact, -1 none
+        pa.field("hand_side", pa.int8(), nullable=False),  # the hand the labels follow, -1 none
+    ]
+)
+
 _SCHEMAS = {
+    "labels": LABELS_SCHEMA,
     "detections": DETECTIONS_SCHEMA,
     "manifest": MANIFEST_SCHEMA,
     "rejects": REJECTS_SCHEMA,

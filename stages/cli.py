@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from stages import detect, ingest, show_clips
+from stages import detect, extract, ingest, show_clips
 
 app = typer.Typer(
     name="hrp-pipeline",
@@ -15,6 +15,7 @@ app = typer.Typer(
 )
 app.command("ingest")(ingest.main)
 app.command("detect")(detect.main)
+app.command("extract")(extract.main)
 app.command("show-clips")(show_clips.main)
 
 if __name__ == "__main__":

@@ -10,8 +10,9 @@ The scene
 The scene is flat and is drawn in *table-plane coordinates* (pixel indices of a canvas twice
 the frame's size in each direction) and then imaged with a per-frame homography:
 
-* **table**: a static, high-frequency texture (grain, speckles, rings, bars and blobs) in
-  greys, blues and greens. Every table colour has ``B >= R + 8``, which keeps it outside both
+* **table**: a static, high-frequency texture (grain, speckles, rings, bars and blobs) in muted
+  greys, blues and greens (HSV saturation at most 0.42, while objects have 0.62-0.9, so that
+  objects stand out from the table). Every table colour has ``B >= R + 8``, which keeps it outside both
   skin boxes of :mod:`hrp_pipeline.vision.skin` (the YCrCb box needs ``R > B``; the HSV box
   needs red to be the largest channel), also after blending, flicker and sensor noise;
 * **object**: a rounded, textured box in a saturated blue, green or purple (the same colour
@@ -275,7 +276,7 @@ def _table_texture(rng: np.random.Generator, height: int, width: int, scale: flo
             c = base * rng.uniform(0.45, 1.45)
         else:  # an accent in the allowed hues
             accent = rng.uniform(85, 130) if rng.random() < 0.6 else rng.uniform(40, 85)
-            c = _hsv_to_rgb(accent, rng.uniform(0.1, 0.6), rng.uniform(0.3, 0.95))
+            c = _hsv_to_rgb(accent, rng.uniform(0.1, 0.42), rng.uniform(0.3, 0.95))
         c = _not_skin(c)
         return (float(c[0]), float(c[1]), float(c[2]))
 
@@ -313,7 +314,7 @@ def _object_patch(rng: np.random.Generator, w: float, h: float, scale: float) ->
     """
     pw, ph = int(math.ceil(w)) + 4, int(math.ceil(h)) + 4
     hue = rng.choice([rng.uniform(100, 122), rng.uniform(50, 75), rng.uniform(132, 150)])
-    base = _not_skin(_hsv_to_rgb(hue, rng.uniform(0.55, 0.85), rng.uniform(0.5, 0.85)))
+    base = _not_skin(_hsv_to_rgb(hue, rng.uniform(0.62, 0.9), rng.uniform(0.5, 0.85)))
     rgb = np.ascontiguousarray(np.broadcast_to(base, (ph, pw, 3)), np.float32)
     lighter = tuple(float(c) for c in _not_skin(base * 1.35))
     darker = tuple(float(c) for c in base * 0.55)

@@ -1,0 +1,1 @@
+"""The ``extract`` stage: affordance labels (contact, future wrist, active object) from clips + detections."""

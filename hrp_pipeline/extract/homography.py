@@ -1,0 +1,455 @@
+"""Frame-to-frame homographies of a clip (egocentric camera motion), from SIFT + RANSAC.
+
+The labels of frame ``t`` are built from other frames of the same clip: contact points found
+at the contact frame ``j`` are projected into ``t`` with ``H_{j->t}``, the wrist at ``t + k``
+is projected back with ``H_{t+k->t}``, and the active-object box at ``j`` is projected into
+``t`` (paper, section 3 and appendix "Data Pipeline"; REFERENCE.md section 4). Here:
+
+1. :func:`background_mask` blanks the hands and active objects (they move on their own and
+   would pull the fit away from the camera motion), grown by a margin because a SIFT
+   descriptor sees a patch around its keypoint;
+2. :func:`sift_features` finds grayscale SIFT keypoints outside the mask, once per frame;
+3. :func:`estimate_homography` matches two frames (k=2 nearest neighbours, Lowe's ratio test)
+   and fits a homography with RANSAC; a fit with too few matches or inliers, or a degenerate
+   one (:func:`is_plausible`, or inliers that all lie on one line), is *rejected* (``H=None``),
+   never replaced by a silent identity as some public code does;
+4. :class:`HomographyChain` composes the consecutive-frame homographies to reach any other
+   frame of the clip, up to ``max_chain`` frames away. A rejected link splits the clip into
+   segments; nothing is composed across it.
+
+Conventions: pixel coordinates ``(x, y)`` = (column, row) with pixel centres at integers, as
+everywhere in the project; boxes are ``(x1, y1, x2, y2)``. A homography ``H_{a->b}`` is a
+3x3 float64 array acting on column vectors ``(x, y, 1)`` of frame ``a`` and giving those of
+frame ``b``; it is defined up to scale and is returned normalised to ``H[2, 2] = 1``.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "CHAIN_SELF_INLIERS", "Features", "HomographyChain", "HomographyConfig", "PairEstimate",
+    "background_mask", "estimate_homography", "is_plausible", "project_box", "project_points",
+    "sift_features",
+]
+
+#: Inlier count that :meth:`HomographyChain.between` reports for a frame with itself (no link
+#: is used, so nothing limits the quality); the largest int32, so it fits any integer column.
+CHAIN_SELF_INLIERS = 2**31 - 1
+
+#: A projected point whose homogeneous ``w`` is at most this lies at (or beyond) infinity.
+_W_EPS_POINTS = 1e-9
+#: :func:`is_plausible`: a frame corner with ``w`` at most this is (nearly) at infinity.
+_W_EPS_CORNERS = 1e-6
+#: :func:`is_plausible`: allowed ratio of the mapped frame's area to the frame's area.
+_AREA_RATIO = (0.25, 4.0)
+#: RANSAC inliers whose spread across their principal direction (standard deviation, in
+#: pixels, in either frame) is below this lie on one line: the fit is then undetermined.
+_MIN_INLIER_SPREAD_PX = 2.0
+#: RANSAC iterations and confidence for :func:`cv2.findHomography`.
+_RANSAC_MAX_ITERS = 2000
+_RANSAC_CONFIDENCE = 0.995
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class HomographyConfig:
+    """How homographies are estimated and chained (``params.yaml``: ``extract.homography``)."""
+
+    ratio: float = 0.7  # Lowe ratio test: keep a match when d1 < ratio * d2
+    ransac_px: float = 4.0  # RANSAC reprojection threshold, pixels
+    min_inliers: int = 15  # fewer matches or inliers -> no homography (never a silent identity)
+    max_features: int = 0  # cv2.SIFT_create nfeatures (0 = all)
+    mask_margin_px: int = 4  # how far around masked boxes features are also dropped
+    max_chain: int = 60  # longest chain of consecutive homographies composed
+
+    def __post_init__(self) -> None:
+        if not (_is_number(self.ratio) and 0.0 < self.ratio < 1.0):
+            raise ValueError(f"ratio must be a number in (0, 1), got {self.ratio!r}")
+        if not (_is_number(self.ransac_px) and math.isfinite(self.ransac_px) and self.ransac_px > 0):
+            raise ValueError(f"ransac_px must be a finite number > 0, got {self.ransac_px!r}")
+        for name, low in (("min_inliers", 4), ("max_features", 0), ("mask_margin_px", 0), ("max_chain", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        object.__setattr__(self, "ratio", float(self.ratio))
+        object.__setattr__(self, "ransac_px", float(self.ransac_px))
+
+
+@dataclass(frozen=True)
+class Features:
+    """SIFT keypoints of one frame and their descriptors."""
+
+    points: np.ndarray  # (N, 2) float32 keypoint (x, y)
+    descriptors: np.ndarray  # (N, 128) float32
+    #: (height, width) of the frame the features come from; :func:`estimate_homography` checks
+    #: the fit's plausibility on this frame. None (features built by hand): the bounding box of
+    #: the points stands in for the frame.
+    frame_hw: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        points = np.asarray(self.points, dtype=np.float32).reshape(-1, 2)
+        descriptors = np.asarray(self.descriptors, dtype=np.float32).reshape(-1, 128)
+        if len(points) != len(descriptors):
+            raise ValueError(f"{len(points)} points but {len(descriptors)} descriptors")
+        object.__setattr__(self, "points", points)
+        object.__setattr__(self, "descriptors", descriptors)
+        if self.frame_hw is not None:
+            object.__setattr__(self, "frame_hw", (int(self.frame_hw[0]), int(self.frame_hw[1])))
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+@dataclass(frozen=True)
+class PairEstimate:
+    """The homography from frame ``a`` to frame ``b`` and how well it is supported."""
+
+    H: np.ndarray | None  # 3x3 float64 mapping pixels of frame a to frame b, None when rejected
+    n_matches: int  # after the ratio test
+    n_inliers: int  # RANSAC inliers (0 when rejected before RANSAC)
+
+
+# --------------------------------------------------------------------------------------------
+# Projection and plausibility (pure maths)
+
+
+def _homogeneous(points: np.ndarray) -> np.ndarray:
+    return np.concatenate([points, np.ones((len(points), 1))], axis=1)
+
+
+def _normalised(H: np.ndarray) -> np.ndarray:
+    """``H`` scaled so that ``H[2, 2] = 1`` (unchanged when ``H[2, 2]`` is 0)."""
+    H = np.asarray(H, dtype=np.float64)
+    return H / H[2, 2] if H[2, 2] != 0 else H.copy()
+
+
+def _check_h(H: np.ndarray) -> np.ndarray:
+    H = np.asarray(H, dtype=np.float64)
+    if H.shape != (3, 3):
+        raise ValueError(f"a homography must be 3x3, got shape {H.shape}")
+    return H
+
+
+def project_points(H: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map ``points`` (N, 2) through ``H``; (N, 2) float64.
+
+    ``H`` is taken up to scale (normalised to ``H[2, 2] = 1`` when that entry is non-zero).
+    Points that map to ``w <= 1e-9`` (at or beyond infinity) come out NaN, as do NaN inputs:
+    the caller masks them.
+    """
+    H = _normalised(_check_h(H))
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise ValueError(f"points must have shape (N, 2), got {points.shape}")
+    mapped = _homogeneous(points) @ H.T
+    w = mapped[:, 2:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = mapped[:, :2] / w
+    out[~(w[:, 0] > _W_EPS_POINTS)] = np.nan
+    return out
+
+
+def _box_corners(box: np.ndarray) -> np.ndarray:
+    x1, y1, x2, y2 = box
+    return np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]], dtype=np.float64)
+
+
+def project_box(H: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """The axis-aligned box (4,) ``x1, y1, x2, y2`` around the 4 projected corners of ``box``.
+
+    All NaN when any corner maps to infinity (or the box holds a NaN).
+    """
+    box = np.asarray(box, dtype=np.float64)
+    if box.shape != (4,):
+        raise ValueError(f"box must have shape (4,), got {box.shape}")
+    corners = project_points(H, _box_corners(box))
+    if np.isnan(corners).any():
+        return np.full(4, np.nan)
+    return np.concatenate([corners.min(axis=0), corners.max(axis=0)])
+
+
+def _frame_corners(frame_hw: tuple[int, int]) -> np.ndarray:
+    """The centres of a frame's corner pixels, clockwise on screen (y down) from the top left."""
+    height, width = frame_hw
+    return _box_corners(np.array([0.0, 0.0, width - 1.0, height - 1.0]))
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _quad_area(quad: np.ndarray) -> float:
+    """Signed shoelace area of a (4, 2) polygon (positive in the frame corners' own order)."""
+    return 0.5 * float(np.sum(_cross(quad, np.roll(quad, -1, axis=0))))
+
+
+def is_plausible(H: np.ndarray | None, frame_hw: tuple[int, int]) -> bool:
+    """Whether ``H`` could be a frame-to-frame camera motion of a ``frame_hw`` frame.
+
+    Requires: finite entries; ``det > 0`` once normalised to ``H[2, 2] = 1`` (no mirror flip);
+    every frame corner mapping to ``w > 1e-6`` (none at or beyond infinity); the mapped
+    corners forming a convex quadrilateral in the original orientation (no fold, no twist);
+    and its area within ``[0.25, 4]`` times the frame's. Rejects rank-deficient fits (e.g.
+    from collinear matches), flips and extreme zooms.
+    """
+    if H is None:
+        return False
+    H = _check_h(H)
+    if not np.all(np.isfinite(H)):
+        return False
+    scale = float(np.abs(H).max())
+    # H[2, 2] is the w of the top-left corner (0, 0): non-positive or tiny puts it at infinity.
+    if scale == 0 or not abs(H[2, 2]) > _W_EPS_CORNERS * scale:
+        return False
+    H = H / H[2, 2]
+    if not np.linalg.det(H) > 0:
+        return False
+    corners = _homogeneous(_frame_corners(frame_hw)) @ H.T
+    if not np.all(corners[:, 2] > _W_EPS_CORNERS):
+        return False
+    quad = corners[:, :2] / corners[:, 2:]
+    edges = np.roll(quad, -1, axis=0) - quad
+    if not np.all(_cross(edges, np.roll(edges, -1, axis=0)) > 0):
+        return False
+    frame_area = _quad_area(_frame_corners(frame_hw))
+    ratio = _quad_area(quad) / frame_area
+    return bool(_AREA_RATIO[0] <= ratio <= _AREA_RATIO[1])
+
+
+# --------------------------------------------------------------------------------------------
+# Features and matching
+
+
+def background_mask(frame_hw: tuple[int, int], boxes: np.ndarray | Sequence[Sequence[float]],
+                    margin_px: int) -> np.ndarray:
+    """uint8 (H, W) mask, 255 where features may be used, 0 inside ``boxes`` grown by ``margin_px``.
+
+    ``boxes`` (M, 4) ``x1, y1, x2, y2`` in pixels (hands, active objects; may be empty). A pixel
+    is blanked when its centre lies within ``margin_px`` of a box, rounded outwards. Boxes must
+    be finite with ``x1 <= x2`` and ``y1 <= y2``; pass no box rather than a NaN one.
+    """
+    height, width = int(frame_hw[0]), int(frame_hw[1])
+    if height < 1 or width < 1:
+        raise ValueError(f"frame_hw must be positive, got {frame_hw!r}")
+    if margin_px < 0:
+        raise ValueError(f"margin_px must be >= 0, got {margin_px!r}")
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    if not np.all(np.isfinite(boxes)):
+        raise ValueError("boxes must be finite (leave a missing box out instead of passing NaN)")
+    if np.any(boxes[:, 2] < boxes[:, 0]) or np.any(boxes[:, 3] < boxes[:, 1]):
+        raise ValueError("boxes must have x1 <= x2 and y1 <= y2")
+    mask = np.full((height, width), 255, dtype=np.uint8)
+    for x1, y1, x2, y2 in boxes:
+        c1, r1 = max(0, math.floor(x1 - margin_px)), max(0, math.floor(y1 - margin_px))
+        c2, r2 = min(width - 1, math.ceil(x2 + margin_px)), min(height - 1, math.ceil(y2 + margin_px))
+        if c1 <= c2 and r1 <= r2:
+            mask[r1:r2 + 1, c1:c2 + 1] = 0
+    return mask
+
+
+def _empty_features(frame_hw: tuple[int, int]) -> Features:
+    return Features(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), frame_hw)
+
+
+def sift_features(frame_rgb: np.ndarray, mask: np.ndarray | None = None,
+                  config: HomographyConfig = HomographyConfig()) -> Features:
+    """Grayscale SIFT keypoints and descriptors of an RGB frame, outside ``mask`` (0 = unused).
+
+    A blank or textureless frame gives 0 features, not an exception.
+    """
+    frame = np.asarray(frame_rgb)
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise ValueError(f"frame_rgb must have shape (H, W, 3), got {frame.shape}")
+    frame_hw = (int(frame.shape[0]), int(frame.shape[1]))
+    if frame.dtype != np.uint8:
+        raise ValueError(f"frame_rgb must be uint8, got {frame.dtype}")
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape != frame_hw:
+            raise ValueError(f"mask shape {mask.shape} does not match the frame's {frame_hw}")
+        mask = mask.astype(np.uint8, copy=False)
+    gray = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2GRAY)
+    sift = cv2.SIFT_create(nfeatures=config.max_features)
+    keypoints, descriptors = sift.detectAndCompute(gray, mask)
+    if not keypoints or descriptors is None:
+        return _empty_features(frame_hw)
+    points = np.array([kp.pt for kp in keypoints], dtype=np.float32)
+    return Features(points, descriptors.astype(np.float32, copy=False), frame_hw)
+
+
+def _ratio_matches(a: Features, b: Features, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices into ``a`` and ``b`` of the matches that pass Lowe's ratio test."""
+    if len(a) == 0 or len(b) < 2:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    ia, ib = [], []
+    for pair in matcher.knnMatch(a.descriptors, b.descriptors, k=2):
+        if len(pair) == 2 and pair[0].distance < ratio * pair[1].distance:
+            ia.append(pair[0].queryIdx)
+            ib.append(pair[0].trainIdx)
+    return np.asarray(ia, np.intp), np.asarray(ib, np.intp)
+
+
+def _min_spread(points: np.ndarray) -> float:
+    """Standard deviation of ``points`` (N, 2) across their principal direction, in pixels."""
+    centred = points - points.mean(axis=0)
+    return float(np.linalg.svd(centred, compute_uv=False)[-1] / math.sqrt(len(points)))
+
+
+def _stand_in_frame(features: Features) -> tuple[int, int]:
+    """``frame_hw`` of ``features``, or the extent of their points when it is unknown."""
+    if features.frame_hw is not None:
+        return features.frame_hw
+    hi = np.ceil(features.points.max(axis=0)) + 1 if len(features) else np.ones(2)
+    return int(hi[1]), int(hi[0])
+
+
+def estimate_homography(a: Features, b: Features, config: HomographyConfig = HomographyConfig()) -> PairEstimate:
+    """The homography mapping pixels of frame ``a`` to frame ``b``, or ``H=None`` when rejected.
+
+    kNN (k=2) L2 matching, Lowe's ratio test, then :func:`cv2.findHomography` with RANSAC.
+    Rejected when fewer than ``min_inliers`` matches survive the ratio test (``n_inliers=0``),
+    when RANSAC finds no model or fewer than ``min_inliers`` inliers, when the inliers lie on
+    one line (spread below 2 px across it, in either frame), or when the fit is implausible on
+    frame ``a`` (:func:`is_plausible`).
+    """
+    ia, ib = _ratio_matches(a, b, config.ratio)
+    n_matches = len(ia)
+    if n_matches < config.min_inliers:
+        return PairEstimate(None, n_matches, 0)
+    src = a.points[ia].astype(np.float64)
+    dst = b.points[ib].astype(np.float64)
+    H, inlier_mask = cv2.findHomography(src, dst, cv2.RANSAC, config.ransac_px,
+                                        maxIters=_RANSAC_MAX_ITERS, confidence=_RANSAC_CONFIDENCE)
+    if H is None or inlier_mask is None:
+        return PairEstimate(None, n_matches, 0)
+    inliers = inlier_mask.ravel().astype(bool)
+    n_inliers = int(inliers.sum())
+    if n_inliers < config.min_inliers:
+        return PairEstimate(None, n_matches, n_inliers)
+    if min(_min_spread(src[inliers]), _min_spread(dst[inliers])) < _MIN_INLIER_SPREAD_PX:
+        return PairEstimate(None, n_matches, n_inliers)
+    if not is_plausible(H, _stand_in_frame(a)):
+        return PairEstimate(None, n_matches, n_inliers)
+    return PairEstimate(_normalised(H), n_matches, n_inliers)
+
+
+# --------------------------------------------------------------------------------------------
+# Chaining
+
+
+class HomographyChain:
+    """Homographies between any two frames of a clip, by composing consecutive frame pairs.
+
+    ``pairs[t]`` maps frame ``t`` to ``t + 1``. A rejected link (``H is None``) splits the
+    clip into connected segments; :meth:`between` never composes across one, nor more than
+    ``max_chain`` links.
+
+    Composition is precomputed once, so :meth:`between` costs a few 3x3 products. Within a
+    segment, frames are grouped in blocks of ``max_chain`` frames from the segment's start;
+    the chain keeps ``L_t = H_{anchor(t) -> t}`` from each frame's block anchor and
+    ``A_k = H_{anchor_k -> anchor_{k+1}}`` between consecutive anchors. Any two frames at most
+    ``max_chain`` apart lie in the same or adjacent blocks, so ``H_{a->b}`` is ``L_b inv(L_a)``
+    or ``L_b A_k inv(L_a)``: every factor spans at most ``max_chain`` links. This is
+    ``G_b inv(G_a)`` with ``G_t = H_{0->t}``, but its conditioning does not grow with the
+    length of the clip. Every product is normalised to ``H[2, 2] = 1``, in float64.
+    """
+
+    def __init__(self, pairs: Sequence[PairEstimate], max_chain: int = HomographyConfig.max_chain) -> None:
+        if isinstance(max_chain, bool) or not isinstance(max_chain, (int, np.integer)) or max_chain < 1:
+            raise ValueError(f"max_chain must be an integer >= 1, got {max_chain!r}")
+        self.max_chain = int(max_chain)
+        self.pairs: tuple[PairEstimate, ...] = tuple(pairs)
+        self.n_frames: int = len(self.pairs) + 1
+        links: list[np.ndarray | None] = []
+        for t, pair in enumerate(self.pairs):
+            if pair.H is None:
+                links.append(None)
+                continue
+            H = _check_h(pair.H)
+            if not (np.all(np.isfinite(H)) and H[2, 2] != 0 and np.linalg.det(H) != 0):
+                raise ValueError(f"pairs[{t}].H must be finite and invertible with H[2, 2] != 0")
+            links.append(_normalised(H))
+        n = self.n_frames
+        #: Per frame: its segment's first frame, its block anchor, and L_t = H_{anchor -> t}.
+        self._segment_start = np.zeros(n, dtype=np.int64)
+        self._anchor = np.zeros(n, dtype=np.int64)
+        self._local = np.tile(np.eye(3), (n, 1, 1))
+        #: Per frame that is an anchor: A = H_{anchor -> next anchor} (NaN when there is none).
+        self._to_next_anchor = np.full((n, 3, 3), np.nan)
+        #: Per link: inliers, 0 for a missing link (the minimum along a chain is then 0).
+        self._inliers = np.array([p.n_inliers if p.H is not None else 0 for p in self.pairs], dtype=np.int64)
+        start = anchor = 0
+        for t in range(1, n):
+            link = links[t - 1]
+            if link is None:
+                start = anchor = t
+            elif t - anchor == self.max_chain:
+                self._to_next_anchor[anchor] = _normalised(link @ self._local[t - 1])
+                anchor = t
+            else:
+                self._local[t] = _normalised(link @ self._local[t - 1])
+            self._segment_start[t] = start
+            self._anchor[t] = anchor
+        self._local_inv = np.stack([_normalised(np.linalg.inv(L)) for L in self._local]) if n else self._local
+
+    @classmethod
+    def from_frames(cls, frames: np.ndarray | Sequence[np.ndarray],
+                    masks: Sequence[np.ndarray | None] | None = None,
+                    config: HomographyConfig = HomographyConfig()) -> HomographyChain:
+        """Features of every frame once (outside its mask), then each consecutive pair matched.
+
+        ``frames`` (T, H, W, 3) uint8 RGB; ``masks`` one uint8 (H, W) mask per frame (0 = not
+        used; None for a frame or for all of them: the whole frame).
+        """
+        if masks is not None and len(masks) != len(frames):
+            raise ValueError(f"{len(frames)} frames but {len(masks)} masks")
+        if len(frames) == 0:
+            raise ValueError("a clip needs at least one frame")
+        features = [sift_features(frame, None if masks is None else masks[t], config)
+                    for t, frame in enumerate(frames)]
+        pairs = [estimate_homography(features[t], features[t + 1], config) for t in range(len(frames) - 1)]
+        return cls(pairs, max_chain=config.max_chain)
+
+    def _check_frame(self, t: int) -> int:
+        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < self.n_frames:
+            raise IndexError(f"frame {t!r} is outside the clip's {self.n_frames} frames")
+        return int(t)
+
+    def _forward(self, a: int, b: int) -> np.ndarray:
+        """H_{a->b} for a < b in one segment, at most max_chain apart."""
+        anchor_a, anchor_b = self._anchor[a], self._anchor[b]
+        if anchor_a == anchor_b:
+            H = self._local[b] @ self._local_inv[a]
+        else:  # adjacent blocks: b - a <= max_chain = block length
+            H = self._local[b] @ self._to_next_anchor[anchor_a] @ self._local_inv[a]
+        return _normalised(H)
+
+    def between(self, a: int, b: int) -> tuple[np.ndarray | None, int]:
+        """``H_{a->b}`` and the smallest inlier count of the links it composes.
+
+        ``(identity, CHAIN_SELF_INLIERS)`` for ``a == b``; ``(None, 0)`` when a link between
+        them is missing or ``|b - a| > max_chain``. For ``b < a`` the forward chain ``b -> a``
+        is inverted. Frames must lie in ``[0, n_frames)`` (no negative indexing).
+        """
+        a, b = self._check_frame(a), self._check_frame(b)
+        if a == b:
+            return np.eye(3), CHAIN_SELF_INLIERS
+        lo, hi = min(a, b), max(a, b)
+        if hi - lo > self.max_chain or self._segment_start[hi] > lo:
+            return None, 0
+        H = self._forward(lo, hi)
+        if a > b:
+            H = _normalised(np.linalg.inv(H))
+        return H, int(self._inliers[lo:hi].min())  # at most max_chain links

@@ -1,0 +1,238 @@
+"""The three affordance labels of every frame of one clip (paper: "Extracting Affordance Labels").
+
+For frame ``t`` of a clip with ``T`` frames, ``W x H`` pixels:
+
+- **contact** (``c_t``): the clip is assumed to start without contact. The active hand's contact
+  track (100DOH states portable/fixed with a matched object) is smoothed (Savitzky-Golay) and its
+  first contact frame ``j`` found. The contact points at ``j`` (hand-exterior skin pixels in the
+  hand box ∩ object box, :mod:`.contacts`) are projected into frame ``t`` by ``H_{j->t}``; those
+  inside the frame are fitted with a GMM of ``contact_modes`` components and the label is the
+  means, sorted by x then y, divided by (W, H). Only frames ``t < j`` get it by default
+  (``contact_label_frames: before_contact``, as in the paper: where the hand *will* touch).
+- **hand** (``h_t``): the smoothed wrist of the label hand at ``t + k`` (``k = future_offset``),
+  projected back into frame ``t`` by ``H_{t+k->t}``, divided by (W, H).
+- **object** (``b_t``): the active object's box at ``j`` projected into frame ``t`` (the box around
+  the projected corners, clipped to the frame), divided by (W, H, W, H).
+
+Which hand: the *active* hand is the side whose smoothed contact starts first (ties: the right
+hand); the contact and object labels follow it. The hand label follows the active hand too, or,
+in a clip without contact, the side detected in the most frames (ties: right). Within a frame,
+several detections of one side are reduced to the highest-scoring one.
+
+A label is masked (mask false, values zero) whenever something it needs is missing: no contact
+in the clip, too few contact points, ``t + k`` past the clip end, no hand at ``t + k``, no
+homography between the two frames (too few inliers or an implausible fit anywhere along the
+chain: never a silent identity), or a result outside the frame. Labels are never NaN or inf.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from hrp_pipeline.detect.smoothing import smooth_contact, smooth_track
+from hrp_pipeline.detect.types import OBJECT_CONTACT, RIGHT
+from hrp_pipeline.extract.config import ExtractConfig
+from hrp_pipeline.extract.contacts import contact_means, contact_points
+from hrp_pipeline.extract.homography import HomographyChain, background_mask, project_box, project_points
+from hrp_pipeline.vision.skin import skin_mask
+
+
+@dataclass
+class Track:
+    """One side's detections, one per frame (the best-scoring), sorted by frame."""
+
+    side: int
+    frames: np.ndarray  # (N,) int
+    hand_boxes: np.ndarray  # (N, 4)
+    wrists: np.ndarray  # (N, 2)
+    in_contact: np.ndarray  # (N,) bool: object contact with a matched object
+    object_boxes: np.ndarray  # (N, 4), zeros where no object
+
+
+def tracks_of(detections: pd.DataFrame) -> dict[int, Track]:
+    """Per-side tracks of one clip's detections table rows."""
+    tracks = {}
+    if detections.empty:
+        return tracks
+    best = detections.sort_values("hand_score", ascending=False, kind="stable")
+    best = best.drop_duplicates(["frame_index", "hand_side"]).sort_values("frame_index", kind="stable")
+    for side, rows in best.groupby("hand_side"):
+        stack = lambda col: np.asarray([list(v) for v in rows[col]], np.float64)  # noqa: E731
+        tracks[int(side)] = Track(
+            side=int(side),
+            frames=rows.frame_index.to_numpy(int),
+            hand_boxes=stack("hand_box").reshape(-1, 4),
+            wrists=stack("wrist_xy").reshape(-1, 2),
+            in_contact=(rows.contact_state.isin(OBJECT_CONTACT) & rows.has_object).to_numpy(bool),
+            object_boxes=stack("object_box").reshape(-1, 4),
+        )
+    return tracks
+
+
+def first_contact(track: Track, n_frames: int, config: ExtractConfig) -> int | None:
+    """Index into ``track`` of the first smoothed contact that has a matched object, or None."""
+    dense = np.zeros(n_frames, bool)
+    dense[track.frames] = track.in_contact
+    smoothed = smooth_contact(np.arange(n_frames), dense, config.smoothing_window, config.smoothing_polyorder)
+    candidates = np.flatnonzero(smoothed[track.frames] & track.in_contact)
+    return int(candidates[0]) if len(candidates) else None
+
+
+@dataclass
+class ClipLabels:
+    columns: dict[str, list]
+    contact_frame: int
+    hand_side: int
+    counts: Counter = field(default_factory=Counter)  # why labels were masked
+    homography_errors_px: list[float] = field(default_factory=list)  # vs ground truth, if given
+    seconds: dict = field(default_factory=dict)  # time spent: features+matching+homographies, total
+
+
+def _inside(points: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    h, w = hw
+    return np.isfinite(points).all(axis=1) & (points[:, 0] >= 0) & (points[:, 0] <= w - 1) & \
+        (points[:, 1] >= 0) & (points[:, 1] <= h - 1)
+
+
+def _grid(hw: tuple[int, int], n: int = 5) -> np.ndarray:
+    h, w = hw
+    xs, ys = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    return np.stack([xs.ravel(), ys.ravel()], axis=1)
+
+
+def clip_labels(
+    clip_id: str,
+    frames: np.ndarray,
+    detections: pd.DataFrame,
+    config: ExtractConfig,
+    true_plane_to_frame: np.ndarray | None = None,
+) -> ClipLabels:
+    """Label rows (contract ``LABELS_SCHEMA`` columns) for the sample frames of one clip.
+
+    ``true_plane_to_frame`` (synthetic clips) only adds the homography QA errors.
+    """
+    start = time.perf_counter()
+    n_frames, h, w = frames.shape[:3]
+    hw = (h, w)
+    scale = np.array([w, h], np.float64)
+    k = config.future_offset
+    counts: Counter = Counter()
+    tracks = tracks_of(detections)
+
+    # The active hand and its first contact.
+    contact_frame, active = -1, None
+    contact_index = None
+    for side in sorted(tracks, key=lambda s: (s != RIGHT)):
+        index = first_contact(tracks[side], n_frames, config)
+        if index is not None and (active is None or tracks[side].frames[index] < contact_frame):
+            active, contact_index, contact_frame = side, index, int(tracks[side].frames[index])
+    if active is None and tracks:
+        active = max(sorted(tracks, key=lambda s: (s != RIGHT)), key=lambda s: len(tracks[s].frames))
+    hand_side = -1 if active is None else active
+
+    # Homographies over the background: hands and active objects masked out.
+    masks = []
+    by_frame = {f: rows for f, rows in detections.groupby("frame_index")} if not detections.empty else {}
+    for t in range(n_frames):
+        boxes = []
+        if t in by_frame:
+            rows = by_frame[t]
+            boxes = [list(b) for b in rows.hand_box] + [list(b) for b, o in zip(rows.object_box, rows.has_object) if o]
+        masks.append(background_mask(hw, np.asarray(boxes, np.float64).reshape(-1, 4), config.homography.mask_margin_px))
+    chain_start = time.perf_counter()
+    chain = HomographyChain.from_frames(frames, masks, config.homography)
+    chain_seconds = time.perf_counter() - chain_start
+
+    # Contact points and the object box at the contact frame.
+    points_j = np.empty((0, 2))
+    object_j = None
+    if contact_index is not None:
+        track = tracks[active]
+        object_j = track.object_boxes[contact_index]
+        points_j = contact_points(frames[contact_frame], track.hand_boxes[contact_index], object_j,
+                                  config.min_contact_points, skin_mask(frames[contact_frame]))
+        if len(points_j) < config.min_contact_points:
+            counts["contact_too_few_points_at_contact_frame"] += 1
+
+    # The label hand's smoothed wrist, by frame.
+    wrist_at: dict[int, np.ndarray] = {}
+    if active is not None:
+        track = tracks[active]
+        smoothed = smooth_track(track.frames, track.wrists, config.smoothing_window, config.smoothing_polyorder)
+        wrist_at = {int(f): smoothed[i] for i, f in enumerate(track.frames)}
+
+    columns: dict[str, list] = {name: [] for name in (
+        "clip_id", "frame_index", "contact", "contact_mask", "hand", "hand_mask", "object", "object_mask",
+        "contact_inliers", "hand_inliers", "object_inliers", "contact_frame", "hand_side")}
+    homography_errors: list[float] = []
+    zeros_contact = [0.0] * (2 * config.contact_modes)
+    for t in range(0, n_frames, config.frame_stride):
+        contact, contact_ok, contact_q = zeros_contact, False, 0
+        wants_contact = contact_frame >= 0 and (config.contact_label_frames == "all" or t < contact_frame)
+        if wants_contact and len(points_j) >= config.min_contact_points:
+            H, q = chain.between(contact_frame, t)
+            if H is None:
+                counts["contact_no_homography"] += 1
+            else:
+                projected = project_points(H, points_j)
+                projected = projected[_inside(projected, hw)]
+                means = contact_means(projected, config.contact_modes, config.seed) \
+                    if len(projected) >= config.min_contact_points else None
+                if means is None:
+                    counts["contact_too_few_points_in_frame"] += 1
+                else:
+                    contact, contact_ok, contact_q = (means / scale).ravel().tolist(), True, q
+
+        hand, hand_ok, hand_q = [0.0, 0.0], False, 0
+        if t + k >= n_frames:
+            counts["hand_past_clip_end"] += 1
+        elif t + k not in wrist_at:
+            counts["hand_not_detected_at_t_plus_k"] += 1
+        else:
+            H, q = chain.between(t + k, t)
+            if H is None:
+                counts["hand_no_homography"] += 1
+            else:
+                wrist = project_points(H, wrist_at[t + k][None])
+                if not _inside(wrist, hw)[0]:
+                    counts["hand_outside_frame"] += 1
+                else:
+                    hand, hand_ok, hand_q = (wrist[0] / scale).tolist(), True, q
+                    if true_plane_to_frame is not None:
+                        truth = true_plane_to_frame[t] @ np.linalg.inv(true_plane_to_frame[t + k])
+                        grid = _grid(hw)
+                        homography_errors.append(float(np.median(np.linalg.norm(
+                            project_points(H, grid) - project_points(truth, grid), axis=1))))
+
+        obj, obj_ok, obj_q = [0.0] * 4, False, 0
+        if object_j is not None:
+            H, q = chain.between(contact_frame, t)
+            if H is None:
+                counts["object_no_homography"] += 1
+            else:
+                box = project_box(H, object_j)
+                if not np.isfinite(box).all():
+                    counts["object_outside_frame"] += 1
+                else:
+                    x1, y1 = max(box[0], 0.0), max(box[1], 0.0)
+                    x2, y2 = min(box[2], w - 1.0), min(box[3], h - 1.0)
+                    if x2 <= x1 or y2 <= y1:
+                        counts["object_outside_frame"] += 1
+                    else:
+                        obj, obj_ok, obj_q = [x1 / w, y1 / h, x2 / w, y2 / h], True, q
+
+        if config.sample_frames == "labelled" and not (contact_ok or hand_ok or obj_ok):
+            continue
+        for name, value in (("clip_id", clip_id), ("frame_index", t), ("contact", contact),
+                            ("contact_mask", contact_ok), ("hand", hand), ("hand_mask", hand_ok),
+                            ("object", obj), ("object_mask", obj_ok), ("contact_inliers", contact_q),
+                            ("hand_inliers", hand_q), ("object_inliers", obj_q),
+                            ("contact_frame", contact_frame), ("hand_side", hand_side)):
+            columns[name].append(value)
+    seconds = {"homography": chain_seconds, "total": time.perf_counter() - start}
+    return ClipLabels(columns, contact_frame, hand_side, counts, homography_errors, seconds)

@@ -1,0 +1,133 @@
+"""Run ``extract``: labels for every clip in worker processes, written as Parquet shards."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from hrp_pipeline import contract
+from hrp_pipeline.data import load_clips
+from hrp_pipeline.detect.pipeline import read_detections
+from hrp_pipeline.extract.config import ExtractConfig
+from hrp_pipeline.extract.labels import ClipLabels, clip_labels
+from hrp_pipeline.extract.qa import label_qa
+from hrp_pipeline.parallel import map_in_workers
+
+LABEL_NAMES = ("contact", "hand", "object")
+
+
+@dataclass
+class ExtractSummary:
+    n_clips: int = 0
+    n_samples: int = 0
+    n_frames: int = 0
+    n_labels: dict = field(default_factory=dict)
+    masked: Counter = field(default_factory=Counter)
+    clips_with_contact: int = 0
+    n_shards: int = 0
+
+    def as_dict(self) -> dict:
+        return {
+            "n_clips": self.n_clips,
+            "n_frames": self.n_frames,
+            "n_samples": self.n_samples,
+            "n_shards": self.n_shards,
+            "clips_with_contact": self.clips_with_contact,
+            **{f"n_{name}_labels": self.n_labels.get(name, 0) for name in LABEL_NAMES},
+            **{f"{name}_coverage": (self.n_labels.get(name, 0) / self.n_samples if self.n_samples else 0.0)
+               for name in LABEL_NAMES},
+            "masked_by_reason": dict(sorted(self.masked.items())),
+        }
+
+    def lines(self) -> list[str]:
+        d = self.as_dict()
+        return [
+            f"extract: {self.n_samples} samples from {self.n_clips} clips ({self.n_frames} frames), "
+            f"{self.n_shards} shard(s); {self.clips_with_contact} clips with contact",
+            "labels: " + ", ".join(f"{name} {d[f'n_{name}_labels']} ({d[f'{name}_coverage']:.0%})"
+                                   for name in LABEL_NAMES),
+        ]
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(clips_dir: str, config: ExtractConfig) -> None:
+    _WORKER.update(store=load_clips(clips_dir), config=config)
+
+
+def _extract_clip(job: tuple[str, pd.DataFrame, np.ndarray | None]) -> ClipLabels:
+    clip_id, detections, truth = job
+    frames = _WORKER["store"].frames(clip_id)
+    return clip_labels(clip_id, frames, detections, _WORKER["config"], truth)
+
+
+def run_extract(
+    config: ExtractConfig,
+    clips_dir: Path,
+    detections_dir: Path,
+    out_dir: Path,
+    metrics_path: Path,
+    qa_path: Path,
+) -> tuple[ExtractSummary, dict | None]:
+    """Labels for every clip into ``out_dir`` shards; counts and (synthetic) QA as JSON metrics."""
+    store = load_clips(clips_dir)
+    detections = read_detections(detections_dir)
+    by_clip = {clip_id: rows.reset_index(drop=True) for clip_id, rows in detections.groupby("clip_id")}
+    empty = detections.iloc[0:0]
+    truth = store.ground_truth() if store.layout.ground_truth.exists() else None
+    planes = {}
+    if truth is not None:
+        for clip_id, rows in truth.groupby("clip_id"):
+            planes[clip_id] = np.stack([np.asarray(p, float).reshape(3, 3) for p in rows.sort_values("frame_index").plane_to_frame])
+    jobs = [(clip_id, by_clip.get(clip_id, empty), planes.get(clip_id)) for clip_id in store.clip_ids]
+
+    summary = ExtractSummary(n_clips=len(jobs), n_frames=int(store.manifest.n_frames.sum()))
+    names = contract.LABELS_SCHEMA.names
+    columns: dict[str, list] = {name: [] for name in names}
+    homography_errors: list[float] = []
+    for result in map_in_workers(_extract_clip, jobs, config.workers, "extract: labelling clips",
+                                 _init_worker, (str(clips_dir), config)):
+        for name in names:
+            columns[name].extend(result.columns[name])
+        summary.masked.update(result.counts)
+        summary.clips_with_contact += result.contact_frame >= 0
+        homography_errors.extend(result.homography_errors_px)
+    summary.n_samples = len(columns["clip_id"])
+    summary.n_labels = {name: int(np.sum(columns[f"{name}_mask"])) for name in LABEL_NAMES}
+
+    with contract.atomic_directory(Path(out_dir)) as tmp:
+        layout = contract.LabelsLayout(tmp)
+        starts = range(0, max(summary.n_samples, 1), config.rows_per_shard)
+        for index, start in enumerate(starts):
+            stop = start + config.rows_per_shard
+            contract.write_table(layout.shard(index), "labels", {n: columns[n][start:stop] for n in names})
+        summary.n_shards = len(starts)
+        contract.write_json(layout.summary, summary.as_dict())
+    metrics_path = Path(metrics_path)
+    metrics_path.parent.mkdir(parents=True, exist_ok=True)
+    contract.write_json(metrics_path, summary.as_dict())
+
+    qa = None
+    if truth is not None:
+        first = store.manifest.iloc[0]
+        qa = label_qa(pd.DataFrame(columns), truth, (int(first.height), int(first.width)), config.future_offset,
+                      homography_errors)
+        contract.write_json(Path(qa_path), {"ground_truth": True, **qa})
+    else:
+        contract.write_json(Path(qa_path), {"ground_truth": False,
+                                            "note": "the clips have no ground truth (not synthetic)"})
+    return summary, qa
+
+
+def read_labels(labels_dir: str | Path = contract.LABELS_DIR) -> pd.DataFrame:
+    """Every label shard as one DataFrame (one row per sample)."""
+    layout = contract.LabelsLayout(Path(labels_dir))
+    shards = layout.shards()
+    if not shards:
+        raise FileNotFoundError(f"no shard-*.parquet in {layout.root} (has `extract` run? try `dvc repro`)")
+    return pd.concat([contract.read_table(p, "labels").to_pandas() for p in shards], ignore_index=True)

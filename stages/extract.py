@@ -1,0 +1,39 @@
+"""``hrp-pipeline extract``: the three affordance labels for every frame, into Parquet shards."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from hrp_pipeline.config import load_params
+from hrp_pipeline.contract import CLIPS_DIR, DETECTIONS_DIR, LABELS_DIR
+from hrp_pipeline.extract.config import ExtractConfig
+from hrp_pipeline.extract.pipeline import run_extract
+from stages.common import ParamsOption, user_errors
+
+
+def main(
+    params: ParamsOption = Path("params.yaml"),
+    clips: Annotated[Path, typer.Option(help="The ingest output.")] = CLIPS_DIR,
+    detections: Annotated[Path, typer.Option(help="The detect output.")] = DETECTIONS_DIR,
+    out: Annotated[Path, typer.Option(help="Output directory of label shards.")] = LABELS_DIR,
+    metrics: Annotated[Path, typer.Option(help="Counts and coverage per label (JSON).")] = Path("metrics/labels.json"),
+    qa: Annotated[Path, typer.Option(help="Label errors against synthetic ground truth (JSON).")] = Path(
+        "metrics/labels_qa.json"),
+) -> None:
+    """Contact points (5 GMM means), future wrist and active-object box per frame, via SIFT homographies."""
+    with user_errors():
+        config = ExtractConfig.from_params(load_params(params))
+        summary, quality = run_extract(config, clips, detections, out, metrics, qa)
+    for line in summary.lines():
+        typer.echo(line)
+    if quality is not None:
+        typer.echo(
+            f"quality vs ground truth ({qa}): wrist error median {quality['wrist_error_frac_median']:.2%} of the width, "
+            f"object IoU median {quality['object_iou_median']:.3f}, contact error median "
+            f"{quality['contact_error_frac_median']:.2%}, homography error median "
+            f"{quality['homography_error_px_median']:.2f} px"
+        )
+    typer.echo(f"wrote {out}")
