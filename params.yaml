@@ -50,6 +50,7 @@ detect:
 extract:                   # affordance labels; future_offset (top level) is the hand-label horizon
   contact_modes: 5         # GMM components of the contact label (10 numbers)
   min_contact_points: 10   # fewer contact points: contact label masked
+  contact_search_frames: 5 # first touch a graze: take the points from up to 5 frames later
   smoothing_window: 7      # Savitzky-Golay window (odd, frames) for the hand tracks
   smoothing_polyorder: 2
   contact_label_frames: before_contact  # before_contact (t < first contact, as the paper) | all

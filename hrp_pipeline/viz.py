@@ -111,9 +111,59 @@ def contact_sheet(
 
 
 def write_contact_sheet(clips_dir: str | Path, out: str | Path, **kwargs) -> Path:
+    return write_png(contact_sheet(clips_dir, **kwargs), out)
+
+
+def label_sheet(labels_dir: str | Path, clips_dir: str | Path, n: int = 12, columns: int = 4, scale: int = 2) -> np.ndarray:
+    """A grid of sample frames with their labels drawn (the paper's Fig. 3, for checking by eye).
+
+    Contact: the GMM means (yellow discs); hand: the future wrist (red disc, with a line from the
+    current wrist when the hand is visible); object: the projected active-object box (blue).
+    Samples with all three labels come first, spread over the clips.
+    """
+    from hrp_pipeline.extract.pipeline import read_labels
+
+    store = load_clips(clips_dir)
+    labels = read_labels(labels_dir)
+    full = labels.contact_mask & labels.hand_mask & labels.object_mask
+    ranked = labels.assign(_full=full, _rank=labels.groupby("clip_id").cumcount())
+    ranked = pd.concat([ranked[ranked._full], ranked[~ranked._full]])
+    picks = ranked.groupby("clip_id", sort=False).head(max(1, n // max(1, labels.clip_id.nunique()) + 1))
+    picks = picks.head(n)
+    tiles = []
+    for row in picks.itertuples():
+        frame = store.frame(row.clip_id, int(row.frame_index))
+        h, w = frame.shape[:2]
+        image = np.ascontiguousarray(cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST))
+        sx, sy = w * scale, h * scale
+        if row.object_mask:
+            x1, y1, x2, y2 = row.object
+            cv2.rectangle(image, (int(x1 * sx), int(y1 * sy)), (int(x2 * sx), int(y2 * sy)), OBJECT, 2)
+        if row.contact_mask:
+            for x, y in np.asarray(row.contact).reshape(-1, 2):
+                cv2.circle(image, (int(x * sx), int(y * sy)), 4, CONTACT, -1)
+                cv2.circle(image, (int(x * sx), int(y * sy)), 4, (0, 0, 0), 1)
+        if row.hand_mask:
+            x, y = row.hand
+            cv2.circle(image, (int(x * sx), int(y * sy)), 5, WRIST, -1)
+            cv2.circle(image, (int(x * sx), int(y * sy)), 5, (0, 0, 0), 1)
+        _label(image, f"{row.clip_id} t={row.frame_index}", 12)
+        tiles.append(np.pad(image, ((1, 1), (1, 1), (0, 0))))
+    while len(tiles) % columns:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.concatenate(tiles[i : i + columns], axis=1) for i in range(0, len(tiles), columns)]
+    sheet = np.concatenate(rows, axis=0)
+    legend = np.zeros((18, sheet.shape[1], 3), np.uint8)
+    x = 4
+    for name, colour in (("contact (5 GMM means)", CONTACT), ("future wrist", WRIST), ("active object", OBJECT)):
+        cv2.putText(legend, name, (x, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
+        x += 10 + 8 * len(name)
+    return np.concatenate([legend, sheet], axis=0)
+
+
+def write_png(image: np.ndarray, out: str | Path) -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    sheet = contact_sheet(clips_dir, **kwargs)
-    if not cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
+    if not cv2.imwrite(str(out), cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
         raise OSError(f"could not write {out}")
     return out

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from stages import detect, extract, ingest, show_clips
+from stages import detect, extract, ingest, show_clips, show_labels
 
 app = typer.Typer(
     name="hrp-pipeline",
@@ -17,6 +17,7 @@ app.command("ingest")(ingest.main)
 app.command("detect")(detect.main)
 app.command("extract")(extract.main)
 app.command("show-clips")(show_clips.main)
+app.command("show-labels")(show_labels.main)
 
 if __name__ == "__main__":
     app()

@@ -30,10 +30,13 @@ def main(
     for line in summary.lines():
         typer.echo(line)
     if quality is not None:
+        def show(key: str, spec: str) -> str:
+            return "n/a" if quality[key] is None else format(quality[key], spec)
+
         typer.echo(
-            f"quality vs ground truth ({qa}): wrist error median {quality['wrist_error_frac_median']:.2%} of the width, "
-            f"object IoU median {quality['object_iou_median']:.3f}, contact error median "
-            f"{quality['contact_error_frac_median']:.2%}, homography error median "
-            f"{quality['homography_error_px_median']:.2f} px"
+            f"quality vs ground truth ({qa}): wrist error median {show('wrist_error_frac_median', '.2%')} of the "
+            f"width, object IoU median {show('object_iou_median', '.3f')}, contact error median "
+            f"{show('contact_error_frac_median', '.2%')}, homography error median "
+            f"{show('homography_error_px_median', '.2f')} px"
         )
     typer.echo(f"wrote {out}")

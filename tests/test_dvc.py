@@ -33,7 +33,8 @@ def repo_copy(tmp_path):
     run = lambda *cmd: subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True)  # noqa: E731
     assert run("git", "init", "-q").returncode == 0
     params = yaml.safe_load((root / "params.yaml").read_text())
-    params["ingest"]["synthetic"].update(n_clips=2, frames_per_clip=34)
+    params["ingest"]["synthetic"].update(n_clips=2, frames_per_clip=40)
+    params["detect"]["workers"] = params["extract"]["workers"] = 1  # no pool start-up for 2 clips
     (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     git = ("git", "-c", "user.name=test", "-c", "user.email=test@example.com")
     assert run(*git, "add", "-A").returncode == 0

@@ -46,3 +46,25 @@ def test_show_clips_draws_detections_too(write_params, tmp_path):
     plain = contact_sheet(tmp_path / "clips", n_clips=1, frames_per_clip=2)
     drawn = contact_sheet(tmp_path / "clips", n_clips=1, frames_per_clip=2, detections_dir=tmp_path / "dets")
     assert colour_pixels(plain[18:], DETECTED_HAND) == 0 and colour_pixels(drawn[18:], DETECTED_HAND) > 100
+
+
+def test_label_sheet_on_labels_written_here(write_params, tmp_path):
+    from hrp_pipeline.viz import CONTACT
+
+    runner = CliRunner()
+    params = write_params({"synthetic": {"n_clips": 2, "frames_per_clip": 40}}, future_offset=10,
+                          detect={"workers": 1, "cache_dir": str(tmp_path / "cache")})
+    for stage, args in (("ingest", ["--out", tmp_path / "clips"]),
+                        ("detect", ["--clips", tmp_path / "clips", "--out", tmp_path / "dets", "--metrics",
+                                    tmp_path / "d.json"]),
+                        ("extract", ["--clips", tmp_path / "clips", "--detections", tmp_path / "dets", "--out",
+                                     tmp_path / "labels", "--metrics", tmp_path / "l.json", "--qa", tmp_path / "q.json"]),
+                        ("show-labels", ["--labels", tmp_path / "labels", "--clips", tmp_path / "clips", "--out",
+                                         tmp_path / "labels.png", "--n", "4", "--columns", "2"])):
+        result = runner.invoke(app, [stage, *(["--params", str(params)] if stage != "show-labels" else []),
+                                     *map(str, args)])
+        assert result.exit_code == 0, result.output
+    image = cv2.cvtColor(cv2.imread(str(tmp_path / "labels.png")), cv2.COLOR_BGR2RGB)
+    assert image.shape == (18 + 2 * 258, 2 * 258, 3)
+    assert colour_pixels(image[18:], CONTACT) > 20 and colour_pixels(image[18:], WRIST) > 20
+    assert colour_pixels(image[18:], OBJECT) > 100

@@ -17,6 +17,7 @@ class ExtractConfig:
     future_offset: int = 30  # k: the hand label of frame t is the wrist at t + k
     contact_modes: int = 5  # GMM components of the contact label
     min_contact_points: int = 10  # fewer contact points (at j, or inside frame t): contact masked
+    contact_search_frames: int = 5  # a graze at j: take the points from up to this many frames later
     smoothing_window: int = 7  # Savitzky-Golay window (frames, odd) for hand tracks
     smoothing_polyorder: int = 2
     contact_label_frames: str = "before_contact"  # frames t that get a contact label: t < j, or all
@@ -43,6 +44,8 @@ class ExtractConfig:
             raise ValueError(f"contact_label_frames must be one of {', '.join(CONTACT_LABEL_FRAMES)}")
         if self.sample_frames not in SAMPLE_FRAMES:
             raise ValueError(f"sample_frames must be one of {', '.join(SAMPLE_FRAMES)}")
+        if self.contact_search_frames < 0:
+            raise ValueError(f"contact_search_frames must be >= 0, got {self.contact_search_frames}")
         for name in ("frame_stride", "rows_per_shard", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

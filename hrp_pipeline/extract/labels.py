@@ -5,7 +5,9 @@ For frame ``t`` of a clip with ``T`` frames, ``W x H`` pixels:
 - **contact** (``c_t``): the clip is assumed to start without contact. The active hand's contact
   track (100DOH states portable/fixed with a matched object) is smoothed (Savitzky-Golay) and its
   first contact frame ``j`` found. The contact points at ``j`` (hand-exterior skin pixels in the
-  hand box ∩ object box, :mod:`.contacts`) are projected into frame ``t`` by ``H_{j->t}``; those
+  hand box ∩ object box, :mod:`.contacts`; when the first touch is a graze with fewer than
+  ``min_contact_points``, from the first frame of the contact, at most ``contact_search_frames``
+  later, that has enough) are projected into frame ``t`` by ``H_{j->t}``; those
   inside the frame are fitted with a GMM of ``contact_modes`` components and the label is the
   means, sorted by x then y, divided by (W, H). Only frames ``t < j`` get it by default
   (``contact_label_frames: before_contact``, as in the paper: where the hand *will* touch).
@@ -148,15 +150,28 @@ def clip_labels(
     chain = HomographyChain.from_frames(frames, masks, config.homography)
     chain_seconds = time.perf_counter() - chain_start
 
-    # Contact points and the object box at the contact frame.
+    # Contact points and the object box at the contact frame. At the very first contact the hand
+    # may only graze the object: take the points from the first frame of the contact (up to
+    # contact_search_frames later) that has enough of them.
     points_j = np.empty((0, 2))
     object_j = None
+    points_frame = contact_frame
     if contact_index is not None:
         track = tracks[active]
         object_j = track.object_boxes[contact_index]
-        points_j = contact_points(frames[contact_frame], track.hand_boxes[contact_index], object_j,
-                                  config.min_contact_points, skin_mask(frames[contact_frame]))
-        if len(points_j) < config.min_contact_points:
+        last = contact_index
+        while last + 1 < len(track.frames) and track.frames[last + 1] - contact_frame <= config.contact_search_frames:
+            last += 1
+        for i in range(contact_index, last + 1):
+            if not track.in_contact[i]:
+                continue
+            f = int(track.frames[i])
+            points = contact_points(frames[f], track.hand_boxes[i], track.object_boxes[i],
+                                    config.min_contact_points, skin_mask(frames[f]))
+            if len(points) >= config.min_contact_points:
+                points_j, points_frame = points, f
+                break
+        else:
             counts["contact_too_few_points_at_contact_frame"] += 1
 
     # The label hand's smoothed wrist, by frame.
@@ -175,7 +190,7 @@ def clip_labels(
         contact, contact_ok, contact_q = zeros_contact, False, 0
         wants_contact = contact_frame >= 0 and (config.contact_label_frames == "all" or t < contact_frame)
         if wants_contact and len(points_j) >= config.min_contact_points:
-            H, q = chain.between(contact_frame, t)
+            H, q = chain.between(points_frame, t)
             if H is None:
                 counts["contact_no_homography"] += 1
             else:

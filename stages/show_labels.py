@@ -1,0 +1,26 @@
+"""``hrp-pipeline show-labels``: a PNG grid of frames with their affordance labels drawn."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from hrp_pipeline.contract import CLIPS_DIR, LABELS_DIR
+from hrp_pipeline.viz import label_sheet, write_png
+from stages.common import user_errors
+
+
+def main(
+    labels: Annotated[Path, typer.Option(help="An extract output directory.")] = LABELS_DIR,
+    clips: Annotated[Path, typer.Option(help="The ingest output the labels refer to.")] = CLIPS_DIR,
+    out: Annotated[Path, typer.Option(help="PNG file to write.")] = Path("reports/labels.png"),
+    n: Annotated[int, typer.Option(min=1, help="Samples to show.")] = 12,
+    columns: Annotated[int, typer.Option(min=1, help="Samples per row.")] = 4,
+    scale: Annotated[int, typer.Option(min=1, help="Upscaling factor of each frame.")] = 2,
+) -> None:
+    """Contact means, future wrist and active-object box over sample frames (like the paper's Fig. 3)."""
+    with user_errors():
+        path = write_png(label_sheet(labels, clips, n=n, columns=columns, scale=scale), out)
+    typer.echo(f"wrote {path}")
