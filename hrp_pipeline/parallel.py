@@ -8,6 +8,7 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
 
 import cv2
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 T = TypeVar("T")
@@ -15,8 +16,9 @@ R = TypeVar("R")
 
 
 def _single_threaded(initializer: Callable[..., None] | None, *initargs: Any) -> None:
-    # The pool provides the parallelism; OpenCV's own threads would oversubscribe the cores.
+    # The pool provides the parallelism; OpenCV's and BLAS's own threads would oversubscribe the cores.
     cv2.setNumThreads(1)
+    threadpool_limits(limits=1)
     if initializer is not None:
         initializer(*initargs)
 

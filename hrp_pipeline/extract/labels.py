@@ -33,6 +33,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -137,7 +138,7 @@ def clip_labels(
         active = max(sorted(tracks, key=lambda s: (s != RIGHT)), key=lambda s: len(tracks[s].frames))
     hand_side = -1 if active is None else active
 
-    # Homographies over the background: hands and active objects masked out.
+    # Homographies over the background: hands, forearms and active objects masked out.
     masks = []
     by_frame = {f: rows for f, rows in detections.groupby("frame_index")} if not detections.empty else {}
     for t in range(n_frames):
@@ -145,7 +146,12 @@ def clip_labels(
         if t in by_frame:
             rows = by_frame[t]
             boxes = [list(b) for b in rows.hand_box] + [list(b) for b, o in zip(rows.object_box, rows.has_object) if o]
-        masks.append(background_mask(hw, np.asarray(boxes, np.float64).reshape(-1, 4), config.homography.mask_margin_px))
+        mask = background_mask(hw, np.asarray(boxes, np.float64).reshape(-1, 4), config.homography.mask_margin_px)
+        # Forearms lie outside every hand box: drop skin pixels too (grown by the same margin).
+        skin = skin_mask(frames[t]).astype(np.uint8)
+        margin = 2 * config.homography.mask_margin_px + 1
+        mask[cv2.dilate(skin, np.ones((margin, margin), np.uint8)) > 0] = 0
+        masks.append(mask)
     chain_start = time.perf_counter()
     chain = HomographyChain.from_frames(frames, masks, config.homography)
     chain_seconds = time.perf_counter() - chain_start
