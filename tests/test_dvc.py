@@ -53,12 +53,13 @@ def test_repro_then_nothing_to_do_then_param_change(repo_copy):
     out = dvc(run, "repro")
     assert "Running stage 'ingest'" in out and "kept 2 clips" in out
     assert "Running stage 'detect'" in out and "cache: 0 hits, 2 misses" in out
+    assert "Running stage 'extract'" in out and "quality vs ground truth" in out
     assert len(load_clips(root / "data" / "clips").manifest) == 2
     assert len(read_detections(root / "data" / "detections")) > 0
     assert "hand_box_iou_median" in dvc(run, "metrics", "show")
 
     out = dvc(run, "repro")
-    assert "Stage 'ingest' didn't change" in out and "Stage 'detect' didn't change" in out
+    assert all(f"Stage '{s}' didn't change" in out for s in ("ingest", "detect", "extract"))
     assert "Running stage" not in out
     assert "Data and pipelines are up to date" in dvc(run, "status")
 

@@ -62,6 +62,12 @@ def tracks_of(detections: pd.DataFrame) -> dict[int, Track]:
     tracks = {}
     if detections.empty:
         return tracks
+    # Rows with a non-finite hand box or wrist are unusable; a non-finite object box means no object.
+    finite = lambda col: detections[col].map(lambda v: bool(np.isfinite(np.asarray(v, float)).all()))  # noqa: E731
+    detections = detections[finite("hand_box") & finite("wrist_xy")]
+    detections = detections.assign(has_object=detections.has_object & finite("object_box"))
+    if detections.empty:
+        return tracks
     best = detections.sort_values("hand_score", ascending=False, kind="stable")
     best = best.drop_duplicates(["frame_index", "hand_side"]).sort_values("frame_index", kind="stable")
     for side, rows in best.groupby("hand_side"):
@@ -146,6 +152,7 @@ def clip_labels(
         if t in by_frame:
             rows = by_frame[t]
             boxes = [list(b) for b in rows.hand_box] + [list(b) for b, o in zip(rows.object_box, rows.has_object) if o]
+            boxes = [b for b in boxes if np.isfinite(b).all() and b[2] >= b[0] and b[3] >= b[1]]
         mask = background_mask(hw, np.asarray(boxes, np.float64).reshape(-1, 4), config.homography.mask_margin_px)
         # Forearms lie outside every hand box: drop skin pixels too (grown by the same margin).
         skin = skin_mask(frames[t]).astype(np.uint8)

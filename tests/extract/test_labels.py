@@ -137,7 +137,7 @@ def test_first_contact_on_a_smoothed_sequence_with_a_flicker():
     assert track.frames[first_contact(track, n, config)] == 18
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.data())
 def test_random_detection_sequences_never_give_bad_values(clips, data):
     clip = clips[1]
@@ -151,11 +151,18 @@ def test_random_detection_sequences_never_give_bad_values(clips, data):
         y1 = data.draw(st.floats(0, 100))
         box = [x1, y1, x1 + data.draw(st.floats(1, 27)), y1 + data.draw(st.floats(1, 27))]
         contact = data.draw(st.sampled_from([NO_CONTACT, PORTABLE, 4]))
+        wrist = [data.draw(st.floats(-50, 200)), data.draw(st.floats(-50, 200))]
+        obj = [v + 5 for v in box]
+        corrupt = data.draw(st.sampled_from(["none"] * 8 + ["hand", "object", "wrist"]))  # NaN anywhere
+        if corrupt == "hand":
+            box[data.draw(st.integers(0, 3))] = float("nan")
+        elif corrupt == "object":
+            obj[data.draw(st.integers(0, 3))] = float("nan")
+        elif corrupt == "wrist":
+            wrist[data.draw(st.integers(0, 1))] = float("nan")
         rows.append({"clip_id": clip.clip_id, "frame_index": t, "hand_side": data.draw(st.sampled_from([0, 1])),
                      "hand_box": box, "hand_score": 1.0, "contact_state": contact, "has_object": contact > 0,
-                     "object_box": [v + 5 for v in box], "object_score": 1.0,
-                     "wrist_xy": [data.draw(st.floats(-50, 200)), data.draw(st.floats(-50, 200))],
-                     "wrist_from_detector": True})
+                     "object_box": obj, "object_score": 1.0, "wrist_xy": wrist, "wrist_from_detector": True})
     detections = pd.DataFrame(rows, columns=truth_detections(clip).columns)
     result = clip_labels(clip.clip_id, clip.frames, detections,
                          ExtractConfig(future_offset=K, sample_frames="all", workers=1))
