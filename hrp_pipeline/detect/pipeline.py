@@ -28,11 +28,11 @@ class DetectSummary:
     warnings: list[str] = field(default_factory=list)
 
     def as_dict(self) -> dict:
+        # Cache hits and misses are printed, not stored: the output depends on the data only, so
+        # DVC sees the same hash whether or not the cache was warm.
         return {
             "detector": self.detector,
             "n_clips": self.n_clips,
-            "cache_hits": self.cache_hits,
-            "cache_misses": self.cache_misses,
             "n_hand_detections": self.n_hands,
             "skipped": dict(sorted(self.skipped.items())),
             "warnings": self.warnings,
