@@ -55,3 +55,48 @@ stages:
           cache: false
       - metrics/labels_qa.json:
           cache: false
+  base_encoder:
+    cmd: hrp-pipeline base-encoder --params params.yaml --clips data/clips --out models/base --plots dvclive/base_encoder
+    deps:
+      - data/clips
+      - stages/base_encoder.py
+      - hrp_pipeline/encoders
+      - hrp_pipeline/pretrain
+      - hrp_pipeline/training.py
+      - hrp_pipeline/contract.py
+      - hrp_pipeline/config.py
+      - hrp_pipeline/data.py
+    params:
+      - encoder
+    outs:
+      - models/base
+    plots:
+      - dvclive/base_encoder/plots/metrics:
+          x: step
+          cache: false
+  pretrain:
+    cmd: hrp-pipeline pretrain --params params.yaml --base models/base --labels data/labels --clips data/clips --out models/hrp --plots dvclive/pretrain
+    deps:
+      - models/base
+      - data/labels
+      - data/clips
+      - stages/pretrain.py
+      - hrp_pipeline/encoders
+      - hrp_pipeline/pretrain
+      - hrp_pipeline/training.py
+      - hrp_pipeline/extract/dataset.py
+      - hrp_pipeline/contract.py
+      - hrp_pipeline/config.py
+      - hrp_pipeline/data.py
+    params:
+      - pretrain
+      - lambda_ct
+      - lambda_hand
+      - lambda_obj
+      - finetune_scheme
+    outs:
+      - models/hrp
+    plots:
+      - dvclive/pretrain/plots/metrics:
+          x: step
+          cache: false

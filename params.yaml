@@ -66,3 +66,45 @@ extract:                   # affordance labels; future_offset (top level) is the
     max_features: 0        # SIFT features per frame (0: all)
     mask_margin_px: 4      # margin around masked boxes
     max_chain: 60          # longest chain of frame-to-frame homographies composed
+
+# HRP loss weights (paper: 0.005, 0.5, 0.05) and which weights fine-tune (layernorm | all):
+# top-level so that `dvc exp run -S lambda_hand=0` works as typed.
+lambda_ct: 0.005
+lambda_hand: 0.5
+lambda_obj: 0.05
+finetune_scheme: layernorm
+
+encoder:                   # the base encoder HRP starts from (stage base_encoder -> models/base)
+  init: mae                # mae (pre-train here on the ingested frames) | random | checkpoint
+  arch: tiny               # ViT-Ti/16 | small | base, for mae and random
+  image_size: 112
+  checkpoint: ""           # init checkpoint: a public checkpoint file ...
+  format: ""               # ... and its layout: mae | vc1 | mvp | dino | hrp | clip | timm | native
+  seed: 0
+  bf16: true               # bf16 autocast (pays on CPUs with AMX and on GPUs)
+  mae:                     # the standard MAE recipe, at small scale
+    steps: 200
+    batch_size: 32
+    lr: 0.0005
+    warmup_steps: 20
+    weight_decay: 0.05
+    mask_ratio: 0.75
+    decoder_dim: 128
+    decoder_depth: 2
+    decoder_heads: 4
+    norm_pix_loss: true
+    min_crop_scale: 0.5
+    checkpoint_every: 50
+    log_every: 10
+
+pretrain:                  # HRP fine-tuning (stage pretrain -> models/hrp)
+  steps: 200
+  batch_size: 32
+  lr: 0.001                # Adam
+  image_size: 0            # 0: the base encoder's
+  seed: 0
+  bf16: true
+  head_hidden: 256
+  augment: true            # brightness/contrast jitter and blur (labels are positions: no crops)
+  checkpoint_every: 50
+  log_every: 10

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from stages import detect, extract, ingest, show_clips, show_labels
+from stages import base_encoder, detect, extract, ingest, pretrain, show_clips, show_labels
 
 app = typer.Typer(
     name="hrp-pipeline",
@@ -16,6 +16,8 @@ app = typer.Typer(
 app.command("ingest")(ingest.main)
 app.command("detect")(detect.main)
 app.command("extract")(extract.main)
+app.command("base-encoder")(base_encoder.main)
+app.command("pretrain")(pretrain.main)
 app.command("show-clips")(show_clips.main)
 app.command("show-labels")(show_labels.main)
 

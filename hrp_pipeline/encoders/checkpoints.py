@@ -1,0 +1,533 @@
+"""Load the paper's encoders from their public checkpoint files into :class:`VisionTransformer`.
+
+``load_encoder(path, format)`` returns a module that maps a *normalised* float batch
+``(B, 3, H, W)`` to ``(B, D)`` (the CLS token after the final norm) and carries the mean/std
+its weights expect (``model.mean``, ``model.std``, ``model.normalise(batch01)``). Formats
+(REFERENCE.md section 5):
+
+========  ==========================================================================  ===========
+format    file layout                                                                 mean/std
+========  ==========================================================================  ===========
+mae       ImageNet or Ego4D MAE: timm keys under ``model``; may hold ``decoder_*``     ImageNet
+          and ``mask_token`` (dropped). ``norm`` is required (a global-pool
+          fine-tuned file has ``fc_norm`` instead and is refused).
+vc1, mvp  as mae; may also hold a ``head`` (dropped)                                   ImageNet
+dino/hrp  raw timm-layout state dict, nothing extra                                   ImageNet
+timm      raw timm ViT state dict; ``head.*`` dropped                                  ImageNet
+clip      OpenAI CLIP: the visual tower, with or without the ``visual.`` prefix (with  CLIP's own
+          it, every text key of a full CLIP state dict is dropped); converted to the
+          timm layout (``in_proj`` -> ``qkv``, ``ln_pre`` -> ``norm_pre``, ``ln_post`` ->
+          ``norm``), QuickGELU, LayerNorm eps 1e-5. ``proj`` is dropped: the output is
+          the 768-d CLS token after ``ln_post``, *before* the projection to the joint
+          image-text space, because the paper's policy reads the 768-d embedding.
+native    this project's own: ``encoder.safetensors`` + ``encoder.json``              from json
+          (:func:`save_native`)
+========  ==========================================================================  ===========
+
+The architecture is read from the tensors: depth (``blocks.{i}``), width, patch size, image size
+(the ``pos_embed`` grid), MLP ratio, biases. The number of heads cannot be read from weights:
+it is ``width / 64`` (the ViT/DeiT/CLIP convention: Ti 3, S 6, B 12) unless ``num_heads`` is
+given. Loading asserts the exact key set: a key that is neither used nor one of the format's
+known extras, or a key the model needs that the file lacks, raises :class:`CheckpointError`
+naming it. ``model.load_report`` records the keys that were dropped.
+
+Files are read without running code stored in them: ``.pth``/``.pt``/``.bin``/``.ckpt`` with
+``torch.load(..., weights_only=True)`` (a pickle holding anything but tensors and plain
+containers is refused), ``.safetensors`` with safetensors. A safetensors file is flat, so the
+``model`` wrapping of mae/vc1/mvp applies to pickled files only. Weights are cast to float32
+(CLIP files are often float16).
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import json
+import math
+import os
+import pickle
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import safetensors
+import safetensors.torch
+import torch
+
+from hrp_pipeline.encoders.vit import IMAGENET_MEAN, IMAGENET_STD, VisionTransformer, resize_pos_embed
+
+__all__ = [
+    "CLIP_MEAN", "CLIP_STD", "CheckpointError", "FORMATS", "LoadReport", "NATIVE_FORMAT",
+    "NATIVE_VERSION", "load_encoder", "read_checkpoint", "read_native_metadata", "save_native",
+]
+
+#: OpenAI CLIP's input statistics (RGB).
+CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
+CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+
+NATIVE_FORMAT = "hrp-native"
+NATIVE_VERSION = 1
+NATIVE_WEIGHTS = "encoder.safetensors"
+NATIVE_METADATA = "encoder.json"
+#: The ``arch`` entries of ``encoder.json``: exactly :attr:`VisionTransformer.arch`'s keys.
+NATIVE_ARCH_KEYS = (
+    "embed_dim", "depth", "num_heads", "patch_size", "image_size", "mlp_ratio", "qkv_bias",
+    "patch_bias", "pre_norm", "act", "eps",
+)
+
+_PICKLE_SUFFIXES = (".pth", ".pt", ".bin", ".ckpt")
+#: Keys that must be present before the architecture can be read from the tensors.
+_ANCHORS = ("cls_token", "pos_embed", "patch_embed.proj.weight", "blocks.0.mlp.fc1.weight")
+#: At most this many keys are named in one error message.
+_MAX_NAMED = 25
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file does not have the layout its format promises (keys, shapes, content)."""
+
+
+@dataclass(frozen=True)
+class _Layout:
+    wrapped: bool  # pickled files hold the state dict under "model"
+    extras: tuple[str, ...]  # fnmatch patterns of known keys that are dropped (each optional)
+    hint: str = ""
+
+
+_MAE_EXTRAS = ("decoder_*", "mask_token")
+_HEAD = ("head.*",)  # a classifier head (timm: head.weight, head.bias)
+_GLOBAL_POOL_HINT = (
+    " A file with 'fc_norm' and no 'norm' comes from global-pool fine-tuning, not MAE "
+    "pre-training: its CLS token after 'norm' is not defined."
+)
+_TIMM_LAYOUTS: dict[str, _Layout] = {
+    "mae": _Layout(True, _MAE_EXTRAS, _GLOBAL_POOL_HINT),
+    "vc1": _Layout(True, _MAE_EXTRAS + _HEAD, _GLOBAL_POOL_HINT),
+    "mvp": _Layout(True, _MAE_EXTRAS + _HEAD, _GLOBAL_POOL_HINT),
+    "dino": _Layout(False, ()),
+    "hrp": _Layout(False, ()),
+    "timm": _Layout(False, _HEAD),
+}
+
+#: Keys of a full OpenAI CLIP state dict outside ``visual.``: the text tower and the scalars
+#: that OpenAI's TorchScript files store beside the weights.
+_CLIP_TEXT_KEYS = (
+    "positional_embedding", "text_projection", "logit_scale", "token_embedding.*", "ln_final.*",
+    "transformer.*", "input_resolution", "context_length", "vocab_size",
+)
+_CLIP_TOP = {
+    "conv1.weight": "patch_embed.proj.weight",
+    "ln_pre.weight": "norm_pre.weight",
+    "ln_pre.bias": "norm_pre.bias",
+    "ln_post.weight": "norm.weight",
+    "ln_post.bias": "norm.bias",
+}
+_CLIP_BLOCK = {
+    "ln_1.weight": "norm1.weight",
+    "ln_1.bias": "norm1.bias",
+    "attn.in_proj_weight": "attn.qkv.weight",
+    "attn.in_proj_bias": "attn.qkv.bias",
+    "attn.out_proj.weight": "attn.proj.weight",
+    "attn.out_proj.bias": "attn.proj.bias",
+    "ln_2.weight": "norm2.weight",
+    "ln_2.bias": "norm2.bias",
+    "mlp.c_fc.weight": "mlp.fc1.weight",
+    "mlp.c_fc.bias": "mlp.fc1.bias",
+    "mlp.c_proj.weight": "mlp.fc2.weight",
+    "mlp.c_proj.bias": "mlp.fc2.bias",
+}
+_CLIP_BLOCK_RE = re.compile(r"transformer\.resblocks\.(\d+)\.(.+)")
+_TIMM_BLOCK_RE = re.compile(r"blocks\.(\d+)\.(.+)")
+
+FORMATS = (*_TIMM_LAYOUTS, "clip", "native")
+
+
+@dataclass(frozen=True)
+class LoadReport:
+    """What :func:`load_encoder` did: attached to the returned model as ``load_report``."""
+
+    path: str
+    format: str
+    dropped: tuple[str, ...]  # keys of the file that were known extras, as named in the file
+    arch: dict
+    checkpoint_image_size: int  # the image size the file's position table was made for
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading files.
+# ---------------------------------------------------------------------------------------------
+def read_checkpoint(path: str | os.PathLike) -> object:
+    """The object stored in a checkpoint file, read without executing code from the file.
+
+    ``.safetensors`` -> a flat ``dict[str, Tensor]``; ``.pth``/``.pt``/``.bin``/``.ckpt`` ->
+    whatever ``torch.load(path, map_location="cpu", weights_only=True)`` accepts (tensors,
+    numbers, strings and containers of them). Anything else in a pickle is refused with a
+    :class:`CheckpointError`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    suffix = path.suffix.lower()
+    if suffix == ".safetensors":
+        try:
+            return safetensors.torch.load_file(path, device="cpu")
+        except safetensors.SafetensorError as error:
+            raise CheckpointError(f"{path} is not a readable safetensors file: {error}") from error
+    if suffix not in _PICKLE_SUFFIXES:
+        raise CheckpointError(
+            f"{path}: unknown checkpoint suffix {path.suffix!r}; expected .safetensors or one of "
+            f"{', '.join(_PICKLE_SUFFIXES)}"
+        )
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise CheckpointError(
+            f"{path} holds objects other than tensors and plain containers, and is refused: it is "
+            f"read with weights_only=True, which never runs code stored in a file ({first_line}). "
+            f"Re-save just the state dict (torch.save(state_dict, ...)) from code you trust."
+        ) from error
+    except RuntimeError as error:
+        raise CheckpointError(f"{path} is not a readable PyTorch checkpoint: {error}") from error
+
+
+def _natural(key: str) -> list:
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", key)]
+
+
+def _named(keys) -> str:
+    keys = sorted(keys, key=_natural)
+    shown = ", ".join(repr(k) for k in keys[:_MAX_NAMED])
+    return shown + (f", ... and {len(keys) - _MAX_NAMED} more" if len(keys) > _MAX_NAMED else "")
+
+
+def _matches(key: str, patterns: tuple[str, ...]) -> bool:
+    return any(fnmatch.fnmatchcase(key, pattern) for pattern in patterns)
+
+
+def _tensor_dict(obj: object, where: str) -> dict[str, torch.Tensor]:
+    if not isinstance(obj, Mapping):
+        raise CheckpointError(f"{where}: expected a state dict (a mapping of names to tensors), got {type(obj).__name__}")
+    bad = [str(k) for k, v in obj.items() if not isinstance(k, str) or not isinstance(v, torch.Tensor)]
+    if bad:
+        hint = ""
+        if "model" in bad and isinstance(obj.get("model"), Mapping):
+            hint = " It wraps a state dict under 'model': use format 'mae', 'vc1' or 'mvp'."
+        raise CheckpointError(f"{where}: entries that are not tensors: {_named(bad)}.{hint}")
+    return {k: (v.float() if v.is_floating_point() else v) for k, v in obj.items()}
+
+
+def _unwrap(obj: object, path: Path, fmt: str, wrapped: bool) -> dict[str, torch.Tensor]:
+    where = f"{path} (format {fmt!r})"
+    if wrapped and path.suffix.lower() != ".safetensors":
+        if not isinstance(obj, Mapping) or "model" not in obj:
+            found = _named(map(str, obj)) if isinstance(obj, Mapping) else type(obj).__name__
+            raise CheckpointError(
+                f"{where}: expected the state dict under the key 'model' (the MAE layout); found "
+                f"{found}. A raw timm-layout state dict loads with format 'timm', 'dino' or 'hrp'."
+            )
+        obj = obj["model"]
+    return _tensor_dict(obj, where)
+
+
+def _key_error(where: str, missing=(), unexpected=(), hint: str = "") -> CheckpointError:
+    parts = []
+    if unexpected:
+        parts.append(f"unexpected keys (neither used nor known extras): {_named(unexpected)}")
+    if missing:
+        parts.append(f"missing keys: {_named(missing)}")
+    return CheckpointError(f"{where}: " + "; ".join(parts) + "." + (hint if missing else ""))
+
+
+# ---------------------------------------------------------------------------------------------
+# Architecture from tensors, and the strict load.
+# ---------------------------------------------------------------------------------------------
+def _infer_arch(state: dict[str, torch.Tensor], num_heads: int | None, where: str, **fixed) -> dict:
+    """VisionTransformer arguments read from a timm-layout state dict (``fixed`` = act, eps, ...)."""
+    cls, pos, patch = state["cls_token"], state["pos_embed"], state["patch_embed.proj.weight"]
+    if cls.ndim != 3 or cls.shape[:2] != (1, 1):
+        raise CheckpointError(f"{where}: cls_token must be (1, 1, D), got {tuple(cls.shape)}")
+    dim = cls.shape[2]
+    if patch.ndim != 4 or patch.shape[:2] != (dim, 3) or patch.shape[2] != patch.shape[3]:
+        raise CheckpointError(f"{where}: patch embedding weight must be ({dim}, 3, p, p), got {tuple(patch.shape)}")
+    if pos.ndim != 3 or pos.shape[0] != 1 or pos.shape[2] != dim:
+        raise CheckpointError(f"{where}: pos_embed must be (1, 1 + N, {dim}), got {tuple(pos.shape)}")
+    n_patches = pos.shape[1] - 1
+    side = math.isqrt(max(n_patches, 0))
+    if n_patches < 1 or side * side != n_patches:
+        raise CheckpointError(f"{where}: pos_embed holds {n_patches} patch entries, not a square grid")
+    depth = 1 + max(int(m.group(1)) for k in state if (m := _TIMM_BLOCK_RE.match(k)))
+    if num_heads is None:
+        if dim % 64:
+            raise CheckpointError(
+                f"{where}: cannot infer the number of heads of a width-{dim} ViT (not a multiple of "
+                f"64, the usual head width): pass num_heads="
+            )
+        num_heads = dim // 64
+    patch_size = patch.shape[2]
+    return {
+        "embed_dim": dim, "depth": depth, "num_heads": num_heads, "patch_size": patch_size,
+        "image_size": side * patch_size,
+        "mlp_ratio": state["blocks.0.mlp.fc1.weight"].shape[0] / dim,
+        "qkv_bias": "blocks.0.attn.qkv.bias" in state,
+        "patch_bias": "patch_embed.proj.bias" in state,
+        "pre_norm": "norm_pre.weight" in state,
+        **fixed,
+    }
+
+
+def _build(
+    state: dict[str, torch.Tensor],
+    arch: dict,
+    normalisation: tuple,
+    where: str,
+    image_size: int | None,
+    hint: str = "",
+    rename=lambda key: key,
+) -> VisionTransformer:
+    """Check ``state`` against the model ``arch`` describes (exact keys, shapes), load it."""
+    checkpoint_image = arch["image_size"]
+    if image_size is not None:
+        if not isinstance(image_size, int) or image_size < 1 or image_size % arch["patch_size"]:
+            raise ValueError(
+                f"image_size must be a positive multiple of the patch size {arch['patch_size']}, got {image_size!r}"
+            )
+        arch = {**arch, "image_size": image_size}
+    try:
+        with torch.device("meta"):
+            model = VisionTransformer(**arch, mean=normalisation[0], std=normalisation[1])
+    except ValueError as error:
+        raise CheckpointError(f"{where}: inconsistent architecture {arch}: {error}") from error
+    expected = model.state_dict()
+    missing = set(expected) - set(state)
+    unexpected = set(state) - set(expected)
+    if missing or unexpected:
+        raise _key_error(where, map(rename, missing), map(rename, unexpected), hint)
+    if image_size is not None and image_size != checkpoint_image:
+        state = {**state, "pos_embed": resize_pos_embed(state["pos_embed"], model.grid_size)}
+    wrong = [f"{rename(k)}: {tuple(state[k].shape)} in the file, {tuple(v.shape)} expected"
+             for k, v in expected.items() if state[k].shape != v.shape]
+    if wrong:
+        raise CheckpointError(f"{where}: tensors of the wrong shape: " + "; ".join(wrong[:_MAX_NAMED]))
+    model.load_state_dict({k: v.contiguous() for k, v in state.items()}, strict=True, assign=True)
+    return model
+
+
+def _missing_anchors(state: dict, rename=lambda key: key) -> list[str]:
+    return [rename(k) for k in _ANCHORS if k not in state]
+
+
+def _load_timm_family(path: Path, fmt: str, image_size: int | None, num_heads: int | None) -> VisionTransformer:
+    layout = _TIMM_LAYOUTS[fmt]
+    where = f"{path} (format {fmt!r})"
+    state = _unwrap(read_checkpoint(path), path, fmt, layout.wrapped)
+    dropped = tuple(sorted((k for k in state if _matches(k, layout.extras)), key=_natural))
+    state = {k: v for k, v in state.items() if k not in dropped}
+    if anchors := _missing_anchors(state):
+        raise _key_error(where, anchors, hint=layout.hint)
+    arch = _infer_arch(state, num_heads, where, act="gelu", eps=1e-6)
+    model = _build(state, arch, (IMAGENET_MEAN, IMAGENET_STD), where, image_size, layout.hint)
+    model.load_report = LoadReport(str(path), fmt, dropped, model.arch, arch["image_size"])
+    return model
+
+
+# ---------------------------------------------------------------------------------------------
+# OpenAI CLIP.
+# ---------------------------------------------------------------------------------------------
+def _clip_to_timm(visual: dict[str, torch.Tensor], where: str) -> tuple[dict[str, torch.Tensor], list[str]]:
+    """Rename a CLIP visual tower (no prefix, ``proj`` removed) to the timm layout.
+
+    Returns the converted dict and the visual keys that have no timm counterpart.
+    """
+    out: dict[str, torch.Tensor] = {}
+    unknown: list[str] = []
+    for key, value in visual.items():
+        if key == "class_embedding":
+            if value.ndim != 1:
+                raise CheckpointError(f"{where}: class_embedding must be (D,), got {tuple(value.shape)}")
+            out["cls_token"] = value.reshape(1, 1, -1)
+        elif key == "positional_embedding":
+            if value.ndim != 2:
+                raise CheckpointError(f"{where}: positional_embedding must be (1 + N, D), got {tuple(value.shape)}")
+            out["pos_embed"] = value.unsqueeze(0)
+        elif key in _CLIP_TOP:
+            out[_CLIP_TOP[key]] = value
+        elif (m := _CLIP_BLOCK_RE.fullmatch(key)) and m.group(2) in _CLIP_BLOCK:
+            out[f"blocks.{m.group(1)}.{_CLIP_BLOCK[m.group(2)]}"] = value
+        else:
+            unknown.append(key)
+    return out, unknown
+
+
+def _timm_to_clip_name(key: str, prefix: str) -> str:
+    """The CLIP name of a timm-layout key (for error messages)."""
+    top = {v: k for k, v in _CLIP_TOP.items()} | {"cls_token": "class_embedding", "pos_embed": "positional_embedding"}
+    if key in top:
+        return prefix + top[key]
+    if m := _TIMM_BLOCK_RE.fullmatch(key):
+        block = {v: k for k, v in _CLIP_BLOCK.items()}
+        if m.group(2) in block:
+            return f"{prefix}transformer.resblocks.{m.group(1)}.{block[m.group(2)]}"
+    return prefix + key
+
+
+def _load_clip(path: Path, image_size: int | None, num_heads: int | None) -> VisionTransformer:
+    where = f"{path} (format 'clip')"
+    state = _tensor_dict(read_checkpoint(path), where)
+    prefix = "visual." if any(k.startswith("visual.") for k in state) else ""
+    if prefix:
+        visual = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+        others = [k for k in state if not k.startswith(prefix)]
+        stray = [k for k in others if not _matches(k, _CLIP_TEXT_KEYS)]
+        if stray:
+            raise _key_error(where, unexpected=stray)
+        dropped = others
+    else:
+        visual, dropped = dict(state), []
+    if "proj" in visual:  # the image-text projection: not part of the 768-d embedding we return
+        del visual["proj"]
+        dropped.append(prefix + "proj")
+    converted, unknown = _clip_to_timm(visual, where)
+    rename = lambda key: _timm_to_clip_name(key, prefix)  # noqa: E731
+    if unknown or (anchors := _missing_anchors(converted, rename)):
+        hint = " (A ResNet CLIP is not a ViT and is not supported.)" if any("layer1." in k for k in unknown) else ""
+        raise _key_error(where, [] if unknown else anchors, [prefix + k for k in unknown], hint)
+    arch = _infer_arch(converted, num_heads, where, act="quick_gelu", eps=1e-5)
+    model = _build(converted, arch, (CLIP_MEAN, CLIP_STD), where, image_size, rename=rename)
+    model.load_report = LoadReport(str(path), "clip", tuple(sorted(dropped, key=_natural)), model.arch, arch["image_size"])
+    return model
+
+
+# ---------------------------------------------------------------------------------------------
+# The native format.
+# ---------------------------------------------------------------------------------------------
+def _native_paths(path: str | os.PathLike) -> tuple[Path, Path]:
+    path = Path(path)
+    if path.is_dir():
+        return path / NATIVE_WEIGHTS, path / NATIVE_METADATA
+    if path.suffix == ".safetensors":
+        return path, path.with_suffix(".json")
+    raise CheckpointError(f"{path}: a native encoder is a directory or a .safetensors file (with its .json beside it)")
+
+
+def _check_normalisation(normalisation: object, where: str) -> dict[str, list[float]]:
+    if not isinstance(normalisation, Mapping) or set(normalisation) != {"mean", "std"}:
+        raise CheckpointError(
+            f"{where}: normalisation must be {{'mean': [3 numbers], 'std': [3 numbers]}}, got {normalisation!r}"
+        )
+    out = {}
+    for name in ("mean", "std"):
+        values = normalisation[name]
+        if (not isinstance(values, (list, tuple)) or len(values) != 3
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)):
+            raise CheckpointError(f"{where}: normalisation {name!r} must be 3 numbers, got {values!r}")
+        out[name] = [float(v) for v in values]
+    if min(out["std"]) <= 0:
+        raise CheckpointError(f"{where}: normalisation std must be positive, got {out['std']}")
+    return out
+
+
+def read_native_metadata(path: str | os.PathLike) -> dict:
+    """The validated ``encoder.json`` of a native encoder (directory or ``.safetensors`` path)."""
+    _, meta_path = _native_paths(path)
+    if not meta_path.is_file():
+        raise FileNotFoundError(f"native encoder metadata {meta_path} does not exist")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except json.JSONDecodeError as error:
+        raise CheckpointError(f"{meta_path} is not valid JSON: {error}") from error
+    where = str(meta_path)
+    if not isinstance(meta, dict) or meta.get("format") != NATIVE_FORMAT:
+        raise CheckpointError(f"{where}: not an {NATIVE_FORMAT!r} metadata file")
+    if meta.get("version") != NATIVE_VERSION:
+        raise CheckpointError(
+            f"{where}: native format version {meta.get('version')!r}; this hrp-pipeline reads version {NATIVE_VERSION}"
+        )
+    arch = meta.get("arch")
+    if not isinstance(arch, dict) or set(arch) != set(NATIVE_ARCH_KEYS):
+        found = sorted(arch) if isinstance(arch, dict) else arch
+        raise CheckpointError(f"{where}: 'arch' must have exactly the keys {list(NATIVE_ARCH_KEYS)}, got {found}")
+    meta["normalisation"] = _check_normalisation(meta.get("normalisation"), where)
+    if not isinstance(meta.get("source", {}), dict):
+        raise CheckpointError(f"{where}: 'source' must be a JSON object")
+    return meta
+
+
+def _replace_atomically(final: Path, write) -> None:
+    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
+    try:
+        write(tmp)
+        os.replace(tmp, final)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def save_native(
+    model: VisionTransformer,
+    directory: str | os.PathLike,
+    normalisation: Mapping[str, list[float]] | None = None,
+    source: Mapping | None = None,
+) -> Path:
+    """Write ``model`` as a native encoder: ``directory/encoder.safetensors`` + ``encoder.json``.
+
+    ``normalisation`` defaults to the model's own ``mean``/``std``; ``source`` is free-form
+    JSON (where the weights came from: format, file, stage, ...). Tensors are saved as they
+    are (dtype included). Each file is written atomically, the metadata last, so a killed
+    write never leaves a weights file that looks complete. Returns ``directory``.
+    """
+    if not isinstance(model, VisionTransformer):
+        raise TypeError(f"save_native writes a VisionTransformer, got {type(model).__name__}")
+    directory = Path(directory)
+    norm = _check_normalisation(
+        {k: list(v) for k, v in (normalisation or model.normalisation).items()}, "normalisation"
+    )
+    meta = {"format": NATIVE_FORMAT, "version": NATIVE_VERSION, "arch": model.arch,
+            "normalisation": norm, "source": dict(source or {})}
+    try:
+        text = json.dumps(meta, indent=2) + "\n"
+    except TypeError as error:
+        raise ValueError(f"source must be JSON-serialisable: {error}") from error
+    tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in model.state_dict().items()}
+    directory.mkdir(parents=True, exist_ok=True)
+    _replace_atomically(directory / NATIVE_WEIGHTS, lambda tmp: safetensors.torch.save_file(tensors, tmp))
+    _replace_atomically(directory / NATIVE_METADATA, lambda tmp: tmp.write_text(text))
+    return directory
+
+
+def _load_native(path: Path, image_size: int | None, num_heads: int | None) -> VisionTransformer:
+    if num_heads is not None:
+        raise ValueError("num_heads cannot be overridden for a native encoder: its encoder.json fixes it")
+    weights, _ = _native_paths(path)
+    meta = read_native_metadata(path)
+    where = f"{weights} (format 'native')"
+    state = _tensor_dict(read_checkpoint(weights), where)
+    norm = meta["normalisation"]
+    model = _build(state, meta["arch"], (norm["mean"], norm["std"]), where, image_size)
+    model.load_report = LoadReport(str(path), "native", (), model.arch, meta["arch"]["image_size"])
+    return model
+
+
+# ---------------------------------------------------------------------------------------------
+# The entry point.
+# ---------------------------------------------------------------------------------------------
+def load_encoder(
+    path: str | os.PathLike,
+    format: str,
+    image_size: int | None = None,
+    num_heads: int | None = None,
+) -> VisionTransformer:
+    """Load a checkpoint of ``format`` (one of :data:`FORMATS`) as a :class:`VisionTransformer`.
+
+    The module maps an already-normalised float batch ``(B, 3, H, W)`` to ``(B, D)``; normalise
+    a ``[0, 1]`` batch with ``model.normalise(batch01)`` (its ``mean``/``std`` are the weights'
+    own: ImageNet for the timm family, CLIP's for clip, the metadata's for native).
+    ``image_size``: interpolate the position embeddings for that (square) size now, instead of
+    the size the file was made for. ``num_heads``: override the ``width / 64`` default.
+    """
+    if format not in FORMATS:
+        raise ValueError(f"unknown checkpoint format {format!r}; choose one of {', '.join(FORMATS)}")
+    path = Path(path)
+    if format == "native":
+        return _load_native(path, image_size, num_heads)
+    if format == "clip":
+        return _load_clip(path, image_size, num_heads)
+    return _load_timm_family(path, format, image_size, num_heads)

@@ -1,0 +1,228 @@
+"""The ``base_encoder`` and ``pretrain`` stages: build or train an encoder, save it natively."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from hrp_pipeline import contract
+from hrp_pipeline.data import load_clips
+from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
+from hrp_pipeline.encoders.vit import VisionTransformer, vit
+from hrp_pipeline.extract.dataset import AffordanceDataset
+from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
+from hrp_pipeline.pretrain.hrp import AffordanceHeads, HRPModel, hrp_loss, select_trainable
+from hrp_pipeline.pretrain.mae import MAE, random_masking, warmup_cosine
+from hrp_pipeline.training import Distributed, LoopConfig, train_loop
+
+TRAIN_CACHE = Path(".cache/train")  # resumable checkpoints, outside every DVC output
+
+
+def file_digest(paths: list[Path]) -> str:
+    digest = hashlib.sha256()
+    for path in sorted(paths):
+        digest.update(str(Path(path).name).encode())
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
+
+
+def run_key(kind: str, config: dict, inputs: str) -> str:
+    """Names a training run: the same config on the same inputs resumes the same checkpoint."""
+    return hashlib.sha256(json.dumps({"kind": kind, "config": config, "inputs": inputs}, sort_keys=True,
+                                     default=str).encode()).hexdigest()[:16]
+
+
+class DvcLiveLogger:
+    """Per-term training curves for `dvc plots` (main process only)."""
+
+    def __init__(self, directory: Path | None, resume: bool) -> None:
+        self.live = None
+        if directory is not None:
+            from dvclive import Live
+
+            self.live = Live(dir=str(directory), resume=resume, save_dvc_exp=False, dvcyaml=None, report=None)
+
+    def __call__(self, step: int, values: dict[str, float]) -> None:
+        if self.live is None:
+            return
+        self.live.step = step
+        for name, value in values.items():
+            self.live.log_metric(f"train/{name}", value)
+        self.live.make_summary()
+
+    def close(self) -> None:
+        if self.live is not None:
+            self.live.end()
+
+
+def _resize(images: torch.Tensor, size: int) -> torch.Tensor:
+    if images.shape[-2:] == (size, size):
+        return images
+    return F.interpolate(images, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# base_encoder
+# ---------------------------------------------------------------------------------------------
+class FrameBatches:
+    """Random frames of the ingested clips with MAE's augmentation (random resized crop + flip)."""
+
+    def __init__(self, clips_dir: Path, image_size: int, batch_size: int, min_scale: float) -> None:
+        self.frames = load_clips(clips_dir).frame_array
+        self.image_size, self.batch_size, self.min_scale = image_size, batch_size, min_scale
+
+    def __call__(self, step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        n, h, w, _ = self.frames.shape
+        index = torch.randint(0, n, (self.batch_size,), generator=generator)
+        crops = []
+        for i in index.tolist():
+            frame = torch.from_numpy(np.ascontiguousarray(self.frames[i])).permute(2, 0, 1).float() / 255
+            scale = self.min_scale + (1 - self.min_scale) * torch.rand((), generator=generator).item()
+            ch, cw = max(1, round(h * scale ** 0.5)), max(1, round(w * scale ** 0.5))
+            y = int(torch.randint(0, h - ch + 1, (), generator=generator))
+            x = int(torch.randint(0, w - cw + 1, (), generator=generator))
+            crop = _resize(frame[None, :, y : y + ch, x : x + cw], self.image_size)[0]
+            if torch.rand((), generator=generator).item() < 0.5:
+                crop = crop.flip(-1)
+            crops.append(crop)
+        return {"pixels": torch.stack(crops).clamp(0, 1), "noise_seed": torch.randint(0, 2**31 - 1, (self.batch_size,),
+                                                                                        generator=generator)}
+
+
+def _mae_loss(mask_ratio: float):
+    def loss(model, batch):
+        pixels = batch["pixels"]
+        inner = model.module if hasattr(model, "module") else model
+        images = inner.encoder.normalise(pixels)
+        # The masking of each row is seeded by the row itself, so a data-parallel split of the
+        # batch masks every image exactly as a single process would.
+        keeps, masks = zip(*(random_masking(inner.encoder.num_patches, 1, mask_ratio,
+                                            torch.Generator().manual_seed(int(s))) for s in batch["noise_seed"]))
+        value = model(images, torch.cat(keeps), torch.cat(masks).to(pixels.device), pixels)
+        return value, {"mae": float(value.detach())}
+    return loss
+
+
+def run_base_encoder(config: EncoderConfig, clips_dir: Path, out_dir: Path, base_dir: Path = Path("."),
+                     plots_dir: Path | None = None, cache_root: Path | None = None,
+                     stop_at: int | None = None) -> dict:
+    """Write the base encoder to ``out_dir`` (native format); returns its metadata ``source``."""
+    torch.manual_seed(config.seed)
+    if config.init == "checkpoint":
+        path = Path(config.checkpoint)
+        path = path if path.is_absolute() else Path(base_dir) / path
+        encoder = load_encoder(path, config.format, image_size=config.image_size)
+        source = {"init": "checkpoint", "format": config.format, "checkpoint": str(config.checkpoint),
+                  "sha256": file_digest([path]) if path.is_file() else None}
+    else:
+        encoder = vit(config.arch, image_size=config.image_size)
+        source = {"init": config.init, "arch": config.arch, "seed": config.seed}
+        if config.init == "mae":
+            layout = contract.ClipsLayout(Path(clips_dir))
+            inputs = file_digest([layout.manifest])
+            source.update(mae=asdict(config.mae), clips_manifest_sha256=inputs)
+            train_mae(encoder, config, clips_dir, plots_dir, cache_root or Path(base_dir) / TRAIN_CACHE, inputs, stop_at)
+    save_native(encoder, out_dir, source=source)
+    return source
+
+
+def train_mae(encoder: VisionTransformer, config: EncoderConfig, clips_dir: Path, plots_dir: Path | None,
+              cache_root: Path, inputs: str, stop_at: int | None = None) -> None:
+    m = config.mae
+    dist = Distributed.from_env()
+    model = MAE(encoder, m.decoder_dim, m.decoder_depth, m.decoder_heads, m.norm_pix_loss).to(dist.device)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=m.lr, betas=(0.9, 0.95), weight_decay=m.weight_decay)
+    checkpoint = cache_root / f"mae-{run_key('mae', asdict(config), inputs)}.pt"
+    logger = DvcLiveLogger(plots_dir if dist.is_main else None, resume=checkpoint.exists())
+    bar = tqdm(total=m.steps, desc="base_encoder: MAE pre-training", unit="step", disable=not dist.is_main)
+    train_loop(model, optimizer, FrameBatches(clips_dir, config.image_size, m.batch_size, m.min_crop_scale),
+               _mae_loss(m.mask_ratio), LoopConfig(m.steps, m.batch_size, config.seed, config.bf16,
+                                                   m.checkpoint_every, m.log_every),
+               checkpoint=checkpoint, log=logger, dist=dist,
+               lr_at=lambda step: warmup_cosine(step, m.steps, m.warmup_steps, m.lr),
+               stop_at=stop_at, progress=lambda step: bar.update(step - bar.n))
+    bar.close()
+    logger.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# pretrain (HRP)
+# ---------------------------------------------------------------------------------------------
+class LabelBatches:
+    """Random label rows with their frames; photometric augmentation (brightness, contrast, blur)."""
+
+    def __init__(self, dataset: AffordanceDataset, batch_size: int, augment: bool) -> None:
+        self.dataset, self.batch_size, self.augment = dataset, batch_size, augment
+
+    def __call__(self, step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        index = torch.randint(0, len(self.dataset), (self.batch_size,), generator=generator)
+        items = [self.dataset[i] for i in index.tolist()]
+        batch = {k: torch.stack([item[k] for item in items]) for k in items[0]}
+        if self.augment:
+            image = batch["image"]
+            b = image.shape[0]
+            brightness = 1 + 0.4 * (torch.rand(b, 1, 1, 1, generator=generator) - 0.5)
+            contrast = 1 + 0.4 * (torch.rand(b, 1, 1, 1, generator=generator) - 0.5)
+            mean = image.mean(dim=(1, 2, 3), keepdim=True)
+            image = ((image - mean) * contrast + mean) * brightness
+            blur = torch.rand(b, generator=generator) < 0.5
+            if blur.any():
+                kernel = torch.tensor([1.0, 2.0, 1.0]) / 4
+                kernel2d = (kernel[:, None] * kernel[None, :]).expand(3, 1, 3, 3)
+                image[blur] = F.conv2d(F.pad(image[blur], (1, 1, 1, 1), mode="replicate"), kernel2d, groups=3)
+            batch["image"] = image.clamp(0, 1)
+        return batch
+
+
+def _hrp_loss(lambdas):
+    def loss(model, batch):
+        inner = model.module if hasattr(model, "module") else model
+        pred = model(inner.encoder.normalise(batch["image"]))
+        return hrp_loss({k: v.float() for k, v in pred.items()}, batch, lambdas)
+    return loss
+
+
+def run_pretrain(config: PretrainConfig, base_dir_model: Path, labels_dir: Path, clips_dir: Path, out_dir: Path,
+                 plots_dir: Path | None = None, cache_root: Path = TRAIN_CACHE, stop_at: int | None = None) -> dict:
+    """HRP fine-tuning of the base encoder on the affordance labels; writes ``out_dir`` (native)."""
+    torch.manual_seed(config.seed)
+    dist = Distributed.from_env()
+    encoder = load_encoder(base_dir_model, "native")
+    image_size = config.image_size or encoder.image_size
+    dataset = AffordanceDataset(labels_dir, clips_dir, image_size=image_size)
+    contact_modes = dataset.labels["contact"].shape[1] // 2
+    model = HRPModel(encoder, AffordanceHeads(encoder.embed_dim, contact_modes, config.head_hidden)).to(dist.device)
+    trainable = select_trainable(model, config.finetune_scheme)
+    optimizer = torch.optim.Adam([*trainable, *model.heads.parameters()], lr=config.lr)
+    inputs = file_digest([*Path(base_dir_model).glob("encoder.*"), *contract.LabelsLayout(Path(labels_dir)).shards()])
+    checkpoint = Path(cache_root) / f"hrp-{run_key('hrp', asdict(config), inputs)}.pt"
+    logger = DvcLiveLogger(plots_dir if dist.is_main else None, resume=checkpoint.exists())
+    bar = tqdm(total=config.steps, desc="pretrain: HRP fine-tuning", unit="step", disable=not dist.is_main)
+    train_loop(model, optimizer, LabelBatches(dataset, config.batch_size, config.augment), _hrp_loss(config.lambdas),
+               LoopConfig(config.steps, config.batch_size, config.seed, config.bf16, config.checkpoint_every,
+                          config.log_every),
+               checkpoint=checkpoint, log=logger, dist=dist, stop_at=stop_at,
+               progress=lambda step: bar.update(step - bar.n))
+    bar.close()
+    logger.close()
+    source = {"init": "hrp", "base": json.loads((Path(base_dir_model) / "encoder.json").read_text()).get("source"),
+              "inputs_sha256": inputs, "finetune_scheme": config.finetune_scheme,
+              "lambdas": asdict(config.lambdas), "steps": config.steps}
+    if dist.is_main:
+        save_native(model.encoder, out_dir, source=source)
+        out = Path(out_dir)
+        import safetensors.torch
+
+        safetensors.torch.save_file({k: v.contiguous() for k, v in model.heads.state_dict().items()},
+                                    out / "heads.safetensors")
+    dist.barrier()
+    return source

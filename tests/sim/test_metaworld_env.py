@@ -1,0 +1,214 @@
+"""MetaWorld envs: the added top_cap2 camera, upright and non-blank frames, seeding, PNG views."""
+
+from __future__ import annotations
+
+import gc
+
+import hrp_pipeline  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+import cv2
+import mujoco
+import numpy as np
+import pytest
+from metaworld.asset_path_utils import full_V3_path_for
+
+from hrp_pipeline.sim.metaworld_env import (
+    HORIZON,
+    STOCK_CAMERAS,
+    TASKS,
+    BlankFrameError,
+    assert_not_blank,
+    build_model,
+    make_env,
+    write_camera_views,
+)
+
+MAGENTA = (1.0, 0.0, 1.0, 1.0)
+
+
+@pytest.fixture(scope="module")
+def env():
+    """One rendering env for the module (REFERENCE.md section 8: few envs per process)."""
+    sim = make_env("assembly-v3", seed=0, image_size=64)
+    yield sim
+    sim.close()
+    del sim
+    gc.collect()
+
+
+def test_top_cap2_is_added_with_the_cortexbench_pose():
+    model = build_model(full_V3_path_for("sawyer_xyz/sawyer_assembly_peg.xml"))
+    cam = model.camera("top_cap2")
+    np.testing.assert_allclose(model.cam_pos[cam.id], [0.0, 0.9, 0.6])
+    assert model.cam_mode[cam.id] == mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY
+    assert model.cam_targetbodyid[cam.id] == model.body("tablelink").id
+    assert model.cam_bodyid[cam.id] == 0  # on the world body, beside the stock cameras
+    for name in STOCK_CAMERAS:
+        model.camera(name)  # still there
+    # Once placed, it looks straight at the table.
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    forward = -data.cam_xmat[cam.id].reshape(3, 3)[:, 2]
+    to_table = data.xpos[model.body("tablelink").id] - data.cam_xpos[cam.id]
+    np.testing.assert_allclose(forward, to_table / np.linalg.norm(to_table), atol=1e-9)
+
+
+def test_unknown_camera_and_task_fail_with_the_choices():
+    with pytest.raises(ValueError, match="available cameras: .*corner.*top_cap2"):
+        make_env("assembly-v3", seed=0, camera="front")
+    with pytest.raises(ValueError, match="unknown MetaWorld v3 task 'assembly'"):
+        make_env("assembly", seed=0)
+
+
+def test_assert_not_blank():
+    with pytest.raises(BlankFrameError, match="gc.collect"):
+        assert_not_blank(np.zeros((32, 32, 3), np.uint8))
+    with pytest.raises(BlankFrameError):
+        assert_not_blank(np.full((32, 32, 3), 127, np.uint8))
+    frame = np.zeros((32, 32, 3), np.uint8)
+    frame[16:] = 200
+    assert assert_not_blank(frame) is frame
+
+
+@pytest.mark.render
+def test_observations_and_horizon(env):
+    obs = env.reset(seed=0)
+    assert obs["image"].shape == (64, 64, 3) and obs["image"].dtype == np.uint8
+    assert obs["proprio"].shape == (4,) and obs["proprio"].dtype == np.float32
+    assert obs["state"].shape == (39,)
+    np.testing.assert_allclose(obs["proprio"][:3], env.mw_env.get_endeff_pos(), atol=1e-6)
+    np.testing.assert_allclose(obs["state"][-3:], env.mw_env._target_pos)  # goal observable
+    assert env.max_episode_steps == HORIZON == 500
+    obs, reward, success, truncated, info = env.step(np.zeros(4, np.float32))
+    assert isinstance(success, bool) and success == bool(info["success"]) and not truncated
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3))
+
+
+@pytest.mark.render
+def test_reset_seed_fixes_the_task(env):
+    first = env.reset(seed=5)["state"]
+    other = env.reset(seed=6)["state"]
+    again = env.reset(seed=5)["state"]
+    np.testing.assert_array_equal(first, again)
+    assert not np.allclose(first[-3:], other[-3:])  # another goal position
+
+
+def _magenta_centroid(sim, size: int, world_pos) -> tuple[np.ndarray, np.ndarray]:
+    """Move assembly's peg to ``world_pos``, paint it magenta, render; return the rendered
+    centroid (row, col) and the pinhole projection of the peg's position, both in pixels.
+
+    The projection uses MuJoCo's camera convention (looking along -z, +y up on the screen),
+    independent of the code under test.
+    """
+    model, data = sim.mw_env.model, sim.mw_env.data
+    peg = model.body("peg").id
+    model.body_pos[peg] = world_pos
+    for geom in np.nonzero(model.geom_bodyid == peg)[0]:
+        model.geom_matid[geom] = -1
+        model.geom_rgba[geom] = MAGENTA
+    mujoco.mj_forward(model, data)
+    frame = sim.render().astype(int)
+    mask = (frame[..., 0] > 150) & (frame[..., 2] > 150) & (frame[..., 1] < 100)
+    assert mask.sum() >= 10, "the peg is not visible"
+    rows, cols = np.nonzero(mask)
+    rendered = np.array([rows.mean() + 0.5, cols.mean() + 0.5])
+
+    cam = sim.camera_id
+    rot = data.cam_xmat[cam].reshape(3, 3)
+    focal = (size / 2) / np.tan(np.deg2rad(model.cam_fovy[cam]) / 2)
+
+    def project(point):
+        x, y, z = rot.T @ (point - data.cam_xpos[cam])
+        return np.array([size / 2 - focal * y / -z, size / 2 + focal * x / -z])
+
+    at = project(data.xpos[peg])
+    above = project(data.xpos[peg] + [0.0, 0.0, 0.1])
+    # Upright means the world's up points up in the frame. If it points down in the raw
+    # projection, the upright frame is the projection rotated by 180 degrees.
+    if above[0] > at[0]:
+        at = size - at
+    return rendered, at
+
+
+@pytest.mark.render
+@pytest.mark.parametrize("camera", ["top_cap2", "corner"])
+def test_frames_are_upright(camera):
+    size = 96
+    sim = make_env("assembly-v3", seed=0, image_size=size, camera=camera)
+    try:
+        sim.reset(seed=0)
+        rendered, expected = _magenta_centroid(sim, size, [-0.15, 0.7, 0.05])
+    finally:
+        sim.close()
+        del sim
+        gc.collect()
+    # The peg is off-centre in both directions, so a frame flipped about either axis (or both)
+    # would show it far from where it is expected.
+    assert np.abs((size - expected) - expected).min() > 10
+    np.testing.assert_allclose(rendered, expected, atol=2.5)
+
+
+@pytest.mark.render
+def test_unmodified_top_cap2_frame_shows_the_red_hand_where_it_projects(env):
+    # On a real frame: the robot's red hand is where the pinhole projection of body `hand` says
+    # (it hangs in the top half of the view), and the vertically mirrored spot shows the table.
+    frame = env.reset(seed=0)["image"].astype(float)
+    model, data, cam = env.mw_env.model, env.mw_env.data, env.camera_id
+    x, y, z = data.cam_xmat[cam].reshape(3, 3).T @ (data.body("hand").xpos - data.cam_xpos[cam])
+    focal = 32 / np.tan(np.deg2rad(model.cam_fovy[cam]) / 2)
+    row, col = int(32 - focal * y / -z), int(32 + focal * x / -z)
+    assert row < 28
+
+    def colour(r, c):
+        return frame[r - 2 : r + 3, c - 2 : c + 3].reshape(-1, 3).mean(axis=0)
+
+    red, green, _ = colour(row, col)
+    assert red > 2 * green, "no red robot at the hand's projection"
+    red, green, _ = colour(64 - row, col)
+    assert red < 1.6 * green, "the mirrored spot should be wood, not robot"
+
+
+@pytest.mark.render
+def test_sequential_envs_render_non_blank_frames():
+    # The supported way: close, drop the references, collect, then make the next env.
+    first = make_env("drawer-open-v3", seed=0, image_size=48)
+    assert first.reset()["image"].std() > 10
+    first.close()
+    del first
+    gc.collect()
+    second = make_env("hammer-v3", seed=0, image_size=48)
+    try:
+        assert second.reset()["image"].std() > 10
+    finally:
+        second.close()
+
+
+@pytest.mark.render
+def test_collecting_an_old_env_late_does_not_blacken_the_new_one():
+    # REFERENCE.md section 8's pitfall: an old env collected after the new env's renderer exists.
+    # Freeing an EGL context releases the thread's current context; SimEnv's renderer makes its
+    # own context current before every frame, so the new env keeps rendering.
+    old = make_env("drawer-open-v3", seed=0, image_size=48)
+    old.reset()
+    new = make_env("drawer-open-v3", seed=0, image_size=48)
+    try:
+        before = new.reset(seed=1)["image"]
+        del old  # never closed: its renderer is freed by the garbage collector
+        gc.collect()
+        after = new.reset(seed=1)["image"]
+        assert after.std() > 10
+        np.testing.assert_array_equal(before, after)
+    finally:
+        new.close()
+
+
+@pytest.mark.render
+@pytest.mark.slow
+def test_write_camera_views(tmp_path):
+    paths = write_camera_views(tmp_path / "views", camera="top_cap2", image_size=32)
+    assert [p.name for p in paths] == [f"{task}_top_cap2.png" for task in TASKS]
+    for path in paths:
+        image = cv2.imread(str(path))
+        assert image.shape == (32, 32, 3)
+        assert image.std() > 10
+    assert not list((tmp_path / "views").glob(".*"))  # no temporary files left
