@@ -100,3 +100,19 @@ stages:
       - dvclive/pretrain/plots/metrics:
           x: step
           cache: false
+  demos:
+    cmd: hrp-pipeline demos --params params.yaml --out data/demos
+    deps:
+      - stages/demos.py
+      - hrp_pipeline/sim
+      - hrp_pipeline/contract.py
+      - hrp_pipeline/config.py
+      - hrp_pipeline/rendering.py
+    params:
+      - sim.tasks
+      - sim.camera
+      - sim.image_size
+      - sim.demos_per_task
+      - sim.seed
+    outs:
+      - data/demos

@@ -108,3 +108,12 @@ pretrain:                  # HRP fine-tuning (stage pretrain -> models/hrp)
   augment: true            # brightness/contrast jitter and blur (labels are positions: no crops)
   checkpoint_every: 50
   log_every: 10
+
+sim:                       # MetaWorld v3 (CortexBench protocol, REFERENCE.md section 7)
+  tasks: [assembly-v3, bin-picking-v3, button-press-topdown-v3, drawer-open-v3, hammer-v3]
+  camera: top_cap2         # the CortexBench camera (added programmatically), or a stock camera
+  image_size: 128          # rendered frames; the policy resizes them to the encoder's size
+  demos_per_task: 10       # successful scripted-expert demos kept per task
+  eval_episodes: 5         # evaluation rollouts per (encoder, task), horizon 500
+  seed: 0
+  workers: 2               # evaluation worker processes (one rendering env each)

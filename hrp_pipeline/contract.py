@@ -42,6 +42,7 @@ class SchemaVersionError(RuntimeError):
 CLIPS_DIR = Path("data/clips")
 DETECTIONS_DIR = Path("data/detections")
 LABELS_DIR = Path("data/labels")
+DEMOS_DIR = Path("data/demos")
 #: Persistent per-clip detection cache: outside every DVC output, so `dvc repro` keeps it.
 DETECT_CACHE_DIR = Path(".cache/detect")
 
@@ -357,6 +358,46 @@ def open_frames(path: Path) -> zarr.Array:
     array = zarr.open_array(str(path), mode="r")
     check_version(array.attrs.get(VERSION_KEY), "frames", array.attrs.get(ARTIFACT_KEY), path)
     return array
+
+
+# ---------------------------------------------------------------------------------------------
+# Demonstrations: one Zarr group per task.
+# ---------------------------------------------------------------------------------------------
+DEMO_ARRAYS = ("images", "proprio", "actions", "episode_ends")
+
+
+def demos_path(root: Path, task: str) -> Path:
+    """``data/demos/<task>.zarr``: a group with the arrays of ``DEMO_ARRAYS``.
+
+    ``images`` (N, S, S, 3) uint8 RGB (one chunk per frame), ``proprio`` (N, 4) float32,
+    ``actions`` (N, A) float32, ``episode_ends`` (E,) int64: episode e is rows
+    ``episode_ends[e-1]:episode_ends[e]``. Attributes: task, camera, image_size, the episode seeds,
+    success steps and the count of discarded (failed) expert rollouts.
+    """
+    return Path(root) / f"{task}.zarr"
+
+
+def write_demos(path: Path, images: np.ndarray, proprio: np.ndarray, actions: np.ndarray,
+                episode_ends: np.ndarray, attrs: dict) -> None:
+    group = zarr.open_group(str(path), mode="w")
+    s = images.shape[1:]
+    group.create_array("images", data=images, chunks=(1, *s), compressors=frames_codecs())
+    group.create_array("proprio", data=proprio.astype(np.float32))
+    group.create_array("actions", data=actions.astype(np.float32))
+    group.create_array("episode_ends", data=episode_ends.astype(np.int64))
+    group.attrs.update({VERSION_KEY: SCHEMA_VERSION, ARTIFACT_KEY: "demos", **attrs})
+
+
+def open_demos(path: Path) -> zarr.Group:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist (has `demos` run? try `dvc repro`).")
+    group = zarr.open_group(str(path), mode="r")
+    check_version(group.attrs.get(VERSION_KEY), "demos", group.attrs.get(ARTIFACT_KEY), path)
+    missing = [name for name in DEMO_ARRAYS if name not in group]
+    if missing:
+        raise SchemaVersionError(f"{path} lacks arrays {missing}")
+    return group
 
 
 # ---------------------------------------------------------------------------------------------

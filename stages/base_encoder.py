@@ -7,11 +7,7 @@ from typing import Annotated
 
 import typer
 
-from hrp_pipeline.config import load_params
 from hrp_pipeline.contract import CLIPS_DIR
-from hrp_pipeline.encoders.checkpoints import CheckpointError
-from hrp_pipeline.pretrain.config import EncoderConfig
-from hrp_pipeline.pretrain.run import run_base_encoder
 from stages.common import ParamsOption, user_errors
 
 
@@ -23,6 +19,12 @@ def main(
         "dvclive/base_encoder"),
 ) -> None:
     """Build the base encoder (encoder.init: mae | random | checkpoint) and save it in the native format."""
+    # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
+    from hrp_pipeline.config import load_params
+    from hrp_pipeline.encoders.checkpoints import CheckpointError
+    from hrp_pipeline.pretrain.config import EncoderConfig
+    from hrp_pipeline.pretrain.run import run_base_encoder
+
     with user_errors(CheckpointError):
         base = params.resolve().parent
         config = EncoderConfig.from_params(load_params(params))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from stages import base_encoder, detect, extract, ingest, pretrain, show_clips, show_labels
+from stages import base_encoder, demos, detect, extract, ingest, pretrain, show_cameras, show_clips, show_labels
 
 app = typer.Typer(
     name="hrp-pipeline",
@@ -18,8 +18,10 @@ app.command("detect")(detect.main)
 app.command("extract")(extract.main)
 app.command("base-encoder")(base_encoder.main)
 app.command("pretrain")(pretrain.main)
+app.command("demos")(demos.main)
 app.command("show-clips")(show_clips.main)
 app.command("show-labels")(show_labels.main)
+app.command("show-cameras")(show_cameras.main)
 
 if __name__ == "__main__":
     app()

@@ -7,11 +7,7 @@ from typing import Annotated
 
 import typer
 
-from hrp_pipeline.config import load_params
 from hrp_pipeline.contract import CLIPS_DIR, DETECTIONS_DIR
-from hrp_pipeline.detect.config import DetectConfig
-from hrp_pipeline.detect.doh import DetectionInputError
-from hrp_pipeline.detect.pipeline import run_detect, write_detect_metrics
 from stages.common import ParamsOption, user_errors
 
 
@@ -25,6 +21,12 @@ def main(
     num_shards: Annotated[int, typer.Option(min=1, help="Number of shards the clip list is split into.")] = 1,
 ) -> None:
     """Detect hands, contact and active objects in every frame (detect.detector), cached per clip."""
+    # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
+    from hrp_pipeline.config import load_params
+    from hrp_pipeline.detect.config import DetectConfig
+    from hrp_pipeline.detect.doh import DetectionInputError
+    from hrp_pipeline.detect.pipeline import run_detect, write_detect_metrics
+
     with user_errors(DetectionInputError):
         config = DetectConfig.from_params(load_params(params))
         base = params.resolve().parent

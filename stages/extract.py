@@ -7,10 +7,7 @@ from typing import Annotated
 
 import typer
 
-from hrp_pipeline.config import load_params
 from hrp_pipeline.contract import CLIPS_DIR, DETECTIONS_DIR, LABELS_DIR
-from hrp_pipeline.extract.config import ExtractConfig
-from hrp_pipeline.extract.pipeline import run_extract
 from stages.common import ParamsOption, user_errors
 
 
@@ -24,6 +21,11 @@ def main(
         "metrics/labels_qa.json"),
 ) -> None:
     """Contact points (5 GMM means), future wrist and active-object box per frame, via SIFT homographies."""
+    # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
+    from hrp_pipeline.config import load_params
+    from hrp_pipeline.extract.config import ExtractConfig
+    from hrp_pipeline.extract.pipeline import run_extract
+
     with user_errors():
         config = ExtractConfig.from_params(load_params(params))
         summary, quality = run_extract(config, clips, detections, out, metrics, qa)

@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import CLIPS_DIR, LABELS_DIR
-from hrp_pipeline.viz import label_sheet, write_png
 from stages.common import user_errors
 
 
@@ -21,6 +20,9 @@ def main(
     scale: Annotated[int, typer.Option(min=1, help="Upscaling factor of each frame.")] = 2,
 ) -> None:
     """Contact means, future wrist and active-object box over sample frames (like the paper's Fig. 3)."""
+    # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
+    from hrp_pipeline.viz import label_sheet, write_png
+
     with user_errors():
         path = write_png(label_sheet(labels, clips, n=n, columns=columns, scale=scale), out)
     typer.echo(f"wrote {path}")

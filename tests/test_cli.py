@@ -37,10 +37,11 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     from hrp_pipeline.extract.config import ExtractConfig
     from hrp_pipeline.ingest.config import IngestConfig
     from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
+    from hrp_pipeline.sim.config import SimConfig
 
     stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
     reads = {"ingest": IngestConfig.PARAMS, "detect": DetectConfig.PARAMS, "extract": ExtractConfig.PARAMS,
-             "base_encoder": EncoderConfig.PARAMS, "pretrain": PretrainConfig.PARAMS}
+             "base_encoder": EncoderConfig.PARAMS, "pretrain": PretrainConfig.PARAMS, "demos": SimConfig.DEMOS_PARAMS}
     assert set(stages) == set(reads), "every stage's params must be checked here"
     for name, keys in reads.items():
         assert sorted(stages[name]["params"]) == sorted(keys), name
@@ -50,6 +51,7 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     ExtractConfig.from_params(params)
     EncoderConfig.from_params(params)
     PretrainConfig.from_params(params)
+    SimConfig.from_params(params)
 
 
 def test_ci_runs_the_readme_test_command():

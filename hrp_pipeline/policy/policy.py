@@ -1,0 +1,323 @@
+"""Behaviour cloning policy: (embedding [+ proprio]) -> BatchNorm -> MLP -> 5-mode GMM.
+
+The paper's policy (REFERENCE.md sections 1 and 6): the encoder's embedding, concatenated with
+the proprioception, batch-normalised, an MLP (512, 512) with ReLU and dropout 0.2, and a
+Gaussian-mixture head with 5 modes (:class:`~hrp_pipeline.policy.gmm.GMMHead`), trained by
+maximising the log-likelihood of the expert actions.
+
+The interface (STYLE.md) is small::
+
+    loss, info = policy.loss(batch)     # NLL of the expert actions (mean over rows), {"nll": ...}
+    action = policy.act(obs)            # (action_dim,) float32 numpy, in the env's [-1, 1]
+    policy.reset()                      # per-episode state (none yet; optionally reseeds act)
+
+and ``policy(batch)`` is ``policy.loss(batch)``, so that :func:`bc_loss` (``model(batch)``) is
+the ``loss_fn`` for :func:`hrp_pipeline.training.train_loop` and also goes through a DDP wrapper.
+
+Batch keys (tensors, rows first): ``embedding`` ``(B, D)`` float (frozen mode) or ``image``
+``(B, 3, S, S)`` uint8 or float in ``[0, 1]``; ``proprio`` ``(B, proprio_dim)``; ``action``
+``(B, action_dim)`` in the env's units; optionally ``aug_seed`` ``(B,)`` int64 (see below).
+
+Encoder modes:
+
+- **frozen** (``finetune_encoder=False``): the batches carry precomputed embeddings; the
+  encoder, if given, is a submodule whose parameters are switched off (``requires_grad=False``,
+  always in eval mode), kept so that :meth:`BCPolicy.act` can embed the live image (and saved
+  with the policy). Without an encoder, :meth:`~BCPolicy.act` needs ``obs["embedding"]``.
+- **finetune** (``finetune_encoder=True``, the paper's protocol): the batches carry images;
+  in training mode they are augmented (:mod:`.augment`), then ``encoder.normalise`` and the
+  encoder run, and the encoder trains end to end with the rest.
+
+Images are resized (bilinear, antialiased) to ``image_size`` (default: the encoder's) before
+the augmentation, at training and at acting alike.
+
+Normalisation statistics are buffers of the module (diffusion_policy keeps its normaliser
+inside the policy), so they travel in its ``state_dict``: proprio mean/std, and the per
+dimension action min/max that map the actions onto ``[-1, 1]``, the range of the GMM's tanh
+means. :meth:`~BCPolicy.fit_normaliser` sets them; :meth:`~BCPolicy.loss` and
+:meth:`~BCPolicy.act` refuse to run before it (a policy trained on unscaled actions is a silent
+bug otherwise).
+
+Augmentation randomness: with a batch key ``aug_seed`` (draw it in ``make_batch`` from the
+step's generator, :func:`augment_seeds`), the augmentation of a step is seeded from the batch,
+so a resumed run redoes the same augmentations; without it, torch's global generator is used.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from hrp_pipeline.encoders.vit import VisionTransformer
+from hrp_pipeline.policy.augment import AugmentConfig, augment
+from hrp_pipeline.policy.gmm import GMMHead
+
+__all__ = [
+    "ACTION", "ACTION_BOUNDS", "AUG_SEED", "EMBEDDING", "IMAGE", "PROPRIO", "BCPolicy",
+    "augment_seeds", "bc_loss", "images_to_float",
+]
+
+EMBEDDING = "embedding"
+IMAGE = "image"
+PROPRIO = "proprio"
+ACTION = "action"
+AUG_SEED = "aug_seed"
+
+#: The env's action box (MetaWorld): :meth:`BCPolicy.act` clips to it.
+ACTION_BOUNDS = (-1.0, 1.0)
+
+_TINY = 1e-6  # a std or half-range below this is treated as a constant dimension
+
+
+def images_to_float(images: torch.Tensor) -> torch.Tensor:
+    """uint8 ``(B, 3, H, W)`` -> float32 in ``[0, 1]`` (``/ 255``); float input passes through."""
+    if images.dtype == torch.uint8:
+        return images.float().div_(255.0)
+    if not images.is_floating_point():
+        raise ValueError(f"images must be uint8 or float in [0, 1], got {images.dtype}")
+    return images
+
+
+def augment_seeds(batch_size: int, generator: torch.Generator) -> torch.Tensor:
+    """``(batch_size,)`` int64 seeds for a batch's ``aug_seed`` key, drawn from ``generator``."""
+    return torch.randint(0, 2**62, (batch_size,), generator=generator, dtype=torch.int64)
+
+
+def bc_loss(model: nn.Module, batch: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+    """``loss_fn`` for :func:`~hrp_pipeline.training.train_loop`: ``model(batch)`` (DDP-safe)."""
+    return model(batch)
+
+
+def _as_tensor(values, name: str, dim: int) -> torch.Tensor:
+    tensor = torch.as_tensor(np.asarray(values, dtype=np.float64))
+    if tensor.ndim != 2 or tensor.shape[1] != dim or tensor.shape[0] < 1:
+        raise ValueError(f"{name} must be (N, {dim}) with N >= 1, got {tuple(tensor.shape)}")
+    if not bool(torch.isfinite(tensor).all()):
+        raise ValueError(f"{name} holds non-finite values")
+    return tensor
+
+
+class BCPolicy(nn.Module):
+    """The paper's behaviour-cloning policy; see the module docstring for modes and batch keys.
+
+    Args:
+        embed_dim: width of the embedding (the encoder's ``embed_dim`` when one is given).
+        proprio_dim: proprioception entries concatenated to the embedding (0: none).
+        action_dim: action entries.
+        hidden: MLP widths; each layer is Linear, ReLU, Dropout(``dropout``).
+        modes: GMM modes.
+        encoder: the image encoder (required for ``finetune_encoder`` and for acting on images).
+        finetune_encoder: train the encoder end to end on image batches (else frozen).
+        image_size: side the images are resized to for the encoder (default its ``image_size``).
+        augment: ``True`` for the default :class:`AugmentConfig`, a config, or ``False``/``None``.
+        min_std: the GMM's std floor, also its evaluation std.
+    """
+
+    def __init__(
+        self,
+        embed_dim: int,
+        proprio_dim: int = 4,
+        action_dim: int = 4,
+        hidden: Sequence[int] = (512, 512),
+        dropout: float = 0.2,
+        modes: int = 5,
+        encoder: VisionTransformer | None = None,
+        finetune_encoder: bool = False,
+        image_size: int | None = None,
+        augment: bool | AugmentConfig | None = True,
+        min_std: float = 1e-4,
+    ) -> None:
+        super().__init__()
+        if not isinstance(embed_dim, int) or embed_dim < 1:
+            raise ValueError(f"embed_dim must be a positive int, got {embed_dim!r}")
+        if not isinstance(proprio_dim, int) or proprio_dim < 0:
+            raise ValueError(f"proprio_dim must be an int >= 0, got {proprio_dim!r}")
+        if not 0 <= dropout < 1:
+            raise ValueError(f"dropout must be in [0, 1), got {dropout}")
+        if any(int(h) < 1 for h in hidden):
+            raise ValueError(f"hidden widths must be positive, got {tuple(hidden)}")
+        if finetune_encoder and encoder is None:
+            raise ValueError("finetune_encoder=True needs an encoder")
+        if encoder is not None and encoder.embed_dim != embed_dim:
+            raise ValueError(f"encoder.embed_dim {encoder.embed_dim} != embed_dim {embed_dim}")
+        self.embed_dim = embed_dim
+        self.proprio_dim = proprio_dim
+        self.action_dim = action_dim
+        self.finetune_encoder = bool(finetune_encoder)
+        if augment is True:
+            augment = AugmentConfig()
+        self.augment_config: AugmentConfig | None = augment or None
+        self.image_size = image_size if image_size is not None else (encoder.image_size if encoder else None)
+
+        self.encoder = encoder
+        if encoder is not None and not self.finetune_encoder:
+            encoder.requires_grad_(False)
+            encoder.eval()
+
+        in_dim = embed_dim + proprio_dim
+        self.input_norm = nn.BatchNorm1d(in_dim)
+        layers: list[nn.Module] = []
+        width = in_dim
+        for h in hidden:
+            layers += [nn.Linear(width, int(h)), nn.ReLU(), nn.Dropout(dropout)]
+            width = int(h)
+        self.mlp = nn.Sequential(*layers)
+        self.head = GMMHead(width, action_dim, modes=modes, min_std=min_std, tanh_means=True)
+
+        # The normaliser (persistent buffers: saved and loaded with the weights).
+        self.register_buffer("proprio_mean", torch.zeros(proprio_dim))
+        self.register_buffer("proprio_std", torch.ones(proprio_dim))
+        self.register_buffer("action_low", -torch.ones(action_dim))
+        self.register_buffer("action_high", torch.ones(action_dim))
+        self.register_buffer("normaliser_fitted", torch.tensor(False))
+        self._act_generator: torch.Generator | None = None
+
+    # -- modes and parameters ----------------------------------------------------------------
+    @property
+    def encoder_mode(self) -> str:
+        return "finetune" if self.finetune_encoder else "frozen"
+
+    def train(self, mode: bool = True) -> BCPolicy:
+        super().train(mode)
+        if self.encoder is not None and not self.finetune_encoder:
+            self.encoder.eval()  # a frozen encoder never leaves eval mode
+        return self
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """The parameters the optimiser should hold: all but a frozen encoder's."""
+        return [p for p in self.parameters() if p.requires_grad]
+
+    # -- normaliser ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def fit_normaliser(self, proprio, actions) -> None:
+        """Store proprio mean/std and action min/max (per dimension) from the training data.
+
+        ``proprio`` ``(N, proprio_dim)`` (``None`` when ``proprio_dim == 0``), ``actions``
+        ``(N, action_dim)``: numpy arrays or tensors. Constant dimensions get std / half-range 1
+        (they normalise to 0 and come back exactly).
+        """
+        actions_t = _as_tensor(actions, "actions", self.action_dim)
+        if self.proprio_dim:
+            proprio_t = _as_tensor(proprio, "proprio", self.proprio_dim)
+            self.proprio_mean.copy_(proprio_t.mean(dim=0))
+            std = proprio_t.std(dim=0, unbiased=False)
+            self.proprio_std.copy_(torch.where(std < _TINY, torch.ones_like(std), std))
+        self.action_low.copy_(actions_t.min(dim=0).values)
+        self.action_high.copy_(actions_t.max(dim=0).values)
+        self.normaliser_fitted.fill_(True)
+
+    def _action_centre_half(self) -> tuple[torch.Tensor, torch.Tensor]:
+        centre = (self.action_high + self.action_low) / 2
+        half = (self.action_high - self.action_low) / 2
+        return centre, torch.where(half < _TINY, torch.ones_like(half), half)
+
+    def normalise_action(self, action: torch.Tensor) -> torch.Tensor:
+        """Env units -> ``[-1, 1]`` (the training data's min/max map to -1/1)."""
+        centre, half = self._action_centre_half()
+        return (action.float() - centre) / half
+
+    def unnormalise_action(self, action: torch.Tensor) -> torch.Tensor:
+        """``[-1, 1]`` -> env units (the inverse of :meth:`normalise_action`)."""
+        centre, half = self._action_centre_half()
+        return action * half + centre
+
+    def normalise_proprio(self, proprio: torch.Tensor) -> torch.Tensor:
+        return (proprio.float() - self.proprio_mean) / self.proprio_std
+
+    def _require_fitted(self) -> None:
+        if not bool(self.normaliser_fitted):
+            raise RuntimeError("the policy's normaliser is not fitted: call fit_normaliser(proprio, actions) first")
+
+    # -- the network ---------------------------------------------------------------------------
+    def embed_images(self, images: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """``(B, 3, H, W)`` uint8 / [0, 1] images -> ``(B, D)``: resize, augment (training), encode."""
+        if self.encoder is None:
+            raise RuntimeError("this policy has no encoder: pass embeddings, not images")
+        if images.ndim != 4 or images.shape[1] != 3:
+            raise ValueError(f"expected (B, 3, H, W) images, got {tuple(images.shape)}")
+        x = images_to_float(images)
+        if x.shape[-2:] != (self.image_size, self.image_size):
+            x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear",
+                              align_corners=False, antialias=True)
+        if self.training and self.augment_config is not None:
+            x = augment(x, generator, self.augment_config)
+        if self.finetune_encoder:
+            return self.encoder(self.encoder.normalise(x))
+        with torch.no_grad():
+            return self.encoder(self.encoder.normalise(x))
+
+    def features(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+        """The MLP's output ``(B, hidden[-1])`` for a batch (embedding or image, plus proprio)."""
+        if self.finetune_encoder or EMBEDDING not in batch:
+            if IMAGE not in batch:
+                wanted = "image" if self.finetune_encoder else "embedding or image"
+                raise KeyError(f"the batch needs {wanted!r} ({self.encoder_mode} encoder); it has {sorted(batch)}")
+            embedding = self.embed_images(batch[IMAGE], generator)
+        else:
+            embedding = batch[EMBEDDING]
+            if embedding.ndim != 2 or embedding.shape[1] != self.embed_dim:
+                raise ValueError(f"expected embeddings (B, {self.embed_dim}), got {tuple(embedding.shape)}")
+        x = embedding.float()
+        if self.proprio_dim:
+            x = torch.cat([x, self.normalise_proprio(batch[PROPRIO]).to(x.device)], dim=1)
+        return self.mlp(self.input_norm(x))
+
+    def forward(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
+                ) -> tuple[torch.Tensor, dict[str, float]]:
+        """The loss: mean negative log-likelihood of the normalised actions; info ``{"nll": ...}``."""
+        self._require_fitted()
+        if generator is None and AUG_SEED in batch:
+            generator = torch.Generator().manual_seed(int(batch[AUG_SEED].reshape(-1)[0]))
+        target = self.normalise_action(batch[ACTION])
+        nll = -self.head.log_prob(self.features(batch, generator), target).mean()
+        return nll, {"nll": float(nll.detach())}
+
+    def loss(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
+             ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Same as ``self(batch)``: ``(loss, {"nll": loss})``. ``generator`` drives augmentation."""
+        return self(batch, generator)
+
+    # -- acting --------------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode: clear per-episode state (none yet); ``seed`` reseeds :meth:`act`'s draws."""
+        if seed is not None:
+            self._act_generator = torch.Generator().manual_seed(int(seed))
+
+    def act(self, obs: Mapping[str, np.ndarray], generator: torch.Generator | None = None,
+            mode: str = "sample") -> np.ndarray:
+        """One action for one observation: eval mode, no grad, a low-noise GMM sample.
+
+        ``obs`` holds ``image`` ``(S, S, 3)`` uint8 (or ``embedding`` ``(D,)`` in frozen mode)
+        and ``proprio`` ``(proprio_dim,)``. The mode is drawn from the mixing distribution
+        (``mode="sample"``) or is the most likely one (``"most_likely"``), with ``generator``
+        (else the one :meth:`reset` seeded, else torch's global one). Returns the action in the
+        env's units, clipped to :data:`ACTION_BOUNDS`, as ``(action_dim,)`` float32. The module's
+        train/eval mode is restored afterwards.
+        """
+        self._require_fitted()
+        device = self.action_low.device
+        batch: dict[str, torch.Tensor] = {}
+        if EMBEDDING in obs and not self.finetune_encoder:
+            batch[EMBEDDING] = torch.as_tensor(np.asarray(obs[EMBEDDING]), dtype=torch.float32, device=device)[None]
+        else:
+            image = np.asarray(obs[IMAGE])
+            if image.ndim != 3 or image.shape[2] != 3:
+                raise ValueError(f"obs['image'] must be (S, S, 3), got {image.shape}")
+            batch[IMAGE] = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].to(device)
+        if self.proprio_dim:
+            batch[PROPRIO] = torch.as_tensor(np.asarray(obs[PROPRIO]), dtype=torch.float32, device=device)[None]
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.no_grad():
+                if generator is None:
+                    generator = self._act_generator
+                sample = self.head.sample(self.features(batch), low_noise=True, generator=generator, mode=mode)
+                action = self.unnormalise_action(sample)[0].clamp(*ACTION_BOUNDS)
+        finally:
+            self.train(was_training)
+        return action.cpu().numpy().astype(np.float32)

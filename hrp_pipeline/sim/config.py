@@ -1,0 +1,38 @@
+"""Typed params of the robot-side stages (the ``sim`` and ``policy`` sections)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from hrp_pipeline.config import from_mapping
+from hrp_pipeline.sim.metaworld_env import TASKS
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    tasks: tuple[str, ...] = TASKS
+    camera: str = "top_cap2"
+    image_size: int = 128  # rendered frames (square)
+    demos_per_task: int = 10
+    eval_episodes: int = 5
+    seed: int = 0
+    workers: int = 2
+
+    #: What each stage reads (dvc.yaml lists exactly these).
+    DEMOS_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.demos_per_task",
+                                               "sim.seed")
+    EVAL_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.eval_episodes",
+                                              "sim.seed", "sim.workers")
+
+    def __post_init__(self) -> None:
+        unknown = [t for t in self.tasks if t not in TASKS]
+        if unknown or not self.tasks:
+            raise ValueError(f"tasks must be a non-empty list of {', '.join(TASKS)}; unknown: {unknown}")
+        for name in ("image_size", "demos_per_task", "eval_episodes", "workers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> SimConfig:
+        return from_mapping(cls, params.get("sim"), "sim")
