@@ -13,8 +13,10 @@ gives the same output.
 
 Differences from torchvision's ``RandomResizedCrop`` / ``GaussianBlur``, on purpose:
 
+- the aspect ``ratio`` is relative to the image's own aspect (1: the box has the image's shape,
+  so resizing it back to the input size does not distort), not absolute;
 - crop boxes are continuous (sub-pixel) and sampled directly inside the image (a box wider or
-  taller than the image, possible only with ``ratio`` far from 1, is clipped to it) instead of
+  taller than the image, possible only with ``ratio`` away from 1, is clipped to it) instead of
   integer boxes found by rejection sampling;
 - the crop is resampled with bilinear interpolation (``grid_sample``; the box is never larger
   than the image, so this only ever enlarges and needs no antialiasing);
@@ -73,14 +75,16 @@ def random_crop_boxes(n: int, height: int, width: int, generator: torch.Generato
                       ) -> torch.Tensor:
     """``(n, 4)`` float64 boxes ``(x0, y0, w, h)`` in pixels, inside a ``height x width`` image.
 
-    Area ``s * H * W`` with ``s ~ U(scale)``, aspect ``w / h = r`` with ``log r ~ U(log ratio)``
-    (torchvision's sampling), each side clipped to the image, the corner uniform over the
-    positions that keep the box inside.
+    Area ``s * H * W`` with ``s ~ U(scale)`` and aspect ``(w / h) / (W / H) = r`` with
+    ``log r ~ U(log ratio)`` (torchvision's sampling, but the ratio is relative to the image's
+    own aspect, so ``ratio = (1, 1)`` keeps it and a full-scale box is the whole image, square
+    or not): ``w = W sqrt(s r)``, ``h = H sqrt(s / r)``, each clipped to the image; the corner
+    is uniform over the positions that keep the box inside.
     """
-    area = _uniform(n, *scale, generator) * height * width
-    log_ratio = _uniform(n, math.log(ratio[0]), math.log(ratio[1]), generator)
-    w = torch.sqrt(area * torch.exp(log_ratio)).clamp(max=width)
-    h = torch.sqrt(area / torch.exp(log_ratio)).clamp(max=height)
+    area = _uniform(n, *scale, generator)
+    ratio_t = torch.exp(_uniform(n, math.log(ratio[0]), math.log(ratio[1]), generator))
+    w = (width * torch.sqrt(area * ratio_t)).clamp(max=width)
+    h = (height * torch.sqrt(area / ratio_t)).clamp(max=height)
     x0 = torch.rand(n, generator=generator, dtype=torch.float64) * (width - w)
     y0 = torch.rand(n, generator=generator, dtype=torch.float64) * (height - h)
     return torch.stack([x0, y0, w, h], dim=1)

@@ -39,8 +39,9 @@ means. :meth:`~BCPolicy.fit_normaliser` sets them; :meth:`~BCPolicy.loss` and
 bug otherwise).
 
 Augmentation randomness: with a batch key ``aug_seed`` (draw it in ``make_batch`` from the
-step's generator, :func:`augment_seeds`), the augmentation of a step is seeded from the batch,
-so a resumed run redoes the same augmentations; without it, torch's global generator is used.
+step's generator, :func:`augment_seeds`), the augmentation of a step is seeded from the batch
+(its first row: under DDP each rank's rows, so each rank's crops, differ), so a resumed run redoes
+the same augmentations; without it, torch's global generator is used.
 """
 
 from __future__ import annotations
@@ -53,7 +54,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from hrp_pipeline.encoders.vit import VisionTransformer
-from hrp_pipeline.policy.augment import AugmentConfig, augment
+from hrp_pipeline.policy.augment import AugmentConfig
+from hrp_pipeline.policy.augment import augment as augment_images
 from hrp_pipeline.policy.gmm import GMMHead
 
 __all__ = [
@@ -244,7 +246,7 @@ class BCPolicy(nn.Module):
             x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear",
                               align_corners=False, antialias=True)
         if self.training and self.augment_config is not None:
-            x = augment(x, generator, self.augment_config)
+            x = augment_images(x, generator, self.augment_config)
         if self.finetune_encoder:
             return self.encoder(self.encoder.normalise(x))
         with torch.no_grad():

@@ -1,0 +1,138 @@
+"""The ``train_policy`` stage: a GMM behaviour-cloning policy on one encoder for one task.
+
+``frozen`` (the CPU default, as in CortexBench): the encoder embeds every demo frame once (bf16
+autocast where enabled), and the policy trains on the cached embeddings. ``finetune`` (the
+paper's protocol): the encoder trains end to end on augmented images. Either way the one
+training loop of :mod:`hrp_pipeline.training` runs it, seeded and resumable.
+"""
+
+from __future__ import annotations
+
+import json
+from contextlib import nullcontext
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import safetensors.torch
+import torch
+import torch.nn.functional as F
+
+from hrp_pipeline import contract
+from hrp_pipeline.config import from_mapping
+from hrp_pipeline.encoders.checkpoints import load_encoder
+from hrp_pipeline.encoders.vit import VisionTransformer
+from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, IMAGE, PROPRIO, BCPolicy, augment_seeds, bc_loss
+from hrp_pipeline.training import LoopConfig, train_loop
+
+ENCODER_MODES = ("frozen", "finetune")
+POLICY_WEIGHTS, POLICY_METADATA = "policy.safetensors", "policy.json"
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    encoder_mode: str = "frozen"  # frozen | finetune
+    steps: int = 3000
+    batch_size: int = 64
+    lr: float = 1e-4  # Adam (paper: 1e-4, weight decay 1e-4)
+    weight_decay: float = 1e-4
+    hidden: tuple[int, ...] = (512, 512)
+    dropout: float = 0.2
+    modes: int = 5
+    augment: bool = True  # random resized crop + blur (finetune mode; frozen embeddings are fixed)
+    bf16: bool = True
+    seed: int = 0
+    log_every: int = 100
+    checkpoint_every: int = 1000
+
+    PARAMS: ClassVar[tuple[str, ...]] = ("policy",)
+
+    def __post_init__(self) -> None:
+        if self.encoder_mode not in ENCODER_MODES:
+            raise ValueError(f"encoder_mode must be one of {', '.join(ENCODER_MODES)}, got {self.encoder_mode!r}")
+        for name in ("steps", "batch_size", "modes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> PolicyConfig:
+        return from_mapping(cls, params.get("policy"), "policy")
+
+
+def _as_float_images(images: np.ndarray, size: int) -> torch.Tensor:
+    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255)
+    if x.shape[-2:] != (size, size):
+        x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+    return x
+
+
+@torch.no_grad()
+def embed_frames(encoder: VisionTransformer, images: np.ndarray, bf16: bool = True, batch: int = 64) -> torch.Tensor:
+    """(N, S, S, 3) uint8 -> (N, D) float32 embeddings (resized to the encoder's size, normalised)."""
+    encoder.eval()
+    out = []
+    for start in range(0, len(images), batch):
+        x = encoder.normalise(_as_float_images(images[start : start + batch], encoder.image_size))
+        with torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext():
+            out.append(encoder(x).float())
+    return torch.cat(out)
+
+
+def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, task: str, out_dir: Path,
+                     log=None, stop_at: int | None = None) -> dict:
+    """Train the policy of (encoder, task) and write ``out_dir`` (weights + metadata)."""
+    torch.manual_seed(config.seed)
+    demos = contract.open_demos(contract.demos_path(demos_dir, task))
+    images, proprio, actions = demos["images"][:], demos["proprio"][:], demos["actions"][:]
+    encoder = load_encoder(encoder_dir, "native")
+    finetune = config.encoder_mode == "finetune"
+    policy = BCPolicy(encoder.embed_dim, proprio.shape[1], actions.shape[1], config.hidden, config.dropout,
+                      config.modes, encoder=encoder, finetune_encoder=finetune, augment=config.augment and finetune)
+    policy.fit_normaliser(proprio, actions)
+    data = {PROPRIO: torch.from_numpy(proprio), ACTION: torch.from_numpy(actions)}
+    if finetune:
+        data[IMAGE] = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)
+    else:
+        # Once per frame, cached for all steps; fp32 like act(), so train and test embeddings agree.
+        data[EMBEDDING] = embed_frames(encoder, images, bf16=False)
+    n = len(actions)
+
+    def make_batch(step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        index = torch.randint(0, n, (config.batch_size,), generator=generator)
+        batch = {k: v[index] for k, v in data.items()}
+        batch[AUG_SEED] = augment_seeds(config.batch_size, generator)
+        return batch
+
+    optimizer = torch.optim.Adam(policy.trainable_parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    train_loop(policy, optimizer, make_batch, bc_loss,
+               LoopConfig(config.steps, config.batch_size, config.seed, config.bf16 and finetune,
+                          config.checkpoint_every, config.log_every),
+               log=log, stop_at=stop_at)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    # A frozen encoder is not copied into every policy: the metadata names it instead.
+    state = {k: v.contiguous() for k, v in policy.state_dict().items() if finetune or not k.startswith("encoder.")}
+    safetensors.torch.save_file(state, out / POLICY_WEIGHTS)
+    meta = {"task": task, "encoder_dir": str(encoder_dir), "config": asdict(config), "n_frames": n,
+            "n_episodes": int(demos["episode_ends"].shape[0]), "embed_dim": encoder.embed_dim,
+            "proprio_dim": int(proprio.shape[1]), "action_dim": int(actions.shape[1])}
+    (out / POLICY_METADATA).write_text(json.dumps(meta, indent=2) + "\n")
+    return meta
+
+
+def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy:
+    """A trained policy with its encoder, ready to ``act``."""
+    policy_dir = Path(policy_dir)
+    meta = json.loads((policy_dir / POLICY_METADATA).read_text())
+    config = PolicyConfig(**{**meta["config"], "hidden": tuple(meta["config"]["hidden"])})
+    encoder = load_encoder(encoder_dir or meta["encoder_dir"], "native")
+    finetune = config.encoder_mode == "finetune"
+    policy = BCPolicy(meta["embed_dim"], meta["proprio_dim"], meta["action_dim"], config.hidden, config.dropout,
+                      config.modes, encoder=encoder, finetune_encoder=finetune, augment=False)
+    state = safetensors.torch.load_file(policy_dir / POLICY_WEIGHTS)
+    missing, unexpected = policy.load_state_dict(state, strict=False)
+    assert not unexpected, unexpected
+    assert all(k.startswith("encoder.") for k in missing) and (finetune is False or not missing), missing
+    policy.eval()
+    return policy
