@@ -116,3 +116,50 @@ stages:
       - sim.seed
     outs:
       - data/demos
+  train_policy:
+    matrix:
+      encoder: [base, hrp]
+      task: ${sim.tasks}
+    cmd: hrp-pipeline train-policy --params params.yaml --encoder models/${item.encoder} --task ${item.task} --demos data/demos --out models/policies/${item.encoder}/${item.task}
+    deps:
+      - models/${item.encoder}
+      - data/demos/${item.task}.zarr
+      - stages/train_policy.py
+      - hrp_pipeline/policy
+      - hrp_pipeline/encoders
+      - hrp_pipeline/training.py
+      - hrp_pipeline/contract.py
+    params:
+      - policy
+    outs:
+      - models/policies/${item.encoder}/${item.task}
+  evaluate:
+    cmd: hrp-pipeline evaluate --params params.yaml --encoder base=models/base --encoder hrp=models/hrp --policies models/policies --metrics metrics/eval.json --plot-rows metrics/eval_episodes.json --chart reports/eval.png --gifs reports/rollouts
+    deps:
+      - models/policies
+      - models/base
+      - models/hrp
+      - stages/evaluate.py
+      - hrp_pipeline/evaluation.py
+      - hrp_pipeline/sim
+      - hrp_pipeline/policy
+      - hrp_pipeline/parallel.py
+    params:
+      - sim.tasks
+      - sim.camera
+      - sim.image_size
+      - sim.eval_episodes
+      - sim.seed
+      - sim.workers
+    metrics:
+      - metrics/eval.json:
+          cache: false
+    plots:
+      - metrics/eval_episodes.json:
+          x: task
+          y: success
+          template: bar_horizontal
+          cache: false
+    outs:
+      - reports/eval.png
+      - reports/rollouts

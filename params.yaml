@@ -114,6 +114,21 @@ sim:                       # MetaWorld v3 (CortexBench protocol, REFERENCE.md se
   camera: top_cap2         # the CortexBench camera (added programmatically), or a stock camera
   image_size: 128          # rendered frames; the policy resizes them to the encoder's size
   demos_per_task: 10       # successful scripted-expert demos kept per task
-  eval_episodes: 5         # evaluation rollouts per (encoder, task), horizon 500
+  eval_episodes: 3         # evaluation rollouts per (encoder, task), horizon 500
   seed: 0
   workers: 2               # evaluation worker processes (one rendering env each)
+
+policy:                    # behaviour cloning (REFERENCE.md section 6), one policy per (encoder, task)
+  encoder_mode: frozen     # frozen (CPU default, CortexBench: embeddings cached) | finetune (the paper)
+  steps: 2000
+  batch_size: 64
+  lr: 0.0001               # Adam, weight decay 1e-4 (paper)
+  weight_decay: 0.0001
+  hidden: [512, 512]
+  dropout: 0.2
+  modes: 5                 # GMM modes
+  augment: true            # random resized crop + blur (finetune mode)
+  bf16: true               # finetune mode
+  seed: 0
+  log_every: 100
+  checkpoint_every: 1000

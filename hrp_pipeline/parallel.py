@@ -8,6 +8,7 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
 
 import cv2
+import torch
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
@@ -19,6 +20,7 @@ def _single_threaded(initializer: Callable[..., None] | None, *initargs: Any) ->
     # The pool provides the parallelism; OpenCV's and BLAS's own threads would oversubscribe the cores.
     cv2.setNumThreads(1)
     threadpool_limits(limits=1)
+    torch.set_num_threads(1)
     if initializer is not None:
         initializer(*initargs)
 

@@ -4,7 +4,19 @@ from __future__ import annotations
 
 import typer
 
-from stages import base_encoder, demos, detect, extract, ingest, pretrain, show_cameras, show_clips, show_labels
+from stages import (
+    base_encoder,
+    demos,
+    detect,
+    evaluate,
+    extract,
+    ingest,
+    pretrain,
+    show_cameras,
+    show_clips,
+    show_labels,
+    train_policy,
+)
 
 app = typer.Typer(
     name="hrp-pipeline",
@@ -19,6 +31,8 @@ app.command("extract")(extract.main)
 app.command("base-encoder")(base_encoder.main)
 app.command("pretrain")(pretrain.main)
 app.command("demos")(demos.main)
+app.command("train-policy")(train_policy.main)
+app.command("evaluate")(evaluate.main)
 app.command("show-clips")(show_clips.main)
 app.command("show-labels")(show_labels.main)
 app.command("show-cameras")(show_cameras.main)

@@ -33,7 +33,7 @@ POLICY_WEIGHTS, POLICY_METADATA = "policy.safetensors", "policy.json"
 @dataclass(frozen=True)
 class PolicyConfig:
     encoder_mode: str = "frozen"  # frozen | finetune
-    steps: int = 3000
+    steps: int = 2000
     batch_size: int = 64
     lr: float = 1e-4  # Adam (paper: 1e-4, weight decay 1e-4)
     weight_decay: float = 1e-4

@@ -15,7 +15,7 @@ class SimConfig:
     camera: str = "top_cap2"
     image_size: int = 128  # rendered frames (square)
     demos_per_task: int = 10
-    eval_episodes: int = 5
+    eval_episodes: int = 3
     seed: int = 0
     workers: int = 2
 

@@ -1,0 +1,137 @@
+"""The ``evaluate`` stage: success rates of every (encoder, task) policy, the paper's measure.
+
+Outputs: ``metrics/eval.json`` laid out like the paper's tables,
+``{encoder: {task: {"mean", "stderr", "n"}, "average": {"mean", "stderr"}}}``; per-episode rows
+for ``dvc plots``; a bar chart (base vs HRP per task, with standard errors, like the paper's
+Fig. 5); and a short rollout GIF per task.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hrp_pipeline.parallel import map_in_workers
+from hrp_pipeline.sim.config import SimConfig
+
+
+@dataclass(frozen=True)
+class EvalJob:
+    encoder: str
+    task: str
+    policy_dir: str
+    encoder_dir: str
+    record: bool
+
+
+def _run_job(job: EvalJob) -> dict:
+    import hrp_pipeline  # noqa: F401  (headless GL before mujoco)
+    from hrp_pipeline.policy.train import load_policy
+    from hrp_pipeline.sim.evaluate import evaluate
+
+    config = _WORKER["config"]
+    policy = load_policy(Path(job.policy_dir), Path(job.encoder_dir))
+    results = evaluate(job.task, policy, config.eval_episodes, config.seed, config.image_size, config.camera,
+                       record_first=job.record)
+    return {"encoder": job.encoder, "task": job.task, "successes": [r.success for r in results],
+            "steps": [r.steps for r in results], "seeds": [r.seed for r in results],
+            "frames": results[0].frames if job.record else []}
+
+
+_WORKER: dict = {}
+
+
+def _init(config: SimConfig) -> None:
+    import os
+
+    # Mesa's software rasteriser starts a thread per core by default; the pool already uses them.
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    _WORKER["config"] = config
+
+
+def eval_table(rows: list[dict], encoders: list[str], tasks: list[str]) -> dict:
+    """The paper's layout; the average's standard error is over all the encoder's episodes."""
+    from hrp_pipeline.sim.evaluate import success_stats
+
+    table = {}
+    for encoder in encoders:
+        table[encoder] = {}
+        everything = []
+        for task in tasks:
+            successes = [s for r in rows if r["encoder"] == encoder and r["task"] == task for s in r["successes"]]
+            table[encoder][task] = success_stats(successes)
+            everything += successes
+        stats = success_stats(everything)
+        table[encoder]["average"] = {"mean": stats["mean"], "stderr": stats["stderr"]}
+    return table
+
+
+def format_table(table: dict, tasks: list[str]) -> str:
+    short = [t.removesuffix("-v3") for t in tasks]
+    width = max(12, *(len(s) for s in short))
+    lines = ["encoder  " + "  ".join(f"{s:>{width}}" for s in short) + f"  {'average':>{width}}"]
+    for encoder, row in table.items():
+        cells = [f"{row[t]['mean']:.2f} ± {row[t]['stderr']:.2f}" for t in tasks]
+        cells.append(f"{row['average']['mean']:.2f} ± {row['average']['stderr']:.2f}")
+        lines.append(f"{encoder:<8} " + "  ".join(f"{c:>{width}}" for c in cells))
+    return "\n".join(lines)
+
+
+def bar_chart(table: dict, tasks: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = [t.removesuffix("-v3") for t in tasks] + ["average"]
+    x = np.arange(len(labels))
+    width = 0.8 / max(1, len(table))
+    fig, ax = plt.subplots(figsize=(1.6 * len(labels) + 2, 3.6))
+    for i, (encoder, row) in enumerate(table.items()):
+        keys = [*tasks, "average"]
+        ax.bar(x + (i - (len(table) - 1) / 2) * width, [row[k]["mean"] for k in keys], width,
+               yerr=[row[k]["stderr"] for k in keys], capsize=3, label=encoder)
+    ax.set_xticks(x, labels, rotation=15)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate")
+    ax.set_title("MetaWorld success, mean ± standard error")
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_gif(frames: list[np.ndarray], path: Path, every: int = 4, fps: int = 15) -> None:
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images = [Image.fromarray(f) for f in frames[::every]] or [Image.fromarray(frames[-1])]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+
+
+def run_evaluate(config: SimConfig, encoders: dict[str, Path], policies_root: Path, metrics_path: Path,
+                 plot_rows_path: Path, chart_path: Path, gif_dir: Path) -> dict:
+    """Evaluate every (encoder, task) policy in worker processes; write the metrics and pictures."""
+    tasks = list(config.tasks)
+    names = list(encoders)
+    jobs = [EvalJob(name, task, str(Path(policies_root) / name / task), str(encoders[name]),
+                    record=(name == names[-1])) for task in tasks for name in names]
+    rows = list(map_in_workers(_run_job, jobs, config.workers, "evaluate: policy rollouts", _init, (config,)))
+    table = eval_table(rows, names, tasks)
+    metrics_path = Path(metrics_path)
+    metrics_path.parent.mkdir(parents=True, exist_ok=True)
+    metrics_path.write_text(json.dumps(table, indent=2) + "\n")
+    plot_rows = [{"encoder": r["encoder"], "task": r["task"].removesuffix("-v3"), "episode": i, "seed": seed,
+                  "success": int(s), "steps": steps}
+                 for r in rows for i, (s, steps, seed) in enumerate(zip(r["successes"], r["steps"], r["seeds"]))]
+    Path(plot_rows_path).parent.mkdir(parents=True, exist_ok=True)
+    Path(plot_rows_path).write_text(json.dumps(plot_rows, indent=1) + "\n")
+    bar_chart(table, tasks, Path(chart_path))
+    for r in rows:
+        if r["frames"]:
+            write_gif(r["frames"], Path(gif_dir) / f"{r['task']}-{r['encoder']}.gif")
+    return table

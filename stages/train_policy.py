@@ -1,0 +1,34 @@
+"""``hrp-pipeline train-policy``: a behaviour-cloning policy for one (encoder, task)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from hrp_pipeline.contract import DEMOS_DIR
+from stages.common import ParamsOption, user_errors
+
+
+def main(
+    encoder: Annotated[Path, typer.Option(help="An encoder in the native format (models/base, models/hrp).")],
+    task: Annotated[str, typer.Option(help="A MetaWorld task, e.g. drawer-open-v3.")],
+    out: Annotated[Path, typer.Option(help="Output directory for the policy.")],
+    params: ParamsOption = Path("params.yaml"),
+    demos: Annotated[Path, typer.Option(help="The demos output.")] = DEMOS_DIR,
+    plots: Annotated[Path | None, typer.Option(help="dvclive directory for the loss curve.")] = None,
+) -> None:
+    """Embed the task's demos with the encoder (frozen) or fine-tune it (finetune), train a GMM policy."""
+    from hrp_pipeline.config import load_params
+    from hrp_pipeline.encoders.checkpoints import CheckpointError
+    from hrp_pipeline.policy.train import PolicyConfig, run_train_policy
+    from hrp_pipeline.pretrain.run import DvcLiveLogger
+
+    with user_errors(CheckpointError):
+        config = PolicyConfig.from_params(load_params(params))
+        logger = DvcLiveLogger(plots, resume=False)
+        meta = run_train_policy(config, encoder, demos, task, out, log=logger)
+        logger.close()
+    typer.echo(f"{task} on {encoder}: policy trained on {meta['n_frames']} frames "
+               f"({meta['n_episodes']} demos, {config.encoder_mode} encoder), written to {out}")
