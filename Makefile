@@ -22,6 +22,7 @@ system-deps:
 
 run: setup
 	dvc repro
+	@hrp-pipeline show-results
 
 test: setup
 	$(BIN)/python -m pytest

@@ -15,6 +15,7 @@ from stages import (
     show_cameras,
     show_clips,
     show_labels,
+    show_results,
     train_policy,
 )
 
@@ -36,6 +37,7 @@ app.command("evaluate")(evaluate.main)
 app.command("show-clips")(show_clips.main)
 app.command("show-labels")(show_labels.main)
 app.command("show-cameras")(show_cameras.main)
+app.command("show-results")(show_results.main)
 
 if __name__ == "__main__":
     app()

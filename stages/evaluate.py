@@ -30,5 +30,5 @@ def main(
         encoders = dict(item.split("=", 1) for item in encoder)
         table = run_evaluate(config, {k: Path(v) for k, v in encoders.items()}, policies, metrics, plot_rows,
                              chart, gifs)
-    typer.echo("success rate, mean ± standard error over episodes:")
+    typer.echo("MetaWorld success rate, mean ± standard error over episodes:")
     typer.echo(format_table(table, list(config.tasks)))
