@@ -37,11 +37,13 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     from hrp_pipeline.extract.config import ExtractConfig
     from hrp_pipeline.ingest.config import IngestConfig
     from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
+    from hrp_pipeline.policy.train import PolicyConfig
     from hrp_pipeline.sim.config import SimConfig
 
     stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
     reads = {"ingest": IngestConfig.PARAMS, "detect": DetectConfig.PARAMS, "extract": ExtractConfig.PARAMS,
-             "base_encoder": EncoderConfig.PARAMS, "pretrain": PretrainConfig.PARAMS, "demos": SimConfig.DEMOS_PARAMS}
+             "base_encoder": EncoderConfig.PARAMS, "pretrain": PretrainConfig.PARAMS, "demos": SimConfig.DEMOS_PARAMS,
+             "train_policy": PolicyConfig.PARAMS, "evaluate": SimConfig.EVAL_PARAMS}
     assert set(stages) == set(reads), "every stage's params must be checked here"
     for name, keys in reads.items():
         assert sorted(stages[name]["params"]) == sorted(keys), name
@@ -52,6 +54,7 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     EncoderConfig.from_params(params)
     PretrainConfig.from_params(params)
     SimConfig.from_params(params)
+    PolicyConfig.from_params(params)
 
 
 def test_ci_runs_the_readme_test_command():

@@ -50,7 +50,9 @@ def dvc(run, *args):
 
 def test_repro_then_nothing_to_do_then_param_change(repo_copy):
     root, run = repo_copy
-    out = dvc(run, "repro")
+    # The human-video half of the pipeline; the robot half has its own end-to-end CLI test
+    # (tests/policy/test_stages.py) and runs in `make run`.
+    out = dvc(run, "repro", "extract")
     assert "Running stage 'ingest'" in out and "kept 2 clips" in out
     assert "Running stage 'detect'" in out and "cache: 0 hits, 2 misses" in out
     assert "Running stage 'extract'" in out and "quality vs ground truth" in out
@@ -58,16 +60,16 @@ def test_repro_then_nothing_to_do_then_param_change(repo_copy):
     assert len(read_detections(root / "data" / "detections")) > 0
     assert "hand_box_iou_median" in dvc(run, "metrics", "show")
 
-    out = dvc(run, "repro")
+    out = dvc(run, "repro", "extract")
     assert all(f"Stage '{s}' didn't change" in out for s in ("ingest", "detect", "extract"))
     assert "Running stage" not in out
-    assert "Data and pipelines are up to date" in dvc(run, "status")
+    assert "changed" not in dvc(run, "status", "extract")
 
     # One more clip: both stages re-run, and the detection cache survives `dvc repro`.
-    out = dvc(run, "exp", "run", "-S", "ingest.synthetic.n_clips=3")
+    out = dvc(run, "exp", "run", "extract", "-S", "ingest.synthetic.n_clips=3")
     assert "Running stage 'ingest'" in out and "cache: 2 hits, 1 misses" in out
     assert len(load_clips(root / "data" / "clips").manifest) == 3
 
     # A detector param re-runs detect only.
-    out = dvc(run, "exp", "run", "-S", "detect.classical.contact_margin_px=3")
+    out = dvc(run, "exp", "run", "extract", "-S", "detect.classical.contact_margin_px=3")
     assert "Stage 'ingest' didn't change" in out and "Running stage 'detect'" in out
