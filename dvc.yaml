@@ -24,6 +24,7 @@ stages:
       - hrp_pipeline/config.py
       - hrp_pipeline/data.py
       - hrp_pipeline/parallel.py
+      - hrp_pipeline/hashing.py
     params:
       - detect
     outs:
@@ -63,6 +64,7 @@ stages:
       - hrp_pipeline/encoders
       - hrp_pipeline/pretrain
       - hrp_pipeline/training.py
+      - hrp_pipeline/hashing.py
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/data.py
@@ -85,6 +87,7 @@ stages:
       - hrp_pipeline/pretrain
       - hrp_pipeline/training.py
       - hrp_pipeline/extract/dataset.py
+      - hrp_pipeline/hashing.py
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/data.py

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-import hashlib
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -13,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from hrp_pipeline.data import ClipStore
+from hrp_pipeline.hashing import file_sha256
 from hrp_pipeline.detect.types import ClipDetections, HandDetection
 
 
@@ -71,24 +70,9 @@ class Detector(ABC):
         """Detections for every frame of one clip."""
 
 
-@functools.lru_cache(maxsize=256)
-def _digest(path: str, size: int, mtime_ns: int) -> str:
-    # Keyed by size and mtime too, so a rewritten file is hashed again; an EPIC pickle serves
-    # every clip of its video and is hashed once per run.
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def file_fingerprint(paths: list[Path]) -> dict:
     """sha256 of each input file, by file name: the cache follows content, not timestamps."""
-    out = {}
-    for path in paths:
-        stat = Path(path).stat()
-        out[Path(path).name] = _digest(str(path), stat.st_size, stat.st_mtime_ns)
-    return out
+    return {Path(path).name: file_sha256(path) for path in paths}
 
 
 def to_columns(detections: ClipDetections) -> dict[str, list]:

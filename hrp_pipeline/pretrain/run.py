@@ -17,6 +17,7 @@ from hrp_pipeline.data import load_clips
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer, vit
 from hrp_pipeline.extract.dataset import AffordanceDataset
+from hrp_pipeline.hashing import file_sha256
 from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
 from hrp_pipeline.pretrain.hrp import AffordanceHeads, HRPModel, hrp_loss, select_trainable
 from hrp_pipeline.pretrain.mae import MAE, random_masking, warmup_cosine
@@ -26,12 +27,10 @@ TRAIN_CACHE = Path(".cache/train")  # resumable checkpoints, outside every DVC o
 
 
 def file_digest(paths: list[Path]) -> str:
+    """One hash over several files (names and contents)."""
     digest = hashlib.sha256()
     for path in sorted(paths):
-        digest.update(str(Path(path).name).encode())
-        with open(path, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                digest.update(block)
+        digest.update(f"{Path(path).name}:{file_sha256(path)}".encode())
     return digest.hexdigest()
 
 
