@@ -130,7 +130,8 @@ def run_base_encoder(config: EncoderConfig, clips_dir: Path, out_dir: Path, base
             inputs = file_digest([layout.manifest])
             source.update(mae=asdict(config.mae), clips_manifest_sha256=inputs)
             train_mae(encoder, config, clips_dir, plots_dir, cache_root or Path(base_dir) / TRAIN_CACHE, inputs, stop_at)
-    save_native(encoder, out_dir, source=source)
+    if Distributed.from_env().is_main:  # under torchrun, one rank writes the result
+        save_native(encoder, out_dir, source=source)
     return source
 
 
