@@ -39,6 +39,7 @@ stages:
       - data/detections
       - stages/extract.py
       - hrp_pipeline/extract
+      - hrp_pipeline/images.py
       - hrp_pipeline/detect/smoothing.py
       - hrp_pipeline/detect/pipeline.py
       - hrp_pipeline/vision
@@ -64,6 +65,7 @@ stages:
       - hrp_pipeline/encoders
       - hrp_pipeline/pretrain
       - hrp_pipeline/training.py
+      - hrp_pipeline/images.py
       - hrp_pipeline/hashing.py
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
@@ -86,6 +88,7 @@ stages:
       - hrp_pipeline/encoders
       - hrp_pipeline/pretrain
       - hrp_pipeline/training.py
+      - hrp_pipeline/images.py
       - hrp_pipeline/extract/dataset.py
       - hrp_pipeline/hashing.py
       - hrp_pipeline/contract.py
@@ -131,6 +134,7 @@ stages:
       - hrp_pipeline/policy
       - hrp_pipeline/encoders
       - hrp_pipeline/training.py
+      - hrp_pipeline/images.py
       - hrp_pipeline/contract.py
     params:
       - policy
@@ -146,6 +150,7 @@ stages:
       - hrp_pipeline/evaluation.py
       - hrp_pipeline/sim
       - hrp_pipeline/policy
+      - hrp_pipeline/images.py
       - hrp_pipeline/parallel.py
     params:
       - sim.tasks

@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch.utils.data import Dataset
 
 from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.extract.pipeline import read_labels
+from hrp_pipeline.images import resize_square
 
 
 class AffordanceDataset(Dataset):
@@ -49,9 +49,8 @@ class AffordanceDataset(Dataset):
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         frame = torch.from_numpy(np.ascontiguousarray(self._frames[int(self.frame_rows[index])]))
         image = frame.permute(2, 0, 1).float().div_(255.0)
-        if self.image_size is not None and image.shape[1:] != (self.image_size, self.image_size):
-            image = F.interpolate(image[None], size=(self.image_size, self.image_size), mode="bilinear",
-                                  antialias=True, align_corners=False)[0]
+        if self.image_size is not None:
+            image = resize_square(image[None], self.image_size)[0]
         item = {"image": image}
         item.update({name: values[index] for name, values in self.labels.items()})
         item.update({name: values[index] for name, values in self.masks.items()})

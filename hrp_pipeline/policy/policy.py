@@ -50,10 +50,10 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from hrp_pipeline.encoders.vit import VisionTransformer
+from hrp_pipeline.images import resize_square
 from hrp_pipeline.policy.augment import AugmentConfig
 from hrp_pipeline.policy.augment import augment as augment_images
 from hrp_pipeline.policy.gmm import GMMHead
@@ -242,9 +242,7 @@ class BCPolicy(nn.Module):
         if images.ndim != 4 or images.shape[1] != 3:
             raise ValueError(f"expected (B, 3, H, W) images, got {tuple(images.shape)}")
         x = images_to_float(images)
-        if x.shape[-2:] != (self.image_size, self.image_size):
-            x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear",
-                              align_corners=False, antialias=True)
+        x = resize_square(x, self.image_size)
         if self.training and self.augment_config is not None:
             x = augment_images(x, generator, self.augment_config)
         if self.finetune_encoder:

@@ -17,12 +17,12 @@ from typing import Any, ClassVar
 import numpy as np
 import safetensors.torch
 import torch
-import torch.nn.functional as F
 
 from hrp_pipeline import contract
 from hrp_pipeline.config import from_mapping
 from hrp_pipeline.encoders.checkpoints import load_encoder
 from hrp_pipeline.encoders.vit import VisionTransformer
+from hrp_pipeline.images import resize_square
 from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, IMAGE, PROPRIO, BCPolicy, augment_seeds, bc_loss
 from hrp_pipeline.training import LoopConfig, train_loop
 
@@ -62,9 +62,7 @@ class PolicyConfig:
 
 def _as_float_images(images: np.ndarray, size: int) -> torch.Tensor:
     x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255)
-    if x.shape[-2:] != (size, size):
-        x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
-    return x
+    return resize_square(x, size)  # the same resize as BCPolicy.act, so embeddings agree
 
 
 @torch.no_grad()

@@ -18,6 +18,7 @@ from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer, vit
 from hrp_pipeline.extract.dataset import AffordanceDataset
 from hrp_pipeline.hashing import file_sha256
+from hrp_pipeline.images import resize_square
 from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
 from hrp_pipeline.pretrain.hrp import AffordanceHeads, HRPModel, hrp_loss, select_trainable
 from hrp_pipeline.pretrain.mae import MAE, random_masking, warmup_cosine
@@ -63,12 +64,6 @@ class DvcLiveLogger:
             self.live.end()
 
 
-def _resize(images: torch.Tensor, size: int) -> torch.Tensor:
-    if images.shape[-2:] == (size, size):
-        return images
-    return F.interpolate(images, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
-
-
 # ---------------------------------------------------------------------------------------------
 # base_encoder
 # ---------------------------------------------------------------------------------------------
@@ -89,7 +84,7 @@ class FrameBatches:
             ch, cw = max(1, round(h * scale ** 0.5)), max(1, round(w * scale ** 0.5))
             y = int(torch.randint(0, h - ch + 1, (), generator=generator))
             x = int(torch.randint(0, w - cw + 1, (), generator=generator))
-            crop = _resize(frame[None, :, y : y + ch, x : x + cw], self.image_size)[0]
+            crop = resize_square(frame[None, :, y : y + ch, x : x + cw], self.image_size)[0]
             if torch.rand((), generator=generator).item() < 0.5:
                 crop = crop.flip(-1)
             crops.append(crop)
