@@ -126,7 +126,8 @@ stages:
     matrix:
       encoder: [base, hrp]
       task: ${sim.tasks}
-    cmd: hrp-pipeline train-policy --params params.yaml --encoder models/${item.encoder} --task ${item.task} --demos data/demos --out models/policies/${item.encoder}/${item.task}
+      seed: ${seeds}
+    cmd: hrp-pipeline train-policy --params params.yaml --encoder models/${item.encoder} --task ${item.task} --seed ${item.seed} --demos data/demos --out models/policies/${item.encoder}/${item.task}/seed-${item.seed}
     deps:
       - models/${item.encoder}
       - data/demos/${item.task}.zarr
@@ -139,7 +140,7 @@ stages:
     params:
       - policy
     outs:
-      - models/policies/${item.encoder}/${item.task}
+      - models/policies/${item.encoder}/${item.task}/seed-${item.seed}
   evaluate:
     cmd: hrp-pipeline evaluate --params params.yaml --encoder base=models/base --encoder hrp=models/hrp --policies models/policies --metrics metrics/eval.json --plot-rows metrics/eval_episodes.json --chart reports/eval.png --gifs reports/rollouts
     deps:
@@ -159,6 +160,7 @@ stages:
       - sim.eval_episodes
       - sim.seed
       - sim.workers
+      - seeds
     metrics:
       - metrics/eval.json:
           cache: false

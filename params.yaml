@@ -74,6 +74,11 @@ lambda_hand: 0.5
 lambda_obj: 0.05
 finetune_scheme: layernorm
 
+# Seeds of the robot side: one policy per (encoder, task, seed), each evaluated on its own
+# sim.eval_episodes starts; success ± standard error pools seeds x episodes. More seeds:
+# `dvc exp run -S 'seeds=[0,1,2]'` (only the new seeds' policies train).
+seeds: [0]
+
 encoder:                   # the base encoder HRP starts from (stage base_encoder -> models/base)
   init: mae                # mae (pre-train here on the ingested frames) | random | checkpoint
   arch: tiny               # ViT-Ti/16 | small | base, for mae and random
@@ -129,6 +134,5 @@ policy:                    # behaviour cloning (REFERENCE.md section 6), one pol
   modes: 5                 # GMM modes
   augment: true            # random resized crop + blur (finetune mode)
   bf16: true               # finetune mode
-  seed: 0
   log_every: 100
   checkpoint_every: 1000

@@ -1,9 +1,12 @@
-"""The ``evaluate`` stage: success rates of every (encoder, task) policy, the paper's measure.
+"""The ``evaluate`` stage: success rates of every (encoder, task, seed) policy, the paper's measure.
 
-Outputs: ``metrics/eval.json`` laid out like the paper's tables,
-``{encoder: {task: {"mean", "stderr", "n"}, "average": {"mean", "stderr"}}}``; per-episode rows
-for ``dvc plots``; a bar chart (base vs HRP per task, with standard errors, like the paper's
-Fig. 5); and a short rollout GIF per task.
+Each policy seed (params ``seeds``) is rolled out ``sim.eval_episodes`` times from its own starts;
+a cell pools its seeds x episodes rollouts: mean success and the standard error of that mean
+(sample std / sqrt(n), n = seeds x episodes), so the error covers both the policy's seed and the
+episode's start. Outputs: ``metrics/eval.json`` laid out like the paper's tables,
+``{encoder: {task: {"mean", "stderr", "n"}, "average": {"mean", "stderr", "n"}}}`` (the average
+pools every task's rollouts); per-episode rows for ``dvc plots``; a bar chart (base vs HRP per
+task, with standard errors, like the paper's Fig. 5); and a short rollout GIF per task.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from hrp_pipeline.sim.config import SimConfig
 class EvalJob:
     encoder: str
     task: str
+    seed: int
     policy_dir: str
     encoder_dir: str
     record: bool
@@ -35,8 +39,8 @@ def _run_job(job: EvalJob) -> dict:
     config = _WORKER["config"]
     policy = load_policy(Path(job.policy_dir), Path(job.encoder_dir))
     results = evaluate(job.task, policy, config.eval_episodes, config.seed, config.image_size, config.camera,
-                       record_first=job.record)
-    return {"encoder": job.encoder, "task": job.task, "successes": [r.success for r in results],
+                       record_first=job.record, stream=job.seed)
+    return {"encoder": job.encoder, "task": job.task, "seed": job.seed, "successes": [r.success for r in results],
             "steps": [r.steps for r in results], "seeds": [r.seed for r in results],
             "frames": results[0].frames if job.record else []}
 
@@ -53,7 +57,7 @@ def _init(config: SimConfig) -> None:
 
 
 def eval_table(rows: list[dict], encoders: list[str], tasks: list[str]) -> dict:
-    """The paper's layout; the average's standard error is over all the encoder's episodes."""
+    """The paper's layout; each cell pools its rows' (seeds') episodes, the average every task's."""
     from hrp_pipeline.sim.evaluate import success_stats
 
     table = {}
@@ -64,8 +68,7 @@ def eval_table(rows: list[dict], encoders: list[str], tasks: list[str]) -> dict:
             successes = [s for r in rows if r["encoder"] == encoder and r["task"] == task for s in r["successes"]]
             table[encoder][task] = success_stats(successes)
             everything += successes
-        stats = success_stats(everything)
-        table[encoder]["average"] = {"mean": stats["mean"], "stderr": stats["stderr"]}
+        table[encoder]["average"] = success_stats(everything)
     return table
 
 
@@ -113,21 +116,31 @@ def write_gif(frames: list[np.ndarray], path: Path, every: int = 4, fps: int = 1
     images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
 
 
-def run_evaluate(config: SimConfig, encoders: dict[str, Path], policies_root: Path, metrics_path: Path,
-                 plot_rows_path: Path, chart_path: Path, gif_dir: Path) -> dict:
-    """Evaluate every (encoder, task) policy in worker processes; write the metrics and pictures."""
+def policy_dir(policies_root: Path, encoder: str, task: str, seed: int) -> Path:
+    """Where ``train_policy`` writes the policy of (encoder, task, seed) (dvc.yaml's matrix)."""
+    return Path(policies_root) / encoder / task / f"seed-{seed}"
+
+
+def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path], policies_root: Path,
+                 metrics_path: Path, plot_rows_path: Path, chart_path: Path, gif_dir: Path) -> dict:
+    """Evaluate every (encoder, task, seed) policy in worker processes; write the metrics and pictures."""
     tasks = list(config.tasks)
     names = list(encoders)
-    jobs = [EvalJob(name, task, str(Path(policies_root) / name / task), str(encoders[name]),
-                    record=(name == names[-1])) for task in tasks for name in names]
+    missing = [str(policy_dir(policies_root, n, t, s)) for n in names for t in tasks for s in seeds
+               if not policy_dir(policies_root, n, t, s).is_dir()]
+    if missing:
+        raise FileNotFoundError(f"no trained policy in {', '.join(missing)} (run the train_policy stages)")
+    jobs = [EvalJob(name, task, seed, str(policy_dir(policies_root, name, task, seed)), str(encoders[name]),
+                    record=(name == names[-1] and seed == seeds[0]))
+            for task in tasks for seed in seeds for name in names]
     rows = list(map_in_workers(_run_job, jobs, config.workers, "evaluate: policy rollouts", _init, (config,)))
     table = eval_table(rows, names, tasks)
     metrics_path = Path(metrics_path)
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     metrics_path.write_text(json.dumps(table, indent=2) + "\n")
-    plot_rows = [{"encoder": r["encoder"], "task": r["task"].removesuffix("-v3"), "episode": i, "seed": seed,
-                  "success": int(s), "steps": steps}
-                 for r in rows for i, (s, steps, seed) in enumerate(zip(r["successes"], r["steps"], r["seeds"]))]
+    plot_rows = [{"encoder": r["encoder"], "task": r["task"].removesuffix("-v3"), "policy_seed": r["seed"],
+                  "episode": i, "start_seed": start, "success": int(s), "steps": steps}
+                 for r in rows for i, (s, steps, start) in enumerate(zip(r["successes"], r["steps"], r["seeds"]))]
     Path(plot_rows_path).parent.mkdir(parents=True, exist_ok=True)
     Path(plot_rows_path).write_text(json.dumps(plot_rows, indent=1) + "\n")
     bar_chart(table, tasks, Path(chart_path))

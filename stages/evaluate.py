@@ -14,21 +14,24 @@ def main(
     params: ParamsOption = Path("params.yaml"),
     encoder: Annotated[list[str], typer.Option(help="name=path of an encoder; repeat (default base, hrp).")] = [
         "base=models/base", "hrp=models/hrp"],  # noqa: B006
-    policies: Annotated[Path, typer.Option(help="Folder of <encoder>/<task> policies.")] = Path("models/policies"),
+    policies: Annotated[Path, typer.Option(help="Folder of <encoder>/<task>/seed-<seed> policies.")] = Path(
+        "models/policies"),
     metrics: Annotated[Path, typer.Option(help="The success table (JSON).")] = Path("metrics/eval.json"),
     plot_rows: Annotated[Path, typer.Option(help="Per-episode rows for dvc plots.")] = Path("metrics/eval_episodes.json"),
     chart: Annotated[Path, typer.Option(help="Bar chart PNG.")] = Path("reports/eval.png"),
     gifs: Annotated[Path, typer.Option(help="Folder for one rollout GIF per task.")] = Path("reports/rollouts"),
 ) -> None:
-    """Roll out every (encoder, task) policy sim.eval_episodes times at fixed seeds; print the table."""
+    """Roll out every (encoder, task, seed) policy sim.eval_episodes times at fixed starts; print the table."""
     from hrp_pipeline.config import load_params
     from hrp_pipeline.evaluation import format_table, run_evaluate
-    from hrp_pipeline.sim.config import SimConfig
+    from hrp_pipeline.sim.config import SimConfig, seeds_from_params
 
     with user_errors():
-        config = SimConfig.from_params(load_params(params))
+        values = load_params(params)
+        config, seeds = SimConfig.from_params(values), seeds_from_params(values)
         encoders = dict(item.split("=", 1) for item in encoder)
-        table = run_evaluate(config, {k: Path(v) for k, v in encoders.items()}, policies, metrics, plot_rows,
-                             chart, gifs)
-    typer.echo("MetaWorld success rate, mean ± standard error over episodes:")
+        table = run_evaluate(config, seeds, {k: Path(v) for k, v in encoders.items()}, policies, metrics,
+                             plot_rows, chart, gifs)
+    typer.echo(f"MetaWorld success rate, mean ± standard error over {len(seeds)} seed(s) x "
+               f"{config.eval_episodes} episodes:")
     typer.echo(format_table(table, list(config.tasks)))

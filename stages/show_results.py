@@ -20,5 +20,6 @@ def main(
         raise typer.Exit(1)
     table = json.loads(metrics.read_text())
     tasks = [k for k in next(iter(table.values())) if k != "average"]
-    typer.echo("MetaWorld success rate, mean ± standard error over episodes:")
+    n = next(iter(table.values()))[tasks[0]]["n"]
+    typer.echo(f"MetaWorld success rate, mean ± standard error over {n} rollouts (seeds x episodes) per task:")
     typer.echo(format_table(table, tasks))

@@ -15,6 +15,7 @@ def main(
     encoder: Annotated[Path, typer.Option(help="An encoder in the native format (models/base, models/hrp).")],
     task: Annotated[str, typer.Option(help="A MetaWorld task, e.g. drawer-open-v3.")],
     out: Annotated[Path, typer.Option(help="Output directory for the policy.")],
+    seed: Annotated[int, typer.Option(help="Training seed (one of params.yaml's `seeds` in dvc.yaml).")] = 0,
     params: ParamsOption = Path("params.yaml"),
     demos: Annotated[Path, typer.Option(help="The demos output.")] = DEMOS_DIR,
     plots: Annotated[Path | None, typer.Option(help="dvclive directory for the loss curve.")] = None,
@@ -28,7 +29,7 @@ def main(
     with user_errors(CheckpointError):
         config = PolicyConfig.from_params(load_params(params))
         logger = DvcLiveLogger(plots, resume=False)
-        meta = run_train_policy(config, encoder, demos, task, out, log=logger)
+        meta = run_train_policy(config, encoder, demos, task, out, seed=seed, log=logger)
         logger.close()
-    typer.echo(f"{task} on {encoder}: policy trained on {meta['n_frames']} frames "
+    typer.echo(f"{task} on {encoder}, seed {seed}: policy trained on {meta['n_frames']} frames "
                f"({meta['n_episodes']} demos, {config.encoder_mode} encoder), written to {out}")

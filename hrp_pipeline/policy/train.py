@@ -42,7 +42,6 @@ class PolicyConfig:
     modes: int = 5
     augment: bool = True  # random resized crop + blur (finetune mode; frozen embeddings are fixed)
     bf16: bool = True
-    seed: int = 0
     log_every: int = 100
     checkpoint_every: int = 1000
 
@@ -78,9 +77,10 @@ def embed_frames(encoder: VisionTransformer, images: np.ndarray, bf16: bool = Tr
 
 
 def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, task: str, out_dir: Path,
-                     log=None, stop_at: int | None = None) -> dict:
-    """Train the policy of (encoder, task) and write ``out_dir`` (weights + metadata)."""
-    torch.manual_seed(config.seed)
+                     seed: int = 0, log=None, stop_at: int | None = None) -> dict:
+    """Train the policy of (encoder, task) with ``seed`` (initialisation, batches, augmentation) and
+    write ``out_dir`` (weights + metadata)."""
+    torch.manual_seed(seed)
     demos = contract.open_demos(contract.demos_path(demos_dir, task))
     images, proprio, actions = demos["images"][:], demos["proprio"][:], demos["actions"][:]
     encoder = load_encoder(encoder_dir, "native")
@@ -104,7 +104,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
 
     optimizer = torch.optim.Adam(policy.trainable_parameters(), lr=config.lr, weight_decay=config.weight_decay)
     train_loop(policy, optimizer, make_batch, bc_loss,
-               LoopConfig(config.steps, config.batch_size, config.seed, config.bf16 and finetune,
+               LoopConfig(config.steps, config.batch_size, seed, config.bf16 and finetune,
                           config.checkpoint_every, config.log_every),
                log=log, stop_at=stop_at)
     out = Path(out_dir)
@@ -112,7 +112,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     # A frozen encoder is not copied into every policy: the metadata names it instead.
     state = {k: v.contiguous() for k, v in policy.state_dict().items() if finetune or not k.startswith("encoder.")}
     safetensors.torch.save_file(state, out / POLICY_WEIGHTS)
-    meta = {"task": task, "encoder_dir": str(encoder_dir), "config": asdict(config), "n_frames": n,
+    meta = {"task": task, "seed": seed, "encoder_dir": str(encoder_dir), "config": asdict(config), "n_frames": n,
             "n_episodes": int(demos["episode_ends"].shape[0]), "embed_dim": encoder.embed_dim,
             "proprio_dim": int(proprio.shape[1]), "action_dim": int(actions.shape[1])}
     (out / POLICY_METADATA).write_text(json.dumps(meta, indent=2) + "\n")

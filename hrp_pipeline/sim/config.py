@@ -1,11 +1,11 @@
-"""Typed params of the robot-side stages (the ``sim`` and ``policy`` sections)."""
+"""Typed params of the robot-side stages (the ``sim`` section and the top-level ``seeds``)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from hrp_pipeline.config import from_mapping
+from hrp_pipeline.config import ConfigError, from_mapping
 from hrp_pipeline.sim.metaworld_env import TASKS
 
 
@@ -23,7 +23,7 @@ class SimConfig:
     DEMOS_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.demos_per_task",
                                                "sim.seed")
     EVAL_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.eval_episodes",
-                                              "sim.seed", "sim.workers")
+                                              "sim.seed", "sim.workers", "seeds")
 
     def __post_init__(self) -> None:
         unknown = [t for t in self.tasks if t not in TASKS]
@@ -36,3 +36,13 @@ class SimConfig:
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> SimConfig:
         return from_mapping(cls, params.get("sim"), "sim")
+
+
+def seeds_from_params(params: dict[str, Any]) -> tuple[int, ...]:
+    """The top-level ``seeds``: one policy per (encoder, task, seed), each evaluated on its own
+    starts. A non-empty list of distinct non-negative integers (default ``[0]``)."""
+    seeds = params.get("seeds", [0])
+    if (not isinstance(seeds, list) or not seeds or len(set(seeds)) != len(seeds)
+            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)):
+        raise ConfigError(f"seeds must be a non-empty list of distinct non-negative integers, got {seeds!r}")
+    return tuple(seeds)

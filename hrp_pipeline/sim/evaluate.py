@@ -66,13 +66,20 @@ def run_episode(env, agent: Agent, seed: int, horizon: int = HORIZON, record: bo
     return EpisodeResult(seed, False, step, frames)
 
 
+def eval_starts(seed: int, episodes: int, stream: int = 0) -> list[int]:
+    """Reset seeds of the evaluation episodes: fixed by ``seed`` (``sim.seed``), one stream per
+    policy seed, disjoint from the demos' episodes."""
+    base = episode_seed(seed + EVAL_SEED_OFFSET, stream) if stream else seed + EVAL_SEED_OFFSET
+    return [episode_seed(base, i) for i in range(episodes)]
+
+
 def evaluate(task: str, agent: Agent, episodes: int, seed: int, image_size: int, camera: str,
-             record_first: bool = False) -> list[EpisodeResult]:
-    """``episodes`` rollouts of ``agent`` at fixed seeds, in one rendering env."""
+             record_first: bool = False, stream: int = 0) -> list[EpisodeResult]:
+    """``episodes`` rollouts of ``agent`` from :func:`eval_starts`, in one rendering env."""
     env = make_env(task, seed=seed, image_size=image_size, camera=camera)
     try:
-        return [run_episode(env, agent, episode_seed(seed + EVAL_SEED_OFFSET, i), record=record_first and i == 0)
-                for i in range(episodes)]
+        return [run_episode(env, agent, start, record=record_first and i == 0)
+                for i, start in enumerate(eval_starts(seed, episodes, stream))]
     finally:
         env.close()
         del env
