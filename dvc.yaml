@@ -171,5 +171,40 @@ stages:
           template: bar_horizontal
           cache: false
     outs:
-      - reports/eval.png
+      - reports/eval.png:
+          cache: false
       - reports/rollouts
+  # The experiments of this baseline side by side (rows as `dvc exp show` lists them, read from
+  # git), in the paper's layout. It prints every param of every row, so it lists them all.
+  report:
+    cmd: hrp-pipeline report --params params.yaml --out reports/results.md --labels data/labels --clips data/clips --eval-chart reports/eval.png
+    deps:
+      - metrics/eval.json
+      - metrics/labels_qa.json
+      - reports/eval.png
+      - data/labels
+      - data/clips
+      - stages/report.py
+      - hrp_pipeline/report.py
+      - hrp_pipeline/viz.py
+    params:
+      - future_offset
+      - lambda_ct
+      - lambda_hand
+      - lambda_obj
+      - finetune_scheme
+      - seeds
+      - ingest
+      - detect
+      - extract
+      - encoder
+      - pretrain
+      - sim
+      - policy
+    outs:
+      - reports/results.md:
+          cache: false
+      - reports/results-experiments.png:
+          cache: false
+      - reports/results-labels.png:
+          cache: false

@@ -1,7 +1,7 @@
 """Benchmark of label extraction: frames/s, and the share of time in SIFT features + matching +
 homographies versus the rest (contact points, GMM fits, projections).
 
-    .venv/bin/python benchmarks/bench_extract.py [--clips 8] [--frames 64] [--workers 1 2]
+    .venv/bin/python benchmarks/bench_extract.py [--clips 8] [--frames 64] [--size 128] [--workers 1 2]
 
 Ingests synthetic clips and detects them with the classical detector into a temporary folder,
 then times `extract` per worker count.
@@ -31,12 +31,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--clips", type=int, default=8)
     parser.add_argument("--frames", type=int, default=64)
+    parser.add_argument("--size", type=int, default=128, help="frame side (px); the paper preset stores 224")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        synthetic = SyntheticConfig(n_clips=args.clips, frames_per_clip=args.frames)
-        n_frames = run_ingest(IngestConfig(synthetic=synthetic), root / "clips").n_frames
+        size = (args.size, args.size)
+        synthetic = SyntheticConfig(n_clips=args.clips, frames_per_clip=args.frames, frame_size=size)
+        n_frames = run_ingest(IngestConfig(frame_size=size, synthetic=synthetic), root / "clips").n_frames
         run_detect(ClassicalDetector(ClassicalConfig()), root / "clips", root / "dets", root / "cache", workers=2)
         print(f"{args.clips} synthetic clips, {n_frames} frames of {synthetic.frame_size[0]}x{synthetic.frame_size[1]}")
 

@@ -12,6 +12,7 @@ from stages import (
     extract,
     ingest,
     pretrain,
+    report,
     show_cameras,
     show_clips,
     show_labels,
@@ -34,6 +35,7 @@ app.command("pretrain")(pretrain.main)
 app.command("demos")(demos.main)
 app.command("train-policy")(train_policy.main)
 app.command("evaluate")(evaluate.main)
+app.command("report")(report.main)
 app.command("show-clips")(show_clips.main)
 app.command("show-labels")(show_labels.main)
 app.command("show-cameras")(show_cameras.main)

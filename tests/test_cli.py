@@ -1,8 +1,10 @@
 """The installed `hrp-pipeline` console script exposes every stage dvc.yaml calls."""
 
+import dataclasses
 import shutil
 import subprocess
 import sys
+import typing
 from pathlib import Path
 
 import yaml
@@ -41,9 +43,11 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     from hrp_pipeline.sim.config import SimConfig
 
     stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    from hrp_pipeline.report import PARAMS as REPORT_PARAMS
+
     reads = {"ingest": IngestConfig.PARAMS, "detect": DetectConfig.PARAMS, "extract": ExtractConfig.PARAMS,
              "base_encoder": EncoderConfig.PARAMS, "pretrain": PretrainConfig.PARAMS, "demos": SimConfig.DEMOS_PARAMS,
-             "train_policy": PolicyConfig.PARAMS, "evaluate": SimConfig.EVAL_PARAMS}
+             "train_policy": PolicyConfig.PARAMS, "evaluate": SimConfig.EVAL_PARAMS, "report": REPORT_PARAMS}
     assert set(stages) == set(reads), "every stage's params must be checked here"
     for name, keys in reads.items():
         assert sorted(stages[name]["params"]) == sorted(keys), name
@@ -55,6 +59,52 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     PretrainConfig.from_params(params)
     SimConfig.from_params(params)
     PolicyConfig.from_params(params)
+
+
+def _leaves(mapping: dict, prefix: str = "") -> list[str]:
+    return [leaf for key, value in mapping.items()
+            for leaf in (_leaves(value, f"{prefix}{key}.") if isinstance(value, dict) else [f"{prefix}{key}"])]
+
+
+def _missing_fields(cls, section: dict, where: str, derived: set[str]) -> list[str]:
+    """Fields of the config dataclass ``cls`` (recursively) that ``section`` of params.yaml lacks."""
+    hints = typing.get_type_hints(cls)
+    missing = []
+    for f in dataclasses.fields(cls):
+        name = f"{where}.{f.name}"
+        if name in derived:
+            continue
+        if f.name not in section:
+            missing.append(name)
+        elif dataclasses.is_dataclass(hints[f.name]):
+            missing += _missing_fields(hints[f.name], section[f.name], name, derived)
+    return missing
+
+
+def test_every_params_key_is_read_by_a_stage_and_every_option_is_in_params_yaml():
+    """params.yaml is the documentation of every option: nothing in it is dead (each leaf is under
+    a key some stage lists, and the stage's config accepts it: unknown keys are errors) and nothing
+    a stage reads is missing from it."""
+    from hrp_pipeline.detect.config import DetectConfig
+    from hrp_pipeline.extract.config import ExtractConfig
+    from hrp_pipeline.ingest.config import IngestConfig
+    from hrp_pipeline.policy.train import PolicyConfig
+    from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
+    from hrp_pipeline.sim.config import SimConfig
+
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    listed = {key for name, stage in stages.items() if name != "report" for key in stage.get("params", [])}
+    unread = [leaf for leaf in _leaves(params) if not any(leaf == k or leaf.startswith(f"{k}.") for k in listed)]
+    assert not unread, f"params.yaml keys no stage reads: {unread}"
+    # Filled in from top-level keys (future_offset, lambda_*, finetune_scheme) or derived.
+    derived = {"ingest.future_offset", "ingest.synthetic.frame_size", "extract.future_offset", "pretrain.lambdas",
+               "pretrain.finetune_scheme"}
+    for section, cls in (("ingest", IngestConfig), ("detect", DetectConfig), ("extract", ExtractConfig),
+                         ("encoder", EncoderConfig), ("pretrain", PretrainConfig), ("sim", SimConfig),
+                         ("policy", PolicyConfig)):
+        assert not _missing_fields(cls, params[section], section, derived), section
+        cls.from_params(params)  # and nothing in the section is unknown to it
 
 
 def test_ci_runs_the_readme_test_command():

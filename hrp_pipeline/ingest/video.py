@@ -76,10 +76,9 @@ def decode_interval(
         frames: list[np.ndarray] = []
         next_time = start_sec
         last_time = None
-        while True:
-            ok, frame_bgr = capture.read()
-            if not ok:
-                break
+        # grab() every frame, retrieve() (pixel-format conversion) only the kept ones, and resize
+        # before the colour swap: at 30 -> 10 fps from 1080p this is what ingest spends its time on.
+        while capture.grab():
             timestamp = index / src_fps
             index += 1
             if stop is not None and timestamp >= stop - 1e-9:
@@ -88,7 +87,10 @@ def decode_interval(
             last_time = timestamp
             if timestamp + 1e-9 < next_time:
                 continue
-            frames.append(resize_frame(cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB), frame_size))
+            ok, frame_bgr = capture.retrieve()
+            if not ok:
+                break
+            frames.append(cv2.cvtColor(resize_frame(frame_bgr, frame_size), cv2.COLOR_BGR2RGB))
             # Skip targets this frame already covers (source slower than the target rate).
             while next_time <= timestamp + 1e-9:
                 next_time += 1.0 / fps

@@ -41,6 +41,14 @@ def run_key(kind: str, config: dict, inputs: str) -> str:
                                      default=str).encode()).hexdigest()[:16]
 
 
+def ensure_plots_dir(directory: Path) -> Path:
+    """The curves folder dvc.yaml declares (dvclive's ``plots/metrics``), even when a run logs
+    nothing: a checkpoint or random init, or a run found complete in the training cache."""
+    path = Path(directory) / "plots" / "metrics"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
 class DvcLiveLogger:
     """Per-term training curves for `dvc plots` (main process only)."""
 
@@ -48,6 +56,8 @@ class DvcLiveLogger:
         self.live = None
         if directory is not None:
             from dvclive import Live
+
+            ensure_plots_dir(directory)
 
             self.live = Live(dir=str(directory), resume=resume, save_dvc_exp=False, dvcyaml=None, report=None)
 
@@ -125,6 +135,8 @@ def run_base_encoder(config: EncoderConfig, clips_dir: Path, out_dir: Path, base
             inputs = file_digest([layout.manifest])
             source.update(mae=asdict(config.mae), clips_manifest_sha256=inputs)
             train_mae(encoder, config, clips_dir, plots_dir, cache_root or Path(base_dir) / TRAIN_CACHE, inputs, stop_at)
+    if plots_dir is not None and Distributed.from_env().is_main:
+        ensure_plots_dir(plots_dir)
     if Distributed.from_env().is_main:  # under torchrun, one rank writes the result
         save_native(encoder, out_dir, source=source)
     return source
