@@ -8,6 +8,7 @@ stages:
       - hrp_pipeline/ingest
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
+      - hrp_pipeline/parallel.py
     params:
       - future_offset
       - ingest

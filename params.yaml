@@ -9,6 +9,7 @@ ingest:
   source: synthetic        # synthetic | video_dir | ego4d
   fps: 10                  # frames kept per second of video
   frame_size: [128, 128]   # [height, width] of stored frames (videos are resized, not cropped)
+  workers: 2               # decoding processes for video_dir / ego4d (same output for any number)
   synthetic:               # the embedded default: procedural clips with ground truth
     n_clips: 16
     frames_per_clip: 64

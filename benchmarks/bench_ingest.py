@@ -1,16 +1,17 @@
 """Benchmark of the ingest stage on real encoded video: decode rate, ms per clip-second, bytes per frame.
 
     .venv/bin/python benchmarks/bench_ingest.py [--videos 2] [--seconds 10] [--size 1920 1080]
-        [--src-fps 30] [--clip-seconds 5] [--fps 10] [--frame-size 224 224] [--workdir DIR]
+        [--src-fps 30] [--clip-seconds 5] [--fps 10] [--frame-size 224 224] [--workers 1 2] [--workdir DIR]
 
 Writes ``--videos`` test videos with cv2.VideoWriter (mp4v: MPEG-4 Part 2; opencv-python-headless
 ships no H.264 encoder, so Ego4D's H.264 is not what is decoded here) at ``--size`` and
 ``--src-fps`` (defaults 1920x1080 at 30 fps, like Ego4D's full_scale videos): a panning noise
 texture, moving shapes, per-frame sensor noise, and a binary strip coding each frame's index.
-Then runs ``run_ingest``, the function ``hrp-pipeline ingest`` calls, with source ``video_dir``
+Then runs ``run_ingest``, the function ``hrp-pipeline ingest`` calls (once per ``--workers``
+value: decoding processes, each single-threaded as in the stage), with source ``video_dir``
 and a clips CSV cutting each video into ``--clip-seconds`` clips (0: one clip per video), at
-ingest ``--fps`` and ``--frame-size`` (height width). OpenCV/FFmpeg/Blosc threads are left at
-their defaults, as in the stage (it runs in one process and sets no thread counts).
+ingest ``--fps`` and ``--frame-size`` (height width). With one worker, OpenCV/FFmpeg threads are
+left at their defaults, as in the stage.
 
 Prints source frames decoded per second, stored frames per second, ms per clip-second, bytes
 on disk per stored frame, peak memory during ingest, the encode time (not part of ingest), a
@@ -181,6 +182,8 @@ def main() -> None:
     parser.add_argument("--frame-size", type=int, nargs=2, default=[224, 224], metavar=("H", "W"),
                         help="ingest.frame_size")
     parser.add_argument("--future-offset", type=int, default=30)
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2],
+                        help="ingest.workers values to time (decoding processes); the rest uses the last")
     parser.add_argument("--workdir", type=Path, default=None,
                         help="keep videos and output here (default: a temp folder)")
     args = parser.parse_args()
@@ -224,17 +227,22 @@ def main() -> None:
                 "video_dir": {"path": str(root / "videos"), "clips_csv": str(csv_path)},
             },
         }
-        config = IngestConfig.from_params(params)
         specs, _ = list_video_dir(root / "videos", Path(csv_path) if csv_path else None)
 
-        # 3. The stage's work, timed.
-        out_dir = root / "clips"
-        reset = _reset_peak_rss()
-        rss_before = _peak_rss_mib()
-        start = time.perf_counter()
-        summary = run_ingest(config, out_dir, base_dir=root)
-        ingest_s = time.perf_counter() - start
-        peak = _peak_rss_mib()
+        # 3. The stage's work, timed, per worker count (each a fresh output folder).
+        wall = {}
+        for workers in args.workers:
+            params["ingest"]["workers"] = workers
+            config = IngestConfig.from_params(params)
+            out_dir = root / f"clips-{workers}"
+            reset = _reset_peak_rss()
+            rss_before = _peak_rss_mib()
+            start = time.perf_counter()
+            summary = run_ingest(config, out_dir, base_dir=root)
+            ingest_s = wall[workers] = time.perf_counter() - start
+            peak = _peak_rss_mib()
+            print(f"ingest.workers = {workers}: {ingest_s:.2f} s wall"
+                  + (f" ({wall[args.workers[0]] / ingest_s:.2f}x the first)" if workers != args.workers[0] else ""))
         for line in summary.lines():
             print(line)
 

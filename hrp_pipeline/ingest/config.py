@@ -29,6 +29,7 @@ class IngestConfig:
     source: str = "synthetic"
     fps: float = 10.0  # frames kept per second of video
     frame_size: tuple[int, int] = (128, 128)  # (height, width) of stored frames
+    workers: int = 2  # decoding processes for the video sources (the output does not depend on it)
     future_offset: int = 30  # the label horizon k: clips with at most k frames are dropped
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
     video_dir: VideoDirConfig = field(default_factory=VideoDirConfig)
@@ -40,6 +41,8 @@ class IngestConfig:
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
             raise ValueError(f"source must be one of {', '.join(SOURCES)}, got {self.source!r}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
         if not self.fps > 0:
             raise ValueError(f"fps must be positive, got {self.fps}")
         if min(self.frame_size) < 16:

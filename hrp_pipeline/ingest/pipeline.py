@@ -16,6 +16,7 @@ from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.sources import ClipSpec, ListingReject, list_ego4d, list_video_dir
 from hrp_pipeline.ingest.synthetic import ClipTruth, generate_clip
 from hrp_pipeline.ingest.video import ClipRejected, decode_interval
+from hrp_pipeline.parallel import map_in_workers
 
 
 class IngestError(RuntimeError):
@@ -98,15 +99,24 @@ def _iter_clips(config: IngestConfig, base_dir: Path, summary: IngestSummary, re
     for reject in listing_rejects:
         rejects.append(_reject_row(reject.clip_id, reject.source, reject.video_path, reject.start_sec,
                                    reject.end_sec, reject.reason, reject.detail))
-    for spec in tqdm(specs, desc=f"ingest: decoding {config.source} clips", unit="clip"):
-        try:
-            frames, start, end = decode_interval(spec.video_path, spec.start_sec, spec.end_sec, config.fps,
-                                                 config.frame_size)
-        except ClipRejected as err:
+    jobs = [(spec, config.fps, config.frame_size) for spec in specs]
+    for spec, decoded, reject in map_in_workers(_decode, jobs, config.workers,
+                                                f"ingest: decoding {config.source} clips"):
+        if reject is not None:
             rejects.append(_reject_row(spec.clip_id, spec.source, spec.video_path, spec.start_sec, spec.end_sec,
-                                       err.reason, err.detail))
+                                       *reject))
             continue
+        frames, start, end = decoded
         yield _Clip(spec.clip_id, spec.source, str(spec.video_path), start, end, frames)
+
+
+def _decode(job: tuple[ClipSpec, float, tuple[int, int]]):
+    """One clip's frames (in a worker process when ``ingest.workers`` > 1), or (reason, detail)."""
+    spec, fps, frame_size = job
+    try:
+        return spec, decode_interval(spec.video_path, spec.start_sec, spec.end_sec, fps, frame_size), None
+    except ClipRejected as err:
+        return spec, None, (err.reason, err.detail)
 
 
 def _reject_row(clip_id, source, video_path, start_sec, end_sec, reason, detail) -> dict:

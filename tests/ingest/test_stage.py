@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
@@ -106,6 +107,25 @@ def test_video_dir_with_csv_and_rejects(write_video, write_params, tmp_path):
     }
     assert "gone.mp4 does not exist" in rejects.loc["gone"].detail
     assert not (tmp_path / "clips" / "ground_truth.parquet").exists()
+
+
+def test_decoding_workers_do_not_change_the_output(write_video, write_params, tmp_path):
+    videos = tmp_path / "videos"
+    for i in range(3):
+        write_video(videos / f"v{i}.mp4", n_frames=60 + 15 * i, fps=30)
+    (videos / "junk.mp4").write_bytes(b"\x00not a video" * 100)
+    stores = {}
+    for workers in (1, 2):
+        params = write_params({"source": "video_dir", "fps": 10, "frame_size": [32, 48], "workers": workers,
+                               "video_dir": {"path": "videos"}}, future_offset=5, folder=tmp_path)
+        result = ingest(params, tmp_path / f"clips{workers}")
+        assert result.exit_code == 0, result.output
+        stores[workers] = load_clips(tmp_path / f"clips{workers}")
+    one, two = stores[1], stores[2]
+    assert len(one.manifest) == 3
+    pd.testing.assert_frame_equal(one.manifest, two.manifest)  # content hashes included
+    assert np.array_equal(one.frame_array[:], two.frame_array[:])
+    pd.testing.assert_frame_equal(read_rejects(tmp_path / "clips1"), read_rejects(tmp_path / "clips2"))
 
 
 def test_video_dir_one_clip_per_video(write_video, write_params, tmp_path):
