@@ -118,6 +118,8 @@ def test_ablations_rerun_only_what_they_change_and_the_report_agrees_with_exp_sh
 
 def test_a_queued_experiment_runs_and_the_combined_report_lists_every_experiment(project):
     root, run, _ = project
+    # `dvc exp run` leaves the last experiment's params in the workspace: queue from the baseline's.
+    assert run("git", "checkout", "--", "params.yaml").returncode == 0
     dvc(run, "exp", "run", "--queue", "-n", "all-weights", "-S", "finetune_scheme=all")
     dvc(run, "exp", "run", "--run-all", "-j", "1")
     shown = exp_show(run)
