@@ -23,6 +23,7 @@ system-deps:
 run: setup
 	dvc repro
 	@hrp-pipeline show-results
+	@echo "Every experiment in the paper's tables: reports/results.md (ablations: docs/experiments.md)"
 
 test: setup
 	$(BIN)/python -m pytest

@@ -21,7 +21,10 @@ EVAL_SEED_OFFSET = 1_000_003
 
 
 class Agent(Protocol):
-    def reset(self) -> None: ...
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode; ``seed`` (the episode's start seed) seeds any random draws of
+        :meth:`act`, so an episode's outcome does not depend on which process or order runs it."""
+
 
     def act(self, obs: dict) -> np.ndarray: ...
 
@@ -32,8 +35,8 @@ class ExpertAgent:
     def __init__(self, task: str) -> None:
         self.policy = expert_policy(task)
 
-    def reset(self) -> None:
-        pass
+    def reset(self, seed: int | None = None) -> None:
+        pass  # deterministic
 
     def act(self, obs: dict) -> np.ndarray:
         import warnings
@@ -53,7 +56,7 @@ class EpisodeResult:
 
 def run_episode(env, agent: Agent, seed: int, horizon: int = HORIZON, record: bool = False) -> EpisodeResult:
     obs = env.reset(seed=seed)
-    agent.reset()
+    agent.reset(seed=seed)
     frames = [obs["image"]] if record else []
     for step in range(1, horizon + 1):
         obs, _, success, truncated, _ = env.step(agent.act(obs))

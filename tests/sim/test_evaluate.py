@@ -19,7 +19,7 @@ def test_the_scripted_expert_scores_about_100_percent_through_the_harness(task):
 
 def test_a_do_nothing_agent_fails_at_the_horizon():
     class Still:
-        def reset(self):
+        def reset(self, seed=None):
             pass
 
         def act(self, obs):
@@ -33,3 +33,34 @@ def test_success_stats_by_hand():
     s = success_stats([True, False, True, True])
     assert s["mean"] == 0.75 and s["n"] == 4
     assert s["stderr"] == pytest.approx(np.std([1, 0, 1, 1], ddof=1) / 2)
+
+
+def test_each_episode_seeds_the_agent_with_its_start_so_outcomes_do_not_depend_on_scheduling():
+    import torch
+
+    from hrp_pipeline.sim.evaluate import eval_starts
+
+    class Random:
+        """Acts like a sampling policy: draws from the generator its reset seeded."""
+
+        def __init__(self):
+            self.seeds, self.actions = [], []
+
+        def reset(self, seed=None):
+            self.seeds.append(seed)
+            self.generator = torch.Generator().manual_seed(seed)
+
+        def act(self, obs):
+            action = (torch.rand(4, generator=self.generator) * 2 - 1).numpy()
+            self.actions.append(action)
+            return action
+
+    runs = []
+    for global_seed in (1, 2):  # whatever ran before in this process
+        torch.manual_seed(global_seed)
+        agent = Random()
+        results = evaluate("drawer-open-v3", agent, episodes=2, seed=0, image_size=32, camera="top_cap2")
+        runs.append((agent, results))
+    (a, results_a), (b, results_b) = runs
+    assert a.seeds == b.seeds == eval_starts(0, 2) == [r.seed for r in results_a]
+    assert all(np.array_equal(x, y) for x, y in zip(a.actions, b.actions, strict=True))
