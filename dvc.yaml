@@ -187,6 +187,7 @@ stages:
       - data/clips
       - stages/report.py
       - hrp_pipeline/report.py
+      - hrp_pipeline/evaluation.py
       - hrp_pipeline/viz.py
     params:
       - future_offset

@@ -83,29 +83,38 @@ def format_table(table: dict, tasks: list[str]) -> str:
     return "\n".join(lines)
 
 
-def bar_chart(table: dict, tasks: list[str], path: Path) -> None:
+def success_bars(labels: list[str], series: dict[str, list[dict]], path: Path, *, ylabel: str, title: str,
+                 figsize: tuple[float, float], width: float, dpi: int) -> None:
+    """Grouped bars of success ``{"mean", "stderr"}`` per label, one colour per series, with
+    standard-error bars (the evaluate chart and the report's experiments chart)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    labels = [t.removesuffix("-v3") for t in tasks] + ["average"]
     x = np.arange(len(labels))
-    width = 0.8 / max(1, len(table))
-    fig, ax = plt.subplots(figsize=(1.6 * len(labels) + 2, 3.6))
-    for i, (encoder, row) in enumerate(table.items()):
-        keys = [*tasks, "average"]
-        ax.bar(x + (i - (len(table) - 1) / 2) * width, [row[k]["mean"] for k in keys], width,
-               yerr=[row[k]["stderr"] for k in keys], capsize=3, label=encoder)
+    fig, ax = plt.subplots(figsize=figsize)
+    for i, (name, stats) in enumerate(series.items()):
+        ax.bar(x + (i - (len(series) - 1) / 2) * width, [s["mean"] for s in stats], width,
+               yerr=[s["stderr"] for s in stats], capsize=3, label=name)
     ax.set_xticks(x, labels, rotation=15)
     ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success rate")
-    ax.set_title("MetaWorld success, mean ± standard error")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
     ax.legend()
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
+
+
+def bar_chart(table: dict, tasks: list[str], path: Path) -> None:
+    """Base vs HRP per task and on average (the paper's Fig. 5)."""
+    labels = [t.removesuffix("-v3") for t in tasks] + ["average"]
+    keys = [*tasks, "average"]
+    success_bars(labels, {encoder: [row[k] for k in keys] for encoder, row in table.items()}, path,
+                 ylabel="success rate", title="MetaWorld success, mean ± standard error",
+                 figsize=(1.6 * len(labels) + 2, 3.6), width=0.8 / max(1, len(table)), dpi=120)
 
 
 def write_gif(frames: list[np.ndarray], path: Path, every: int = 4, fps: int = 15) -> None:

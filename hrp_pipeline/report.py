@@ -23,7 +23,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 #: The report prints every param of every row: dvc.yaml lists all of params.yaml for it.
@@ -296,26 +295,12 @@ def _qa(value: Any) -> str:
 
 def experiments_chart(revisions: list[Revision], path: Path) -> None:
     """Average success ± standard error per revision, Baseline vs + HRP side by side."""
-    import matplotlib
+    from hrp_pipeline.evaluation import success_bars
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    x = np.arange(len(revisions))
-    fig, ax = plt.subplots(figsize=(max(4.0, 1.4 * len(revisions) + 2), 3.6))
-    for i, encoder in enumerate(("base", "hrp")):
-        stats = [r.eval[encoder]["average"] for r in revisions]
-        ax.bar(x + (i - 0.5) * 0.38, [s["mean"] for s in stats], 0.38, yerr=[s["stderr"] for s in stats],
-               capsize=3, label=METHODS[encoder])
-    ax.set_xticks(x, [r.name for r in revisions], rotation=15)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel("average success")
-    ax.set_title("MetaWorld average success per experiment, mean ± standard error")
-    ax.legend()
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    success_bars([r.name for r in revisions],
+                 {METHODS[e]: [r.eval[e]["average"] for r in revisions] for e in ("base", "hrp")}, path,
+                 ylabel="average success", title="MetaWorld average success per experiment, mean ± standard error",
+                 figsize=(max(4.0, 1.4 * len(revisions) + 2), 3.6), width=0.38, dpi=110)
 
 
 def run_report(root: Path, out: Path, labels_dir: Path | None = None, clips_dir: Path | None = None,
