@@ -29,7 +29,7 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        synthetic = SyntheticConfig(n_clips=args.clips, frames_per_clip=args.frames)
+        synthetic = SyntheticConfig(n_clips=args.clips, frames_per_clip=args.frames, style="procedural")
         summary = run_ingest(IngestConfig(synthetic=synthetic), root / "clips")
         n_frames = summary.n_frames
         detector = ClassicalDetector(ClassicalConfig())

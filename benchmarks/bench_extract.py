@@ -37,7 +37,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         size = (args.size, args.size)
-        synthetic = SyntheticConfig(n_clips=args.clips, frames_per_clip=args.frames, frame_size=size)
+        synthetic = SyntheticConfig(n_clips=args.clips, frames_per_clip=args.frames, frame_size=size, style="procedural")
         n_frames = run_ingest(IngestConfig(frame_size=size, synthetic=synthetic), root / "clips").n_frames
         run_detect(ClassicalDetector(ClassicalConfig()), root / "clips", root / "dets", root / "cache", workers=2)
         print(f"{args.clips} synthetic clips, {n_frames} frames of {synthetic.frame_size[0]}x{synthetic.frame_size[1]}")

@@ -51,7 +51,7 @@ VIDEO_FPS = 20.0
 INGEST_FPS = 10.0  # every other video frame
 FUTURE_OFFSET = 10  # label horizon (frames at INGEST_FPS)
 SYNTH_FRAMES = 96  # generated frames per synthetic clip (4.8 s of video)
-SYNTH = SyntheticConfig(frames_per_clip=SYNTH_FRAMES, frame_size=VIDEO_HW, seed=2, p_no_contact=0.0)
+SYNTH = SyntheticConfig(frames_per_clip=SYNTH_FRAMES, frame_size=VIDEO_HW, seed=2, p_no_contact=0.0, style="procedural")
 
 HAND_THRESHOLD = OBJECT_THRESHOLD = 0.5
 HAND_SCORE, OBJECT_SCORE = 0.95, 0.9  # the true hand and object

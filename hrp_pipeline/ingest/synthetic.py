@@ -76,7 +76,7 @@ import numpy as np
 
 __all__ = [
     "CONTACT_FIXED", "CONTACT_NONE", "CONTACT_PORTABLE", "SEG_ARM", "SEG_HAND", "SEG_OBJECT", "SEG_TABLE",
-    "ClipTruth", "SyntheticClip", "SyntheticConfig", "generate_clip", "iter_clips",
+    "STYLES", "ClipTruth", "SyntheticClip", "SyntheticConfig", "generate_clip", "iter_clips",
 ]
 
 #: 100DOH contact-state codes used by the generator.
@@ -97,6 +97,8 @@ _MAX_LAYOUT_TRIES = 50
 #: A frame is in contact when at least this many visible hand pixels touch the object (per
 #: 128x128 frame; scaled by area): fewer is a graze of the object's edge, not a touch.
 _MIN_CONTACT_POINTS = 12
+#: Registered worlds: ``procedural`` (the original generator, bit for bit).
+STYLES = ("procedural",)
 
 
 @dataclass(frozen=True)
@@ -111,8 +113,11 @@ class SyntheticConfig:
     p_fixed_contact: float = 0.25  # share of contact clips with a fixed object (state 4); else portable (3)
     camera_motion: float = 1.0  # scales the per-frame random camera motion (0 = static camera)
     noise_std: float = 2.0  # sensor noise, in grey levels
+    style: str = "procedural"  # registered world: see STYLES
 
     def __post_init__(self) -> None:
+        if self.style not in STYLES:
+            raise ValueError(f"style must be one of {', '.join(STYLES)}, got {self.style!r}")
         if not isinstance(self.n_clips, int) or self.n_clips < 1:
             raise ValueError(f"n_clips must be a positive integer, got {self.n_clips!r}")
         if not isinstance(self.frames_per_clip, int) or self.frames_per_clip < 2:

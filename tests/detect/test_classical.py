@@ -14,7 +14,7 @@ from hrp_pipeline.ingest.synthetic import SyntheticConfig, generate_clip
 @pytest.fixture(scope="module")
 def synthetic_run():
     """Classical detections and ground truth of 6 default-size synthetic clips."""
-    config = SyntheticConfig(n_clips=6, frames_per_clip=40)
+    config = SyntheticConfig(n_clips=6, frames_per_clip=40, style="procedural")
     detections, truth = [], {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}
     for index in range(config.n_clips):
         clip = generate_clip(config, index)

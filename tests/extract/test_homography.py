@@ -283,7 +283,7 @@ def test_textureless_frame_has_no_features_and_no_homography():
 
 @pytest.fixture(scope="module")
 def clips():
-    config = SyntheticConfig(n_clips=2, frames_per_clip=40)
+    config = SyntheticConfig(n_clips=2, frames_per_clip=40, style="procedural")
     return [generate_clip(config, k) for k in range(config.n_clips)]
 
 

@@ -43,7 +43,7 @@ def truth_detections(clip) -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def clips():
-    return [generate_clip(SyntheticConfig(n_clips=3, frames_per_clip=40), i) for i in range(3)]
+    return [generate_clip(SyntheticConfig(n_clips=3, frames_per_clip=40, style="procedural"), i) for i in range(3)]
 
 
 def truth_table(clips) -> pd.DataFrame:

@@ -28,7 +28,7 @@ from hrp_pipeline.ingest.synthetic import (
 )
 from hrp_pipeline.vision.skin import skin_mask
 
-BASE = SyntheticConfig(n_clips=2, frames_per_clip=64, frame_size=(128, 128), seed=7)
+BASE = SyntheticConfig(n_clips=2, frames_per_clip=64, frame_size=(128, 128), seed=7, style="procedural")
 KIND_CONFIGS = {
     CONTACT_PORTABLE: dataclasses.replace(BASE, p_no_contact=0.0, p_fixed_contact=0.0),
     CONTACT_FIXED: dataclasses.replace(BASE, p_no_contact=0.0, p_fixed_contact=1.0),
@@ -71,11 +71,11 @@ def plane_centre_of_box(box: np.ndarray, plane_to_frame: np.ndarray) -> np.ndarr
 )
 def test_config_validation_names_the_field(field: str, value: object) -> None:
     with pytest.raises(ValueError, match=field):
-        SyntheticConfig(**{field: value})
+        SyntheticConfig(**{field: value}, style="procedural")
 
 
 def test_config_accepts_a_list_frame_size() -> None:
-    assert SyntheticConfig(frame_size=[64, 96]).frame_size == (64, 96)
+    assert SyntheticConfig(frame_size=[64, 96], style="procedural").frame_size == (64, 96)
 
 
 def test_shapes_and_dtypes(clips) -> None:
@@ -101,7 +101,7 @@ def test_shapes_and_dtypes(clips) -> None:
 
 
 def test_same_config_and_index_give_the_same_clip() -> None:
-    cfg = SyntheticConfig(frames_per_clip=8, frame_size=(64, 64), seed=3)
+    cfg = SyntheticConfig(frames_per_clip=8, frame_size=(64, 64), seed=3, style="procedural")
     a, b = generate_clip(cfg, 2), generate_clip(cfg, 2)
     assert np.array_equal(a.frames, b.frames)
     assert np.array_equal(a.truth.plane_to_frame, b.truth.plane_to_frame)
@@ -113,7 +113,7 @@ def test_same_config_and_index_give_the_same_clip() -> None:
 
 
 def test_clip_does_not_depend_on_n_clips() -> None:
-    small = SyntheticConfig(n_clips=4, frames_per_clip=6, frame_size=(48, 48))
+    small = SyntheticConfig(n_clips=4, frames_per_clip=6, frame_size=(48, 48), style="procedural")
     big = dataclasses.replace(small, n_clips=8)
     four, eight = list(iter_clips(small)), list(iter_clips(big))
     assert [c.clip_id for c in eight] == [f"synth-{i:05d}" for i in range(8)]
@@ -123,7 +123,7 @@ def test_clip_does_not_depend_on_n_clips() -> None:
 
 
 def test_noise_and_static_camera_leave_the_scene_alone() -> None:
-    cfg = SyntheticConfig(frames_per_clip=16, frame_size=(64, 64), seed=1)
+    cfg = SyntheticConfig(frames_per_clip=16, frame_size=(64, 64), seed=1, style="procedural")
     noisy, clean = generate_clip(cfg, 0), generate_clip(dataclasses.replace(cfg, noise_std=0.0), 0)
     assert np.array_equal(noisy.truth.hand_box, clean.truth.hand_box)
     assert np.array_equal(noisy.truth.plane_to_frame, clean.truth.plane_to_frame)
@@ -136,7 +136,7 @@ def test_noise_and_static_camera_leave_the_scene_alone() -> None:
 
 def test_a_shaky_camera_stays_bounded_and_on_the_canvas() -> None:
     """However large camera_motion is, the view stays inside the 2x canvas and the hand in view."""
-    cfg = SyntheticConfig(frames_per_clip=48, frame_size=(64, 96), camera_motion=5.0, seed=2)
+    cfg = SyntheticConfig(frames_per_clip=48, frame_size=(64, 96), camera_motion=5.0, seed=2, style="procedural")
     H, W = cfg.frame_size
     corners = np.array([[[0, 0], [W - 1, 0], [W - 1, H - 1], [0, H - 1]]], np.float64)
     for index in range(3):
@@ -151,7 +151,7 @@ def test_a_shaky_camera_stays_bounded_and_on_the_canvas() -> None:
 
 @pytest.mark.parametrize(("frame_size", "frames"), [((48, 80), 12), ((32, 32), 20), ((128, 128), 2)])
 def test_other_sizes_and_lengths(frame_size: tuple[int, int], frames: int) -> None:
-    cfg = SyntheticConfig(frames_per_clip=frames, frame_size=frame_size, p_no_contact=0.0)
+    cfg = SyntheticConfig(frames_per_clip=frames, frame_size=frame_size, p_no_contact=0.0, style="procedural")
     clip = generate_clip(cfg, 0)
     assert clip.frames.shape == (frames, *frame_size, 3)
     assert clip.truth.contact_state[0] == 0 and clip.truth.contact_state[-1] in (3, 4)
