@@ -1,4 +1,23 @@
-"""Procedural egocentric clips with exact ground truth: the pipeline's built-in data source.
+"""Synthetic egocentric clips with exact ground truth: the pipeline's built-in data source.
+
+Two registered worlds (``SyntheticConfig.style``) share the layout, camera and truth below:
+
+* ``realistic`` (the default): the table is a crop of a real photograph
+  (:mod:`hrp_pipeline.ingest.photos`: wood, cardboard, skin-toned, warm, neutral and cool
+  surfaces, warm tints), the object takes any colour or a photo texture and casts a contact
+  shadow, the hand's tone spans the human range in three ITA bands
+  (:mod:`hrp_pipeline.ingest.looks`) and casts a soft drop shadow, and the frames get lighting
+  changes, motion blur (camera, and the hand's own motion) and a real codec round trip
+  (:mod:`hrp_pipeline.ingest.realism`). Each clip records its ``skin_rgb``, ``skin_band``,
+  ``background`` and ``background_kind``.
+* ``procedural``: the original world, bit for bit (same seeds, same streams), described next.
+  Its colours are chosen so that the colour-threshold hand detector cannot fail; use it for
+  exact tests of geometry, not as evidence about real footage.
+
+What neither world can show: the scene is one plane imaged by homographies (no depth, no
+parallax, no objects standing up), the hand is a drawn 2-D silhouette that only translates and
+turns (no articulation, no grasp shapes, no palm-up views), nothing occludes the hand, and
+there is one hand and one object per clip.
 
 Each clip shows one hand reaching for one object on a textured table, seen by a slowly
 moving head-mounted camera. Everything a real clip would need a detector for is known
@@ -60,19 +79,23 @@ at all in no-contact clips) and redraws the scene layout when a check fails.
 
 Randomness: clip ``k`` draws from ``np.random.SeedSequence(seed, spawn_key=(k,))`` (the
 ``k``-th child of ``SeedSequence(seed).spawn``), so it does not depend on ``n_clips``. The
-scene, the camera and the noise use separate child streams: changing ``noise_std`` or
+scene, the camera, the noise and (realistic world) the looks use separate child streams: changing ``noise_std`` or
 ``camera_motion`` leaves the scene as it was (unless a layout had to be redrawn because the
 moved camera would lose the hand from view, which the generator checks).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from hrp_pipeline.ingest import looks, photos, realism
+from hrp_pipeline.ingest.realism import CODECS
 
 __all__ = [
     "CONTACT_FIXED", "CONTACT_NONE", "CONTACT_PORTABLE", "SEG_ARM", "SEG_HAND", "SEG_OBJECT", "SEG_TABLE",
@@ -97,8 +120,8 @@ _MAX_LAYOUT_TRIES = 50
 #: A frame is in contact when at least this many visible hand pixels touch the object (per
 #: 128x128 frame; scaled by area): fewer is a graze of the object's edge, not a touch.
 _MIN_CONTACT_POINTS = 12
-#: Registered worlds: ``procedural`` (the original generator, bit for bit).
-STYLES = ("procedural",)
+#: Registered worlds (module docstring): ``realistic`` and ``procedural``.
+STYLES = ("realistic", "procedural")
 
 
 @dataclass(frozen=True)
@@ -113,11 +136,26 @@ class SyntheticConfig:
     p_fixed_contact: float = 0.25  # share of contact clips with a fixed object (state 4); else portable (3)
     camera_motion: float = 1.0  # scales the per-frame random camera motion (0 = static camera)
     noise_std: float = 2.0  # sensor noise, in grey levels
-    style: str = "procedural"  # registered world: see STYLES
+    style: str = "realistic"  # registered world: realistic | procedural (module docstring)
+    backgrounds: str = ""  # realistic: a folder of the user's images as tables ("" = the bundled photos)
+    lighting: float = 1.0  # realistic: scales lighting changes within a clip (0 = off)
+    motion_blur: float = 1.0  # realistic: scales motion blur (camera and hand; 0 = off)
+    codec: str = "mp4v"  # realistic: mp4v | jpeg | none, a real encode/decode round trip
+    codec_quality: int = 30  # realistic, codec jpeg: JPEG quality 1..100 (mp4v takes none)
 
     def __post_init__(self) -> None:
         if self.style not in STYLES:
             raise ValueError(f"style must be one of {', '.join(STYLES)}, got {self.style!r}")
+        if not isinstance(self.backgrounds, str):
+            raise ValueError(f"backgrounds must be a folder path string, got {self.backgrounds!r}")
+        for name in ("lighting", "motion_blur"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.codec not in CODECS:
+            raise ValueError(f"codec must be one of {', '.join(CODECS)}, got {self.codec!r}")
+        if not isinstance(self.codec_quality, (int, np.integer)) or not 1 <= self.codec_quality <= 100:
+            raise ValueError(f"codec_quality must be an integer in 1..100, got {self.codec_quality!r}")
         if not isinstance(self.n_clips, int) or self.n_clips < 1:
             raise ValueError(f"n_clips must be a positive integer, got {self.n_clips!r}")
         if not isinstance(self.frames_per_clip, int) or self.frames_per_clip < 2:
@@ -153,6 +191,10 @@ class ClipTruth:
     object_box: np.ndarray  # (T, 4) float32: the whole object, including the part under the hand
     contact_frame: int  # first frame with contact_state in (3, 4); -1 if none
     contact_points: tuple[np.ndarray, ...]  # per frame (n_t, 2) float32 (x, y); (0, 2) without contact
+    skin_rgb: np.ndarray  # (3,) float32 RGB 0..255: the hand's tone before shading and lighting
+    skin_band: str  # "light" | "medium" | "dark" by the ITA of skin_rgb (looks.skin_band)
+    background: str  # the table's photo ("skimage:coffee", "user:kitchen.jpg") or "procedural"
+    background_kind: str  # photos.BACKGROUND_KINDS: skin_toned, neutral, wood, warm, cool, procedural
     #: (T, H, W) uint8 visible layer per pixel: SEG_TABLE, SEG_OBJECT, SEG_HAND or SEG_ARM.
     segmentation: np.ndarray | None = None
 
@@ -606,11 +648,23 @@ def _intersect(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> tu
     return x0, y0, max(x0, min(a[2], b[2])), max(y0, min(a[3], b[3]))
 
 
+@dataclass(frozen=True)
+class _Look:
+    """What the realistic world adds to a render (None in the procedural world)."""
+
+    object_shadow: np.ndarray  # (ph, pw) float32 0..1, aligned with the object patch
+    hand_shadow: tuple[np.ndarray, float, float]  # plane offset (2,), blur sigma, strength
+    lighting: realism.Lighting
+    motion_blur: float
+
+
 class _Renderer:
     """Draws one clip's frames and truth for a layout; see :func:`generate_clip`."""
 
-    def __init__(self, config: SyntheticConfig, table: np.ndarray, patch: tuple[np.ndarray, np.ndarray]) -> None:
+    def __init__(self, config: SyntheticConfig, table: np.ndarray, patch: tuple[np.ndarray, np.ndarray],
+                 look: _Look | None = None) -> None:
         self.config = config
+        self.look = look
         self.table = table
         self.canvas_hw = table.shape[:2]
         self.patch_rgba = np.ascontiguousarray(np.dstack([patch[0], patch[1]]))
@@ -618,8 +672,9 @@ class _Renderer:
         height, width = config.frame_size
         self.min_points = max(3, round(_MIN_CONTACT_POINTS * height * width / 128**2))
 
-    def render(self, layout: _Layout, hs: np.ndarray, gains: np.ndarray,
-               noise_rng: np.random.Generator) -> tuple[np.ndarray, ClipTruth] | None:
+    def render(self, layout: _Layout, hs: np.ndarray, gains: np.ndarray, noise_rng: np.random.Generator,
+               meta: dict) -> tuple[np.ndarray, ClipTruth] | None:
+        """Frames and truth (``meta``: the ClipTruth fields about looks), None when a check fails."""
         config = self.config
         T = config.frames_per_clip
         height, width = config.frame_size
@@ -640,6 +695,12 @@ class _Renderer:
         flags = np.zeros((hc, wc), np.uint8)  # bit 0 object, bit 1 hand, bit 2 forearm
         crease_colour = tuple(float(v) for v in 0.7 * layout.tone)
         frame_corners = np.array([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]], float)
+        look = self.look
+        hand_pad = 4
+        if look is not None:  # room for the drop shadow and the hand's motion blur
+            offset, sigma, _ = look.hand_shadow
+            speed = np.abs(np.diff(layout.wrist, axis=0)).max() if T > 1 else 0.0
+            hand_pad += int(math.ceil(np.abs(offset).max() + 3 * sigma + look.motion_blur * speed)) + 2
         for t in range(T):
             h = hs[t]
             # Only the part of the plane that the camera sees is composited.
@@ -657,6 +718,9 @@ class _Renderer:
             rgba = cv2.warpAffine(self.patch_rgba, m_roi, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
             a = np.ascontiguousarray(rgba[..., 3])
             view = canvas[y0:y1, x0:x1]
+            if look is not None:  # contact shadow on the table, under the object
+                shadow = cv2.warpAffine(look.object_shadow, m_roi, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR)
+                view *= (1.0 - shadow)[..., None]
             view[:] = cv2.blendLinear(view, np.ascontiguousarray(rgba[..., :3]), 1.0 - a, a)
             obj = (a >= 0.5).view(np.uint8)
             flags[y0:y1, x0:x1] = obj
@@ -667,7 +731,7 @@ class _Renderer:
             for p in parts:
                 cv2.fillPoly(hand_a, [np.round(p * _ONE).astype(np.int32)], 255, cv2.LINE_AA, _SHIFT)
             cv2.fillPoly(arm_a, [np.round(arm_pts * _ONE).astype(np.int32)], 255, cv2.LINE_AA, _SHIFT)
-            hand_roi = _roi(np.concatenate(parts + [np.clip(arm_pts, -1, max(hc, wc) + 1)]), (hc, wc), 4)
+            hand_roi = _roi(np.concatenate(parts + [np.clip(arm_pts, -1, max(hc, wc) + 1)]), (hc, wc), hand_pad)
             hx0, hy0, hx1, hy1 = _intersect(hand_roi, view_roi)
             ha, aa = hand_a[hy0:hy1, hx0:hx1], arm_a[hy0:hy1, hx0:hx1]
             alpha = cv2.max(ha, aa).astype(np.float32) * (1.0 / 255.0)
@@ -675,7 +739,10 @@ class _Renderer:
             inner = cv2.GaussianBlur(alpha, (0, 0), max(0.8, 0.05 * layout.hand_len))
             colour = (inner * np.float32(0.38) + np.float32(0.62))[..., None] * layout.tone
             view = canvas[hy0:hy1, hx0:hx1]
-            view[:] = cv2.blendLinear(view, colour, 1.0 - alpha, alpha)
+            if look is None:
+                view[:] = cv2.blendLinear(view, colour, 1.0 - alpha, alpha)
+            else:
+                _composite_hand(view, alpha, colour, look, layout, t)
             for crease in _CREASES:
                 p0, p1 = np.round(_to_plane(crease, layout.wrist[t], layout.hand_angle[t], layout.hand_len,
                                             layout.right) * _ONE).astype(np.int32)
@@ -703,7 +770,12 @@ class _Renderer:
                                       borderMode=cv2.BORDER_REFLECT)
             f = cv2.warpPerspective(flags, h, (width, height), flags=cv2.INTER_NEAREST,
                                     borderMode=cv2.BORDER_REFLECT)
-            img *= gains[t]
+            if look is None:
+                img *= gains[t]
+            else:
+                img = look.lighting.apply(t, img)
+                if look.motion_blur > 0:
+                    img = realism.camera_blur(img, realism.camera_motion(hs, t, (height, width)), look.motion_blur)
             if config.noise_std > 0:
                 img += noise_rng.standard_normal(img.shape, dtype=np.float32) * np.float32(config.noise_std)
             np.clip(img, 0, 255, out=img)
@@ -734,8 +806,34 @@ class _Renderer:
             contact_frame=contact_frame,
             contact_points=tuple(points),
             segmentation=seg,
+            **meta,
         )
         return frames, truth
+
+
+def _composite_hand(view: np.ndarray, alpha: np.ndarray, colour: np.ndarray, look: _Look, layout: _Layout,
+                    t: int) -> None:
+    """Realistic hand: a soft drop shadow on what lies below, then the hand blurred by its motion."""
+    offset, sigma, strength = look.hand_shadow
+    m = np.array([[1, 0, offset[0]], [0, 1, offset[1]]], np.float32)
+    shadow = cv2.GaussianBlur(cv2.warpAffine(alpha, m, alpha.shape[::-1]), (0, 0), sigma)
+    view *= (1.0 - np.float32(strength) * shadow)[..., None]
+    premult = colour * alpha[..., None]
+    a, b = max(0, t - 1), min(len(layout.wrist) - 1, t + 1)
+    kernel = realism.line_kernel(look.motion_blur * (layout.wrist[b] - layout.wrist[a]) / max(1, b - a))
+    if kernel is not None:
+        alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+        premult = cv2.filter2D(premult, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+    view *= (1.0 - alpha)[..., None]
+    view += premult
+
+
+def _realistic_scene(config: SyntheticConfig, rng: np.random.Generator, canvas_hw: tuple[int, int]):
+    """Table from a photo, its name and kind, the skin tone and band, and the clip's lighting."""
+    table, name = photos.table_from_photo(rng, photos.load_photos(config.backgrounds), *canvas_hw)
+    tone, band = looks.sample_skin_tone(rng)
+    lighting = realism.Lighting(rng, config.frames_per_clip, config.frame_size, config.lighting)
+    return table, name, photos.background_kind(table), tone, band, lighting
 
 
 def generate_clip(config: SyntheticConfig, index: int) -> SyntheticClip:
@@ -744,10 +842,13 @@ def generate_clip(config: SyntheticConfig, index: int) -> SyntheticClip:
         raise ValueError(f"index must be >= 0, got {index}")
     height, width = config.frame_size
     hc, wc = 2 * height, 2 * width
-    scene_ss, camera_ss, noise_ss = np.random.SeedSequence(config.seed, spawn_key=(index,)).spawn(3)
+    # spawn(4)[:3] are the same streams as spawn(3): the procedural world is as it always was.
+    scene_ss, camera_ss, noise_ss, look_ss = np.random.SeedSequence(config.seed, spawn_key=(index,)).spawn(4)
     scene_rng = np.random.default_rng(scene_ss)
     camera_rng = np.random.default_rng(camera_ss)
     noise_rng = np.random.default_rng(noise_ss)
+    look_rng = np.random.default_rng(look_ss)
+    realistic = config.style == "realistic"
 
     # Each clip draws its contact kind independently: p_no_contact, p_fixed_contact are rates.
     if scene_rng.random() < config.p_no_contact:
@@ -757,7 +858,13 @@ def generate_clip(config: SyntheticConfig, index: int) -> SyntheticClip:
     else:
         kind = CONTACT_PORTABLE
     scale = min(height, width) / 128.0
-    table = _table_texture(scene_rng, hc, wc, scale)
+    if realistic:
+        table, name, table_kind, tone, band, lighting = _realistic_scene(config, look_rng, (hc, wc))
+        library = photos.load_photos(config.backgrounds)
+        light_dir = look_rng.uniform(0, 2 * math.pi)
+        shadow_shape = (look_rng.uniform(0.06, 0.14), look_rng.uniform(0.05, 0.09), look_rng.uniform(0.3, 0.5))
+    else:
+        table = _table_texture(scene_rng, hc, wc, scale)
     hs = _camera_path(camera_rng, config, (hc, wc))
     gains = (1.0 + 0.04 * np.tanh(_smooth_noise(camera_rng, config.frames_per_clip, 1, sigma=4.0)[:, 0]))
     gains = gains.astype(np.float32)
@@ -768,10 +875,24 @@ def generate_clip(config: SyntheticConfig, index: int) -> SyntheticClip:
         if layout is None or not _layout_fits(layout, hs, config.frame_size):
             continue
         w, h = layout.obj_size
-        renderer = _Renderer(config, table, _object_patch(scene_rng, w, h, scale))
-        result = renderer.render(layout, hs, gains, noise_rng)
+        if realistic:
+            layout = dataclasses.replace(layout, tone=tone)
+            radius = look_rng.uniform(0.12, 0.3) * min(w, h)
+            rgb, alpha, shadow = looks.object_patch(look_rng, _rounded_rect(w, h, radius), w, h, scale, library)
+            L = layout.hand_len
+            look = _Look(shadow, (shadow_shape[0] * L * np.array([math.cos(light_dir), math.sin(light_dir)]),
+                                  shadow_shape[1] * L, shadow_shape[2]), lighting, float(config.motion_blur))
+            renderer = _Renderer(config, table, (rgb, alpha), look)
+            meta = dict(skin_rgb=tone.astype(np.float32), skin_band=band, background=name, background_kind=table_kind)
+        else:
+            renderer = _Renderer(config, table, _object_patch(scene_rng, w, h, scale))
+            meta = dict(skin_rgb=layout.tone.astype(np.float32), skin_band=looks.skin_band(layout.tone),
+                        background="procedural", background_kind="procedural")
+        result = renderer.render(layout, hs, gains, noise_rng, meta)
         if result is not None:
             frames, truth = result
+            if realistic:
+                frames = realism.apply_codec(frames, config.codec, config.codec_quality)
             return SyntheticClip(f"synth-{index:05d}", frames, truth)
     raise RuntimeError(
         f"synthetic clip {index}: no valid scene layout in {_MAX_LAYOUT_TRIES} tries for {config}"

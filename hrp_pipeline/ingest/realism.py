@@ -1,0 +1,171 @@
+"""Camera effects of the realistic synthetic world: lighting changes, motion blur, a video codec.
+
+All three act on rendered frames and leave the ground truth as it is (they move no pixel's
+content: lighting scales colours, blur kernels are centred, the codec is a round trip).
+
+Lighting (``SyntheticConfig.lighting``, 0 = off) per frame ``t``: a global gain
+``exp(0.22 * lighting * z1(t))`` (tens of percent over a clip), a colour-temperature drift
+``(1 + c, 1, 1 - c)`` with ``c = 0.06 * lighting * z2(t)`` (warmer / cooler) and a soft spatial
+ramp (a shadow or a lamp's fall-off) ``1 - 0.3 * lighting * sigmoid(...)`` whose direction and
+offset drift slowly; ``z`` are smooth unit-variance noise over ~10 frames. The gain is then
+lowered where needed so that at most 1 % of a frame's pixels would clip at 255.
+
+Motion blur (``SyntheticConfig.motion_blur``, 0 = off): the image motion of the frame centre
+between the previous and the next frame, halved (the central difference: the motion during one
+frame interval), times ``motion_blur``, is the length of a line kernel centred on the pixel. A
+symmetric kernel moves no intensity centroid, so the truth (positions at mid-exposure) holds.
+Camera motion is slow (about 1 px per frame at 128 px); the hand's own motion is blurred in
+plane coordinates by the renderer with the same kernel (:func:`line_kernel`).
+
+Codec (``SyntheticConfig.codec``): the clip is written to a temporary file with OpenCV's
+VideoWriter and read back (``mp4v``: MPEG-4 Part 2 in .mp4 at OpenCV's fixed bitrate; it takes
+no quality setting), or every frame goes through JPEG at ``codec_quality`` (``jpeg``), or
+nothing (``none``). Measured here (opencv-python-headless 4.x, 128x128, 64 frames): VideoWriter
+opens ``mp4v``, ``MJPG``, ``XVID``, ``DIVX`` and ``FFV1`` (lossless) but not ``avc1``/``H264``;
+quality cannot be set for any of them. ``mp4v`` gives about 31-34 dB PSNR on these clips (blocky,
+ringing at edges, smeared fine texture: visible but mild, like phone video); JPEG at quality 30
+about 30-32 dB. Both are deterministic (same bytes for the same frames); the decoded frame
+count is checked against the encoded one.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = ["CODECS", "Lighting", "apply_codec", "camera_blur", "line_kernel", "psnr"]
+
+CODECS = ("mp4v", "jpeg", "none")
+
+
+def _smooth(rng: np.random.Generator, n: int, dims: int, sigma: float) -> np.ndarray:
+    half = int(math.ceil(3 * sigma))
+    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
+    kernel /= math.sqrt(float(np.sum(kernel**2)))
+    raw = rng.standard_normal((n + 2 * half, dims))
+    return np.stack([np.convolve(raw[:, k], kernel, mode="valid") for k in range(dims)], 1)
+
+
+class Lighting:
+    """Per-frame multiplicative lighting of one clip (see the module docstring)."""
+
+    def __init__(self, rng: np.random.Generator, n_frames: int, frame_hw: tuple[int, int], strength: float) -> None:
+        self.strength = float(strength)
+        z = _smooth(rng, n_frames, 5, sigma=10.0)
+        self.gain = np.exp(0.22 * self.strength * z[:, 0])
+        c = 0.06 * self.strength * np.tanh(z[:, 1])
+        self.colour = np.stack([1 + c, np.ones_like(c), 1 - c], 1).astype(np.float32)
+        height, width = frame_hw
+        ang0 = rng.uniform(0, 2 * math.pi)
+        self.angle = ang0 + 0.4 * z[:, 2]
+        self.offset = 0.35 * np.tanh(z[:, 3])  # in half frame sides
+        self.softness = rng.uniform(0.2, 0.45)
+        ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
+        self.u = (xs - (width - 1) / 2) / (0.5 * width)
+        self.v = (ys - (height - 1) / 2) / (0.5 * height)
+
+    def apply(self, t: int, img: np.ndarray) -> np.ndarray:
+        """``img`` (float32 RGB 0..255) lit as frame ``t``; modifies and returns it."""
+        if self.strength == 0:
+            return img
+        proj = self.u * math.cos(self.angle[t]) + self.v * math.sin(self.angle[t]) - self.offset[t]
+        ramp = 1.0 - np.float32(min(0.6, 0.3 * self.strength)) / (1.0 + np.exp(-proj / self.softness))
+        img *= ramp[..., None]
+        img *= self.colour[t]
+        gain = float(self.gain[t])
+        p99 = float(np.percentile(img, 99))
+        if p99 * gain > 255.0:
+            gain = 255.0 / p99
+        img *= np.float32(gain)
+        return img
+
+
+def line_kernel(motion: np.ndarray) -> np.ndarray | None:
+    """Normalised kernel of a segment ``-motion/2 .. motion/2`` centred on the middle pixel.
+
+    None when the motion is under half a pixel (no visible blur).
+    """
+    length = float(np.hypot(*motion))
+    if length < 0.5:
+        return None
+    half = int(math.ceil(length / 2)) + 1
+    k = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
+    n = max(3, int(math.ceil(length * 3)) | 1)
+    for s in np.linspace(-0.5, 0.5, n):
+        x, y = half + s * motion[0], half + s * motion[1]
+        x0, y0 = int(math.floor(x)), int(math.floor(y))
+        fx, fy = x - x0, y - y0
+        k[y0, x0] += (1 - fx) * (1 - fy)
+        k[y0, x0 + 1] += fx * (1 - fy)
+        k[y0 + 1, x0] += (1 - fx) * fy
+        k[y0 + 1, x0 + 1] += fx * fy
+    return k / k.sum()
+
+
+def _apply_h(h: np.ndarray, p: np.ndarray) -> np.ndarray:
+    q = h @ np.array([p[0], p[1], 1.0])
+    return q[:2] / q[2]
+
+
+def camera_motion(hs: np.ndarray, t: int, frame_hw: tuple[int, int]) -> np.ndarray:
+    """Image motion (x, y) of the frame centre during one frame interval around frame ``t``."""
+    height, width = frame_hw
+    c = np.array([(width - 1) / 2, (height - 1) / 2])
+    p = _apply_h(np.linalg.inv(hs[t]), c)  # the plane point at the centre of frame t
+    a, b = max(0, t - 1), min(len(hs) - 1, t + 1)
+    if a == b:
+        return np.zeros(2)
+    return (_apply_h(hs[b], p) - _apply_h(hs[a], p)) / (b - a)
+
+
+def camera_blur(img: np.ndarray, motion: np.ndarray, amount: float) -> np.ndarray:
+    """``img`` blurred along ``amount * motion`` (centred line kernel; unchanged when tiny)."""
+    k = line_kernel(amount * np.asarray(motion, float))
+    if k is None:
+        return img
+    return cv2.filter2D(img, -1, k, borderType=cv2.BORDER_REFLECT)
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = float(np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2))
+    return math.inf if mse == 0 else 10 * math.log10(255.0**2 / mse)
+
+
+def apply_codec(frames: np.ndarray, codec: str, quality: int, fps: float = 10.0) -> np.ndarray:
+    """Encode ``frames`` ((T, H, W, 3) uint8 RGB) with a real codec and decode them back."""
+    if codec == "none":
+        return frames
+    if codec == "jpeg":
+        out = np.empty_like(frames)
+        for t, f in enumerate(frames):
+            ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(f[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+            if not ok:
+                raise RuntimeError("JPEG encoding failed")
+            out[t] = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
+        return out
+    if codec != "mp4v":
+        raise ValueError(f"codec must be one of {', '.join(CODECS)}, got {codec!r}")
+    n, height, width = frames.shape[:3]
+    with tempfile.TemporaryDirectory(prefix="hrp-codec-") as tmp:
+        path = str(Path(tmp) / "clip.mp4")
+        writer = cv2.VideoWriter(path, cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+        if not writer.isOpened():
+            raise RuntimeError("OpenCV's VideoWriter cannot encode mp4v here (use codec: jpeg)")
+        for f in frames:
+            writer.write(np.ascontiguousarray(f[..., ::-1]))
+        writer.release()
+        reader = cv2.VideoCapture(path, cv2.CAP_FFMPEG)
+        out = []
+        while True:
+            ok, f = reader.read()
+            if not ok:
+                break
+            out.append(f[..., ::-1])
+        reader.release()
+    if len(out) != n or (out and out[0].shape[:2] != (height, width)):
+        raise RuntimeError(f"mp4v round trip decoded {len(out)} frames of {n}")
+    return np.ascontiguousarray(np.stack(out))
