@@ -26,7 +26,7 @@ import pyarrow.parquet as pq
 import zarr
 
 #: Bump when any layout below changes incompatibly.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 VERSION_KEY = "hrp_schema_version"
 ARTIFACT_KEY = "hrp_artifact"
@@ -188,6 +188,10 @@ GROUND_TRUTH_SCHEMA = pa.schema(
         pa.field("object_box", _box(), nullable=False),
         pa.field("contact_frame", pa.int32(), nullable=False),  # first contact frame, -1 none
         pa.field("contact_points", pa.list_(_point()), nullable=False),  # pixels, may be empty
+        pa.field("skin_band", pa.string(), nullable=False),  # light | medium | dark (ITA of skin_rgb)
+        pa.field("skin_rgb", pa.list_(pa.float32(), 3), nullable=False),  # the hand's tone, RGB 0..255
+        pa.field("background", pa.string(), nullable=False),  # table photo, e.g. skimage:coffee; procedural
+        pa.field("background_kind", pa.string(), nullable=False),  # skin_toned, wood, warm, neutral, cool, procedural
     ]
 )
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -89,9 +89,12 @@ def _list_specs(config: IngestConfig, base_dir: Path) -> tuple[list[ClipSpec], l
 def _iter_clips(config: IngestConfig, base_dir: Path, summary: IngestSummary, rejects: list[dict]) -> Iterator[_Clip]:
     """Every clip of the configured source, decoded; rejects are appended as they happen."""
     if config.source == "synthetic":
-        n = config.synthetic.n_clips
+        synthetic = config.synthetic
+        if synthetic.backgrounds:  # a relative folder is relative to the repository root
+            synthetic = replace(synthetic, backgrounds=str(_resolve(synthetic.backgrounds, base_dir)))
+        n = synthetic.n_clips
         for index in tqdm(range(n), desc="ingest: generating synthetic clips", unit="clip"):
-            clip = generate_clip(config.synthetic, index)
+            clip = generate_clip(synthetic, index)
             duration = len(clip.frames) / config.fps
             yield _Clip(clip.clip_id, "synthetic", None, 0.0, duration, clip.frames, clip.truth)
         return
@@ -144,6 +147,10 @@ def append_truth_rows(clip_id: str, truth: ClipTruth, columns: dict[str, list]) 
     columns["object_box"].extend(truth.object_box.tolist())
     columns["contact_frame"].extend([int(truth.contact_frame)] * n)
     columns["contact_points"].extend(points.tolist() for points in truth.contact_points)
+    columns["skin_band"].extend([truth.skin_band] * n)
+    columns["skin_rgb"].extend([[float(v) for v in truth.skin_rgb]] * n)
+    columns["background"].extend([truth.background] * n)
+    columns["background_kind"].extend([truth.background_kind] * n)
 
 
 def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path(".")) -> IngestSummary:

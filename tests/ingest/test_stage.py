@@ -191,7 +191,7 @@ def test_readers_check_the_schema_version(write_params, tmp_path):
     table = pq.read_table(manifest)
     pq.write_table(table.replace_schema_metadata({contract.VERSION_KEY: "999", contract.ARTIFACT_KEY: "manifest"}),
                    manifest)
-    with pytest.raises(contract.SchemaVersionError, match="schema version 999, but this hrp-pipeline reads version 1"):
+    with pytest.raises(contract.SchemaVersionError, match=f"schema version 999, but this hrp-pipeline reads version {contract.SCHEMA_VERSION}"):
         load_clips(tmp_path / "c")
     result = runner.invoke(app, ["show-clips", "--clips", str(tmp_path / "c"), "--out", str(tmp_path / "x.png")])
     assert result.exit_code == 1 and "schema version 999" in result.output
