@@ -119,6 +119,11 @@ class LabelsLayout:
     def summary(self) -> Path:
         return self.root / "summary.json"
 
+    @property
+    def clip_qa(self) -> Path:
+        """Per-clip homography share, label coverage and the flag of degraded clips (``CLIP_QA_SCHEMA``)."""
+        return self.root / "clips.parquet"
+
 
 # ---------------------------------------------------------------------------------------------
 # Frames: one Zarr array, N x H x W x 3 uint8 RGB.
@@ -232,8 +237,27 @@ LABELS_SCHEMA = pa.schema(
     ]
 )
 
+#: One row per clip of ``extract``: how well its labels came out (``data/labels/clips.parquet``).
+CLIP_QA_SCHEMA = pa.schema(
+    [
+        pa.field("clip_id", pa.string(), nullable=False),
+        pa.field("n_frames", pa.int32(), nullable=False),
+        pa.field("homography_share", pa.float32(), nullable=False),  # consecutive pairs with a homography
+        pa.field("contact_labels", pa.int32(), nullable=False),
+        pa.field("hand_labels", pa.int32(), nullable=False),
+        pa.field("object_labels", pa.int32(), nullable=False),
+        pa.field("hand_coverage", pa.float32()),  # hand labels / frames with t + k in the clip; null: none
+        pa.field("has_contact", pa.bool_(), nullable=False),
+        pa.field("skin_ambiguity", pa.float32()),  # background share of skin colour; null: no hand boxes
+        pa.field("forearm_mask_implausible", pa.int32(), nullable=False),  # frames, see extract/labels.py
+        pa.field("degraded", pa.bool_(), nullable=False),  # far below the run's typical values
+        pa.field("reason", pa.string(), nullable=False),  # why, in words ("" when not degraded)
+    ]
+)
+
 _SCHEMAS = {
     "labels": LABELS_SCHEMA,
+    "clip_qa": CLIP_QA_SCHEMA,
     "detections": DETECTIONS_SCHEMA,
     "manifest": MANIFEST_SCHEMA,
     "rejects": REJECTS_SCHEMA,

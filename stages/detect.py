@@ -39,5 +39,6 @@ def main(
             result = write_detect_metrics(out, clips, metrics)
             if result is not None:
                 typer.echo(f"accuracy vs ground truth ({metrics}): " + ", ".join(
-                    f"{k} {v:.3f}" for k, v in result.items() if k.endswith(("median", "accuracy"))))
+                    f"{k} {'n/a' if v is None else format(v, '.3f')}" for k, v in result.items()
+                    if k.endswith(("median", "accuracy"))))
     typer.echo(f"wrote {out}")

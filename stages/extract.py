@@ -19,6 +19,8 @@ def main(
     metrics: Annotated[Path, typer.Option(help="Counts and coverage per label (JSON).")] = Path("metrics/labels.json"),
     qa: Annotated[Path, typer.Option(help="Label errors against synthetic ground truth (JSON).")] = Path(
         "metrics/labels_qa.json"),
+    strict: Annotated[bool, typer.Option(
+        "--strict", help="Fail (exit 1) when the run's coverage is below extract.coverage's thresholds.")] = False,
 ) -> None:
     """Contact points (5 GMM means), future wrist and active-object box per frame, via SIFT homographies."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
@@ -42,3 +44,10 @@ def main(
             f"{show('homography_error_px_median', '.2f')} px"
         )
     typer.echo(f"wrote {out}")
+    for note in summary.notes:
+        typer.secho(f"note: {note}", fg=typer.colors.YELLOW, err=True)
+    for warning in summary.warnings:
+        typer.secho(f"WARNING: {warning}", fg=typer.colors.YELLOW, err=True)
+    if strict and summary.warnings:
+        typer.secho("extract --strict: coverage below the thresholds (warnings above)", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)

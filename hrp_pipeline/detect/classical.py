@@ -17,10 +17,31 @@ out from the background). Per frame:
 5. **Contact**: the hand (dilated by ``contact_margin_px``) overlaps that object on at least
    ``min_contact_area`` of the frame (a graze is not a grasp). A single frame
    cannot tell a portable from a fixed object, so contact is reported as ``portable`` (3).
+
+On real imagery the fixed skin boxes accept wood, cardboard and warm light, so the detector
+checks what it finds and, where it cannot tell, says so (counts in ``ClipDetections.skipped``,
+summed into ``metrics/detect.json``; nothing implausible is passed on as a hand):
+
+- a frame whose skin covers more than ``max_skin_share`` is skipped (``implausible_skin_share``);
+- a skin component covering more than ``max_hand_area`` of the frame, or one that does not
+  reach the frame border (a forearm enters the view from outside), is dropped
+  (``implausible_hand_area``, ``implausible_hand_no_border``);
+- object candidates larger than ``max_object_area`` are not objects (a saturated wall).
+
+**Two passes per clip.** The first pass uses the fixed colour boxes. When it finds plausible
+hands in at least ``min_model_frames`` frames, a skin colour model of this clip is learned from
+their boxes against the rest of the frame (:class:`hrp_pipeline.vision.skin_model.ClipSkinModel`)
+and every frame is detected again with it: on a warm or skin-toned background, the boxes see
+skin everywhere in some frames, the learned model only on the hand.
+
+What it cannot do: find a hand in a clip where the colour boxes never isolate it (a table of the
+hand's colour in every frame), or an object that is neither saturated nor apart from the table
+in colour; those frames come out without a hand or an object, and are counted.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 
 import cv2
@@ -30,6 +51,7 @@ from hrp_pipeline.data import ClipStore
 from hrp_pipeline.detect.base import ClipInfo, Detector
 from hrp_pipeline.detect.types import LEFT, NO_CONTACT, PORTABLE, RIGHT, ClipDetections, HandDetection
 from hrp_pipeline.vision.skin import skin_mask
+from hrp_pipeline.vision.skin_model import ClipSkinModel
 
 
 @dataclass(frozen=True)
@@ -41,8 +63,17 @@ class ClassicalConfig:
     min_object_area: float = 0.01  # share of the frame an object candidate needs
     contact_margin_px: int = 2
     min_contact_area: float = 0.001  # share of the frame the hand-object touching region needs
+    max_skin_share: float = 0.5  # a frame with more skin than this: cannot tell, skipped
+    max_hand_area: float = 0.3  # share of the frame a hand with its forearm may cover
+    max_object_area: float = 0.25  # share of the frame an object candidate may cover
+    min_model_frames: int = 5  # frames with plausible hands needed to learn the clip's skin colour
 
     def __post_init__(self) -> None:
+        for name in ("max_skin_share", "max_hand_area", "max_object_area"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
+        if self.min_model_frames < 1:
+            raise ValueError(f"min_model_frames must be >= 1, got {self.min_model_frames}")
         if self.max_hands < 1:
             raise ValueError(f"max_hands must be >= 1, got {self.max_hands}")
         for name in ("min_hand_area", "min_object_area"):
@@ -66,11 +97,12 @@ class _Hand:
     score: float
 
 
-def _components(mask: np.ndarray, min_area: int, limit: int) -> list[np.ndarray]:
-    """Boolean masks of the largest connected components with at least ``min_area`` pixels."""
+def _components(mask: np.ndarray, min_area: int, limit: int, max_area: int | None = None) -> list[np.ndarray]:
+    """Boolean masks of the largest connected components with ``min_area`` to ``max_area`` pixels."""
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    order = sorted(range(1, n), key=lambda i: -stats[i, cv2.CC_STAT_AREA])
-    return [labels == i for i in order[:limit] if stats[i, cv2.CC_STAT_AREA] >= min_area]
+    areas = stats[:, cv2.CC_STAT_AREA]
+    order = [i for i in sorted(range(1, n), key=lambda i: -areas[i]) if max_area is None or areas[i] <= max_area]
+    return [labels == i for i in order[:limit] if areas[i] >= min_area]
 
 
 def _border_entry(component: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -132,8 +164,9 @@ def object_candidates(frame: np.ndarray, skin: np.ndarray, config: ClassicalConf
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-    min_area = int(config.min_object_area * frame.shape[0] * frame.shape[1])
-    return _components(mask > 0, min_area, limit=8)
+    area = frame.shape[0] * frame.shape[1]
+    return _components(mask > 0, int(config.min_object_area * area), limit=8,
+                       max_area=int(config.max_object_area * area))
 
 
 def _box_of(mask: np.ndarray) -> tuple[float, float, float, float]:
@@ -141,12 +174,31 @@ def _box_of(mask: np.ndarray) -> tuple[float, float, float, float]:
     return float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())
 
 
-def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 0) -> list[HandDetection]:
-    """Hands (with contact and active object) in one RGB frame."""
-    skin = skin_mask(frame)
+def _touches_border(component: np.ndarray) -> bool:
+    return bool(component[0].any() or component[-1].any() or component[:, 0].any() or component[:, -1].any())
+
+
+def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 0, skin: np.ndarray | None = None,
+                 skipped: Counter | None = None) -> list[HandDetection]:
+    """Hands (with contact and active object) in one RGB frame.
+
+    ``skin``: the frame's skin mask (default: the fixed colour boxes). Implausible findings are
+    dropped and counted in ``skipped`` (module docstring).
+    """
+    skipped = Counter() if skipped is None else skipped
+    skin = skin_mask(frame) if skin is None else skin
     h, w = skin.shape
-    hands = [analyse_hand(c, config.hand_length_ratio)
-             for c in _components(skin, int(config.min_hand_area * h * w), config.max_hands)]
+    if skin.mean() > config.max_skin_share:
+        skipped["implausible_skin_share"] += 1
+        return []
+    hands = []
+    for c in _components(skin, int(config.min_hand_area * h * w), config.max_hands):
+        if c.mean() > config.max_hand_area:
+            skipped["implausible_hand_area"] += 1
+        elif not _touches_border(c):
+            skipped["implausible_hand_no_border"] += 1
+        else:
+            hands.append(analyse_hand(c, config.hand_length_ratio))
     objects = object_candidates(frame, skin, config) if hands else []
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * config.contact_margin_px + 1,) * 2)
     out = []
@@ -166,13 +218,49 @@ def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 
     return out
 
 
+#: Median share of skin pixels away from the hands above which the colour boxes are not trusted.
+_MAX_STRAY_SKIN = 0.02
+
+
+def _stray_skin_share(skin: np.ndarray, boxes: np.ndarray) -> float:
+    """Share of the frame's pixels outside the hands' boxes (grown by their size) that are skin."""
+    h, w = skin.shape
+    near = np.zeros_like(skin)
+    for x1, y1, x2, y2 in boxes:
+        bw, bh = x2 - x1 + 1, y2 - y1 + 1
+        near[max(0, int(y1 - bh)):int(y2 + bh) + 1, max(0, int(x1 - bw)):int(x2 + bw) + 1] = True
+    far = ~near
+    return float(skin[far].mean()) if far.any() else 0.0
+
+
+def detect_clip(clip_id: str, frames: np.ndarray, config: ClassicalConfig) -> ClipDetections:
+    """Both passes over one clip's frames (module docstring)."""
+    first = ClipDetections(clip_id)
+    per_frame, stray = [], []
+    for t, frame in enumerate(frames):
+        skin = skin_mask(frame)
+        found = detect_frame(frame, config, t, skin=skin, skipped=first.skipped)
+        first.hands.extend(found)
+        per_frame.append(np.asarray([hand.box for hand in found], np.float64).reshape(-1, 4))
+        stray.append(_stray_skin_share(skin, per_frame[-1]))
+    # Where the colour boxes isolate the hands (no frame skipped, next to no skin elsewhere), the
+    # first pass stands; otherwise learn this clip's skin colour from its plausible hands.
+    if not first.skipped and np.median(stray) <= _MAX_STRAY_SKIN:
+        return first
+    if sum(len(boxes) > 0 for boxes in per_frame) < config.min_model_frames:
+        return first
+    model = ClipSkinModel.fit(frames, per_frame)
+    if model is None:
+        return first
+    second = ClipDetections(clip_id)
+    for t, frame in enumerate(frames):
+        second.hands.extend(detect_frame(frame, config, t, skin=model.mask(frame), skipped=second.skipped))
+    return second
+
+
 class ClassicalDetector(Detector):
     name = "classical"
-    version = "1"
+    version = "2"
 
     def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
-        frames = store.frames(clip.clip_id)
-        result = ClipDetections(clip.clip_id)
-        for t, frame in enumerate(frames):
-            result.hands.extend(detect_frame(frame, self.config, t))
-        return result
+        return detect_clip(clip.clip_id, store.frames(clip.clip_id), self.config)

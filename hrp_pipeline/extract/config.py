@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from hrp_pipeline.config import ConfigError, from_mapping
+from hrp_pipeline.extract.coverage import CoverageConfig
 from hrp_pipeline.extract.homography import HomographyConfig
 
 CONTACT_LABEL_FRAMES = ("before_contact", "all")
@@ -27,6 +28,7 @@ class ExtractConfig:
     workers: int = 2
     seed: int = 0  # GMM initialisation
     homography: HomographyConfig = field(default_factory=HomographyConfig)
+    coverage: CoverageConfig = field(default_factory=CoverageConfig)
 
     #: The params.yaml keys this stage reads (dvc.yaml lists exactly these).
     PARAMS: ClassVar[tuple[str, ...]] = ("extract", "future_offset")

@@ -43,6 +43,11 @@ from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.contacts import contact_means, contact_points
 from hrp_pipeline.extract.homography import HomographyChain, background_mask, project_box, project_points
 from hrp_pipeline.vision.skin import skin_mask
+from hrp_pipeline.vision.skin_model import ClipSkinModel, hand_connected_skin
+
+#: Skin connected to the hand boxes covering more than this share of a frame is not a forearm
+#: (a skin-toned counter touching the hand): the frame's forearm is then left unmasked (counted).
+FOREARM_MAX_SHARE = 0.25
 
 
 @dataclass
@@ -100,12 +105,27 @@ class ClipLabels:
     counts: Counter = field(default_factory=Counter)  # why labels were masked
     homography_errors_px: list[float] = field(default_factory=list)  # vs ground truth, if given
     seconds: dict = field(default_factory=dict)  # time spent: features+matching+homographies, total
+    #: Per-clip quality (contract ``CLIP_QA_SCHEMA`` columns but clip_id): homography share,
+    #: label coverage, skin-model ambiguity, frames whose forearm mask was implausible.
+    stats: dict = field(default_factory=dict)
 
 
 def _inside(points: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     h, w = hw
     return np.isfinite(points).all(axis=1) & (points[:, 0] >= 0) & (points[:, 0] <= w - 1) & \
         (points[:, 1] >= 0) & (points[:, 1] <= h - 1)
+
+
+def _finite_boxes(boxes) -> np.ndarray:
+    """(n, 4) float64 of the finite, well-ordered boxes in a sequence of boxes."""
+    out = np.asarray([list(b) for b in boxes], np.float64).reshape(-1, 4)
+    ok = np.isfinite(out).all(axis=1) & (out[:, 2] >= out[:, 0]) & (out[:, 3] >= out[:, 1])
+    return out[ok]
+
+
+def _skin_function(model: ClipSkinModel | None):
+    """frame -> skin mask: the clip's learned model, or the colour boxes when none could be learned."""
+    return skin_mask if model is None else model.mask
 
 
 def _grid(hw: tuple[int, int], n: int = 5) -> np.ndarray:
@@ -144,20 +164,31 @@ def clip_labels(
         active = max(sorted(tracks, key=lambda s: (s != RIGHT)), key=lambda s: len(tracks[s].frames))
     hand_side = -1 if active is None else active
 
-    # Homographies over the background: hands, forearms and active objects masked out.
-    masks = []
+    # Homographies over the background: hands, forearms and active objects masked out. Skin is
+    # learned per clip from the hand boxes (never the whole-frame colour test, which calls wood
+    # and warm light skin), and only skin connected to a hand box is masked, capped in area.
     by_frame = {f: rows for f, rows in detections.groupby("frame_index")} if not detections.empty else {}
+    hand_boxes = [_finite_boxes(by_frame[t].hand_box) if t in by_frame else np.zeros((0, 4))
+                  for t in range(n_frames)]
+    skin_model = ClipSkinModel.fit(frames, hand_boxes)
+    skin_of = _skin_function(skin_model)
+    masks = []
+    forearm_masked = 0
     for t in range(n_frames):
-        boxes = []
+        boxes = hand_boxes[t]
         if t in by_frame:
             rows = by_frame[t]
-            boxes = [list(b) for b in rows.hand_box] + [list(b) for b, o in zip(rows.object_box, rows.has_object) if o]
-            boxes = [b for b in boxes if np.isfinite(b).all() and b[2] >= b[0] and b[3] >= b[1]]
-        mask = background_mask(hw, np.asarray(boxes, np.float64).reshape(-1, 4), config.homography.mask_margin_px)
-        # Forearms lie outside every hand box: drop skin pixels too (grown by the same margin).
-        skin = skin_mask(frames[t]).astype(np.uint8)
-        margin = 2 * config.homography.mask_margin_px + 1
-        mask[cv2.dilate(skin, np.ones((margin, margin), np.uint8)) > 0] = 0
+            objects = _finite_boxes([b for b, o in zip(rows.object_box, rows.has_object) if o])
+            boxes = np.concatenate([boxes, objects])
+        mask = background_mask(hw, boxes, config.homography.mask_margin_px)
+        if len(hand_boxes[t]):
+            arm = hand_connected_skin(skin_of(frames[t]), hand_boxes[t], FOREARM_MAX_SHARE)
+            if arm is None:
+                counts["forearm_mask_implausible"] += 1
+            else:
+                forearm_masked += 1
+                margin = 2 * config.homography.mask_margin_px + 1
+                mask[cv2.dilate(arm.astype(np.uint8), np.ones((margin, margin), np.uint8)) > 0] = 0
         masks.append(mask)
     chain_start = time.perf_counter()
     chain = HomographyChain.from_frames(frames, masks, config.homography)
@@ -180,7 +211,7 @@ def clip_labels(
                 continue
             f = int(track.frames[i])
             points = contact_points(frames[f], track.hand_boxes[i], track.object_boxes[i],
-                                    config.min_contact_points, skin_mask(frames[f]))
+                                    config.min_contact_points, skin_of(frames[f]))
             if len(points) >= config.min_contact_points:
                 points_j, points_frame = points, f
                 break
@@ -263,4 +294,19 @@ def clip_labels(
                             ("contact_frame", contact_frame), ("hand_side", hand_side)):
             columns[name].append(value)
     seconds = {"homography": chain_seconds, "total": time.perf_counter() - start}
-    return ClipLabels(columns, contact_frame, hand_side, counts, homography_errors, seconds)
+    n_links = max(1, n_frames - 1)
+    n_rows = len(columns["clip_id"])
+    hand_possible = sum(1 for t in range(0, n_frames, config.frame_stride) if t + k < n_frames)
+    stats = {
+        "n_frames": n_frames,
+        "homography_share": sum(p.H is not None for p in chain.pairs) / n_links if n_frames > 1 else 1.0,
+        "contact_labels": int(np.sum(columns["contact_mask"])) if n_rows else 0,
+        "hand_labels": int(np.sum(columns["hand_mask"])) if n_rows else 0,
+        "object_labels": int(np.sum(columns["object_mask"])) if n_rows else 0,
+        "hand_possible": hand_possible,
+        "hand_coverage": (int(np.sum(columns["hand_mask"])) / hand_possible) if hand_possible else None,
+        "has_contact": contact_frame >= 0,
+        "skin_ambiguity": None if skin_model is None else skin_model.ambiguity,
+        "forearm_mask_implausible": int(counts["forearm_mask_implausible"]),
+    }
+    return ClipLabels(columns, contact_frame, hand_side, counts, homography_errors, seconds, stats)

@@ -13,6 +13,7 @@ from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.detect.pipeline import read_detections
 from hrp_pipeline.extract.config import ExtractConfig
+from hrp_pipeline.extract.coverage import CoverageReport, assess_coverage
 from hrp_pipeline.extract.labels import ClipLabels, clip_labels
 from hrp_pipeline.extract.qa import label_qa
 from hrp_pipeline.parallel import map_in_workers
@@ -29,6 +30,17 @@ class ExtractSummary:
     masked: Counter = field(default_factory=Counter)
     clips_with_contact: int = 0
     n_shards: int = 0
+    coverage: dict = field(default_factory=dict)  # CoverageReport.as_dict
+    clip_qa: dict = field(default_factory=dict)  # per-group QA against the ground truth (synthetic)
+
+    @property
+    def warnings(self) -> list[str]:
+        """The run is below a coverage threshold (``extract --strict`` fails on these)."""
+        return list(self.coverage.get("warnings", []))
+
+    @property
+    def notes(self) -> list[str]:
+        return list(self.coverage.get("notes", []))
 
     def as_dict(self) -> dict:
         return {
@@ -41,6 +53,7 @@ class ExtractSummary:
             **{f"{name}_coverage": (self.n_labels.get(name, 0) / self.n_samples if self.n_samples else 0.0)
                for name in LABEL_NAMES},
             "masked_by_reason": dict(sorted(self.masked.items())),
+            **self.coverage,
         }
 
     def lines(self) -> list[str]:
@@ -50,6 +63,9 @@ class ExtractSummary:
             f"{self.n_shards} shard(s); {self.clips_with_contact} clips with contact",
             "labels: " + ", ".join(f"{name} {d[f'n_{name}_labels']} ({d[f'{name}_coverage']:.0%})"
                                    for name in LABEL_NAMES),
+            *([f"homography on {d['homography_share']:.1%} of frame pairs; {d['n_degraded_clips']} degraded clips"]
+              if self.coverage else []),
+            *[f"  degraded {clip}: {why}" for clip, why in list(d.get("degraded_clips", {}).items())[:10]],
         ]
 
 
@@ -90,6 +106,7 @@ def run_extract(
     names = contract.LABELS_SCHEMA.names
     columns: dict[str, list] = {name: [] for name in names}
     homography_errors: list[float] = []
+    results: list[ClipLabels] = []
     for result in map_in_workers(_extract_clip, jobs, config.workers, "extract: labelling clips",
                                  _init_worker, (str(clips_dir), config)):
         for name in names:
@@ -97,6 +114,10 @@ def run_extract(
         summary.masked.update(result.counts)
         summary.clips_with_contact += result.contact_frame >= 0
         homography_errors.extend(result.homography_errors_px)
+        results.append(result)
+    report = assess_coverage([r.stats for r in results], [r.counts for r in results], config.coverage)
+    clip_ids = [job[0] for job in jobs]
+    summary.coverage = report.as_dict(clip_ids)
     summary.n_samples = len(columns["clip_id"])
     summary.n_labels = {name: int(np.sum(columns[f"{name}_mask"])) for name in LABEL_NAMES}
 
@@ -107,6 +128,7 @@ def run_extract(
             stop = start + config.rows_per_shard
             contract.write_table(layout.shard(index), "labels", {n: columns[n][start:stop] for n in names})
         summary.n_shards = len(starts)
+        contract.write_table(layout.clip_qa, "clip_qa", _clip_qa_columns(clip_ids, results, report))
         contract.write_json(layout.summary, summary.as_dict())
     metrics_path = Path(metrics_path)
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
@@ -122,6 +144,20 @@ def run_extract(
         contract.write_json(Path(qa_path), {"ground_truth": False,
                                             "note": "the clips have no ground truth (not synthetic)"})
     return summary, qa
+
+
+def _clip_qa_columns(clip_ids: list[str], results: list[ClipLabels], report: CoverageReport) -> dict[str, list]:
+    columns = {name: [] for name in contract.CLIP_QA_SCHEMA.names}
+    for clip_id, result, degraded, reason in zip(clip_ids, results, report.degraded, report.reasons):
+        row = {**result.stats, "clip_id": clip_id, "degraded": degraded, "reason": reason}
+        for name in columns:
+            columns[name].append(row[name])
+    return columns
+
+
+def read_clip_qa(labels_dir: str | Path = contract.LABELS_DIR) -> pd.DataFrame:
+    """The per-clip quality table of an extract output (one row per clip)."""
+    return contract.read_table(contract.LabelsLayout(Path(labels_dir)).clip_qa, "clip_qa").to_pandas()
 
 
 def read_labels(labels_dir: str | Path = contract.LABELS_DIR) -> pd.DataFrame:

@@ -1,0 +1,211 @@
+"""Skin where the hands are: a per-clip colour model learned from the detected hand boxes.
+
+The fixed colour boxes of :mod:`hrp_pipeline.vision.skin` accept wood, cardboard, coffee, warm
+walls and warm light: on a real photo of a cup on a wooden table they mark 97% of the pixels
+(REFERENCE.md section 2). Public label-extraction code therefore applies the skin test only
+near detected hands. This module goes one step further and learns the colour of *this clip's*
+skin from the detections, against *this clip's* background:
+
+1. **Skin samples**: Lab colours of the central part of every detected hand box (the palm:
+   mostly skin whatever the skin tone), over the whole clip, trimmed iteratively to the
+   dominant Gaussian (pixels between the fingers and background in the box fall away).
+2. **Background samples**: Lab colours of the frame away from the hand boxes (outside each box
+   grown by its own size), objects included, so that an object is not called skin.
+3. **Model**: skin is a Gaussian in Lab; a pixel is skin when its squared Mahalanobis distance
+   ``d2`` to the skin Gaussian is below a threshold. The threshold is the 99% point of the
+   chi-square distribution with 3 degrees of freedom, *lowered* until at most
+   :data:`MAX_BACKGROUND_SHARE` of the background samples pass. However skin-toned the table,
+   the mask therefore cannot swallow the background: by construction at most that share of it
+   is called skin. :attr:`ClipSkinModel.ambiguity` (the background share that the chi-square
+   threshold alone would have let in) says how hard the clip was: near 0 a clean separation,
+   near 1 a table of the hand's own colour, where colour alone cannot tell (callers count it).
+
+Where the skin mask is used, it is further bounded by the detections: contact points are taken
+inside the hand box (:mod:`hrp_pipeline.extract.contacts`) and the forearm masked for the
+homographies is the skin *connected to a hand box* (:func:`hand_connected_skin`), capped in area.
+
+What it cannot do: tell skin from a surface of the same colour and brightness (it then keeps
+the background share small by calling less of the hand skin; the ambiguity is reported), or
+follow a lighting change so strong that the clip's skin spans several distinct colours (the
+trimmed Gaussian takes the dominant one).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from hrp_pipeline.vision.skin import _check_rgb, kernel_sizes
+
+__all__ = ["MAX_BACKGROUND_SHARE", "ClipSkinModel", "hand_connected_skin", "lab"]
+
+#: At most this share of the background samples may be called skin (threshold calibration).
+MAX_BACKGROUND_SHARE = 0.05
+#: 99% point of chi-square with 3 degrees of freedom: the widest skin threshold.
+CHI2_3_99 = 11.345
+#: Central part of a hand box used for skin samples (fraction of its width and height).
+_CORE = 0.5
+#: Trimming: samples beyond this d2 (chi-square 3 dof, 97.5%) are dropped before re-fitting.
+_TRIM_D2 = 9.35
+_TRIM_ITERATIONS = 4
+#: Fewer skin samples than this: no model (the caller falls back).
+MIN_SKIN_SAMPLES = 30
+#: Samples kept per side (subsampled evenly beyond it), to bound the cost on long clips.
+_MAX_SAMPLES = 40_000
+#: Covariance floor (Lab units squared) so that a flat-coloured hand does not give a zero-width model.
+_MIN_VAR = 4.0
+
+
+def lab(rgb: np.ndarray) -> np.ndarray:
+    """float32 CIE Lab (L 0..100, a and b about -128..127) of a uint8 RGB image (..., 3)."""
+    rgb = np.asarray(rgb)
+    flat = rgb.reshape(-1, 1, 3).astype(np.float32) * np.float32(1.0 / 255.0)
+    return cv2.cvtColor(flat, cv2.COLOR_RGB2Lab).reshape(rgb.shape[:-1] + (3,))
+
+
+def _boxes(boxes) -> np.ndarray:
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    ok = np.isfinite(boxes).all(axis=1) & (boxes[:, 2] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 1])
+    return boxes[ok]
+
+
+def _box_slices(box: np.ndarray, hw: tuple[int, int], grow: float = 0.0,
+                shrink: float = 1.0) -> tuple[slice, slice] | None:
+    """Rows, columns of ``box`` scaled about its centre by ``shrink`` then grown by ``grow`` x its size."""
+    h, w = hw
+    x1, y1, x2, y2 = box
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+    half_w = (x2 - x1 + 1) * (shrink / 2 + grow)
+    half_h = (y2 - y1 + 1) * (shrink / 2 + grow)
+    c1, c2 = max(0, int(np.floor(cx - half_w + 0.5))), min(w, int(np.ceil(cx + half_w + 0.5)))
+    r1, r2 = max(0, int(np.floor(cy - half_h + 0.5))), min(h, int(np.ceil(cy + half_h + 0.5)))
+    if c2 <= c1 or r2 <= r1:
+        return None
+    return slice(r1, r2), slice(c1, c2)
+
+
+def _even_subsample(x: np.ndarray, limit: int) -> np.ndarray:
+    if len(x) <= limit:
+        return x
+    return x[np.linspace(0, len(x) - 1, limit).astype(np.int64)]
+
+
+def _d2(x: np.ndarray, mean: np.ndarray, inv_cov: np.ndarray) -> np.ndarray:
+    diff = x - mean
+    return np.einsum("...i,ij,...j->...", diff, inv_cov, diff)
+
+
+def _gaussian(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mean = x.mean(axis=0)
+    cov = np.cov(x, rowvar=False) + np.eye(3) * _MIN_VAR
+    return mean, np.linalg.inv(cov)
+
+
+@dataclass(frozen=True)
+class ClipSkinModel:
+    """A clip's skin colour (Gaussian in Lab) and its background-calibrated threshold."""
+
+    mean: np.ndarray  # (3,) Lab
+    inv_cov: np.ndarray  # (3, 3)
+    threshold: float  # on the squared Mahalanobis distance
+    ambiguity: float  # share of background samples within the chi-square threshold (0 clean .. 1)
+    n_skin_samples: int
+    n_background_samples: int
+
+    @classmethod
+    def fit(cls, frames: np.ndarray | Sequence[np.ndarray], hand_boxes: Sequence[np.ndarray],
+            max_background_share: float = MAX_BACKGROUND_SHARE) -> ClipSkinModel | None:
+        """Learn the model from ``frames`` (T, H, W, 3) uint8 RGB and per-frame hand boxes.
+
+        ``hand_boxes[t]`` is an (n_t, 4) array of the boxes detected in frame ``t`` (may be
+        empty). None when the boxes hold fewer than :data:`MIN_SKIN_SAMPLES` pixels.
+        """
+        if len(hand_boxes) != len(frames):
+            raise ValueError(f"{len(frames)} frames but {len(hand_boxes)} hand-box lists")
+        skin, background = [], []
+        for frame, boxes in zip(frames, hand_boxes):
+            boxes = _boxes(boxes)
+            if len(boxes) == 0:
+                continue
+            _check_rgb(frame)
+            hw = frame.shape[:2]
+            near = np.zeros(hw, bool)
+            colours = None
+            for box in boxes:
+                core = _box_slices(box, hw, shrink=_CORE)
+                grown = _box_slices(box, hw, grow=1.0)
+                if core is None or grown is None:
+                    continue
+                colours = lab(frame) if colours is None else colours
+                skin.append(colours[core].reshape(-1, 3))
+                near[grown] = True
+            if colours is not None:
+                background.append(colours[~near][::3])
+        if not skin:
+            return None
+        x = _even_subsample(np.concatenate(skin).astype(np.float64), _MAX_SAMPLES)
+        if len(x) < MIN_SKIN_SAMPLES:
+            return None
+        # Trimmed Gaussian: start from the median and a robust spread, then refit on the inliers.
+        mean = np.median(x, axis=0)
+        mad = np.median(np.abs(x - mean), axis=0) * 1.4826
+        inv_cov = np.diag(1.0 / np.maximum(mad**2, _MIN_VAR))
+        for _ in range(_TRIM_ITERATIONS):
+            keep = _d2(x, mean, inv_cov) <= _TRIM_D2
+            if keep.sum() < MIN_SKIN_SAMPLES:
+                break
+            mean, inv_cov = _gaussian(x[keep])
+        bg = _even_subsample(np.concatenate(background).astype(np.float64), _MAX_SAMPLES) if background else None
+        threshold, ambiguity = CHI2_3_99, 0.0
+        if bg is not None and len(bg):
+            d2 = _d2(bg, mean, inv_cov)
+            ambiguity = float(np.mean(d2 < CHI2_3_99))
+            threshold = float(min(CHI2_3_99, np.quantile(d2, max_background_share)))
+        return cls(mean, inv_cov, threshold, ambiguity, len(x), 0 if bg is None else len(bg))
+
+    def distance2(self, frame: np.ndarray) -> np.ndarray:
+        """(H, W) float32 squared Mahalanobis distance of each pixel's colour to the skin model."""
+        _check_rgb(frame)
+        return _d2(lab(frame), self.mean.astype(np.float32), self.inv_cov.astype(np.float32))
+
+    def mask(self, frame: np.ndarray) -> np.ndarray:
+        """(H, W) bool skin mask of one frame: the colour test, then opening and closing."""
+        raw = (self.distance2(frame) < self.threshold).astype(np.uint8)
+        k_open, k_close = kernel_sizes(*raw.shape)
+        raw = cv2.morphologyEx(raw, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k_open,) * 2))
+        raw = cv2.morphologyEx(raw, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k_close,) * 2),
+                               borderType=cv2.BORDER_REPLICATE)
+        return raw.astype(bool)
+
+
+def hand_connected_skin(skin: np.ndarray, hand_boxes, max_share: float) -> np.ndarray | None:
+    """Skin pixels connected to a hand box (hand and forearm), or None when they are implausible.
+
+    ``skin`` (H, W) bool; ``hand_boxes`` (n, 4). The result keeps the connected components of
+    ``skin`` that meet a hand box, limited to within twice the box's size of it (a forearm, not
+    a skin-coloured counter that touches it). None when that still covers more than
+    ``max_share`` of the frame: the caller must not trust it (and should count it).
+    """
+    boxes = _boxes(hand_boxes)
+    hw = skin.shape
+    out = np.zeros(hw, bool)
+    if len(boxes) == 0 or not skin.any():
+        return out
+    n, labels = cv2.connectedComponents(skin.astype(np.uint8), connectivity=8)
+    reach = np.zeros(hw, bool)
+    touching: set[int] = set()
+    for box in boxes:
+        inside = _box_slices(box, hw)
+        grown = _box_slices(box, hw, grow=2.0)
+        if inside is None or grown is None:
+            continue
+        touching.update(int(v) for v in np.unique(labels[inside]) if v)
+        reach[grown] = True
+    if touching:
+        out = np.isin(labels, sorted(touching)) & reach
+    if out.mean() > max_share:
+        return None
+    return out
