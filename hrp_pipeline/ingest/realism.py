@@ -4,10 +4,12 @@ All three act on rendered frames and leave the ground truth as it is (they move 
 content: lighting scales colours, blur kernels are centred, the codec is a round trip).
 
 Lighting (``SyntheticConfig.lighting``, 0 = off) per frame ``t``: a global gain
-``exp(0.22 * lighting * z1(t))`` (tens of percent over a clip), a colour-temperature drift
-``(1 + c, 1, 1 - c)`` with ``c = 0.06 * lighting * z2(t)`` (warmer / cooler) and a soft spatial
-ramp (a shadow or a lamp's fall-off) ``1 - 0.3 * lighting * sigmoid(...)`` whose direction and
-offset drift slowly; ``z`` are smooth unit-variance noise over ~10 frames. The gain is then
+``exp(lighting * (s * (sigmoid((t - t0) / w) - 1/2) + 0.08 z1(t)))`` (one smooth step of
+``|s|`` = 15-35 % at a random moment: a light switched, a cloud, a turn towards a window; plus a
+slow wander), a colour-temperature drift ``(1 + c, 1, 1 - c)`` with ``c`` running linearly over
+the clip by 4-10 % (warmer or cooler) and a soft spatial ramp (a shadow or a lamp's fall-off)
+``1 - 0.3 * lighting * sigmoid(...)`` whose direction and offset drift slowly; ``z`` are smooth
+unit-variance noise over ~10 frames. The gain is then
 lowered where needed so that at most 1 % of a frame's pixels would clip at 255.
 
 Motion blur (``SyntheticConfig.motion_blur``, 0 = off): the image motion of the frame centre
@@ -22,9 +24,9 @@ VideoWriter and read back (``mp4v``: MPEG-4 Part 2 in .mp4 at OpenCV's fixed bit
 no quality setting), or every frame goes through JPEG at ``codec_quality`` (``jpeg``), or
 nothing (``none``). Measured here (opencv-python-headless 4.x, 128x128, 64 frames): VideoWriter
 opens ``mp4v``, ``MJPG``, ``XVID``, ``DIVX`` and ``FFV1`` (lossless) but not ``avc1``/``H264``;
-quality cannot be set for any of them. ``mp4v`` gives about 31-34 dB PSNR on these clips (blocky,
-ringing at edges, smeared fine texture: visible but mild, like phone video); JPEG at quality 30
-about 30-32 dB. Both are deterministic (same bytes for the same frames); the decoded frame
+quality cannot be set for any of them. ``mp4v`` gives 33-37 dB PSNR (median 34.6 dB over the default 16
+clips: blocky, ringing at edges, smeared fine texture: visible but mild, like phone video); JPEG
+at quality 30 gives 30-36 dB (median 32.0 dB). Both are deterministic (same bytes for the same frames); the decoded frame
 count is checked against the encoded one.
 """
 
@@ -56,8 +58,14 @@ class Lighting:
     def __init__(self, rng: np.random.Generator, n_frames: int, frame_hw: tuple[int, int], strength: float) -> None:
         self.strength = float(strength)
         z = _smooth(rng, n_frames, 5, sigma=10.0)
-        self.gain = np.exp(0.22 * self.strength * z[:, 0])
-        c = 0.06 * self.strength * np.tanh(z[:, 1])
+        t = np.arange(n_frames) / max(1, n_frames - 1)
+        # A light switched, a cloud, the wearer turning to a window: one smooth step of 15-35 %
+        # at a random moment, plus a slow wander.
+        step = rng.choice([-1.0, 1.0]) * rng.uniform(0.15, 0.35)
+        t0, width = rng.uniform(0.2, 0.8), rng.uniform(0.04, 0.15)
+        self.gain = np.exp(self.strength * (step * (1 / (1 + np.exp(-(t - t0) / width)) - 0.5) + 0.08 * z[:, 0]))
+        drift = rng.choice([-1.0, 1.0]) * rng.uniform(0.04, 0.1)  # warmer or cooler over the clip
+        c = self.strength * (drift * (t - 0.5) + 0.02 * np.tanh(z[:, 1]))
         self.colour = np.stack([1 + c, np.ones_like(c), 1 - c], 1).astype(np.float32)
         height, width = frame_hw
         ang0 = rng.uniform(0, 2 * math.pi)
