@@ -10,7 +10,13 @@ ingest:
   fps: 10                  # frames kept per second of video
   frame_size: [128, 128]   # [height, width] of stored frames (videos are resized, not cropped)
   workers: 2               # decoding processes for video_dir / ego4d (same output for any number)
-  synthetic:               # the embedded default: procedural clips with ground truth
+  synthetic:               # the embedded default: generated clips with exact ground truth
+    style: realistic       # realistic (real photos as tables, any skin tone, lighting, blur, codec) | procedural
+    backgrounds: ""        # realistic: a folder of your own images as tables ("" = photos bundled with scikit-image/-learn)
+    lighting: 1.0          # realistic: scale of lighting changes within a clip (0: off)
+    motion_blur: 1.0       # realistic: scale of motion blur (0: off)
+    codec: mp4v            # realistic: mp4v | jpeg | none, a real encode/decode round trip
+    codec_quality: 30      # realistic, codec jpeg: JPEG quality 1..100
     n_clips: 16
     frames_per_clip: 64
     seed: 0
@@ -30,6 +36,8 @@ detect:
   detector: classical      # classical | doh_arrays | epic_hoa
   workers: 2               # worker processes
   cache_dir: .cache/detect # per-clip cache, kept across `dvc repro` runs (see docs/detections.md)
+  max_hand_box_share: 0.5  # any detector: a hand box over this share of the frame is dropped (counted)
+  max_implausible_share: 0.2  # more frames with implausible detections: warning (`detect --strict`: error)
   classical:               # colour-segmentation detector (default for the synthetic source)
     max_hands: 2
     min_hand_area: 0.01    # share of the frame a skin component needs to be a hand
@@ -38,6 +46,10 @@ detect:
     min_object_area: 0.01  # share of the frame an object candidate needs
     contact_margin_px: 2
     min_contact_area: 0.001  # share of the frame the hand-object overlap needs to be contact
+    max_skin_share: 0.5    # a frame with more skin than this: cannot tell, skipped (counted)
+    max_hand_area: 0.3     # share of the frame a hand with its forearm may cover
+    max_object_area: 0.25  # share of the frame an object candidate may cover
+    min_model_frames: 5    # frames with plausible hands needed to learn the clip's skin colour
   doh_arrays:              # outputs of the public 100DOH detector, one <clip_id>.npz per clip
     path: ""
     hand_threshold: 0.5
@@ -67,6 +79,10 @@ extract:                   # affordance labels; future_offset (top level) is the
     max_features: 0        # SIFT features per frame (0: all)
     mask_margin_px: 4      # margin around masked boxes
     max_chain: 60          # longest chain of frame-to-frame homographies composed
+  coverage:                # when labels degrade (docs/data.md): per-clip table data/labels/clips.parquet
+    min_homography_share: 0.9  # of all consecutive frame pairs: below, a warning (`extract --strict`: error)
+    min_hand_coverage: 0.5     # hand labels / frames that could have one: below, a warning
+    degraded_factor: 0.5       # a clip below this x the run's median is listed as degraded, with its reason
 
 # HRP loss weights (paper: 0.005, 0.5, 0.05) and which weights fine-tune (layernorm | all):
 # top-level so that `dvc exp run -S lambda_hand=0` works as typed.

@@ -19,6 +19,9 @@ def main(
         "metrics/detect.json"),
     shard_index: Annotated[int, typer.Option(min=0, help="This job's shard (cluster job arrays).")] = 0,
     num_shards: Annotated[int, typer.Option(min=1, help="Number of shards the clip list is split into.")] = 1,
+    strict: Annotated[bool, typer.Option(
+        "--strict", help="Fail (exit 1) when more frames than detect.max_implausible_share had implausible "
+                         "detections.")] = False,
 ) -> None:
     """Detect hands, contact and active objects in every frame (detect.detector), cached per clip."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
@@ -32,7 +35,9 @@ def main(
         base = params.resolve().parent
         detector = config.build(base)
         summary = run_detect(detector, clips, out, config.cache_path(base), workers=config.workers,
-                             shard_index=shard_index, num_shards=num_shards)
+                             shard_index=shard_index, num_shards=num_shards,
+                             max_hand_box_share=config.max_hand_box_share,
+                             max_implausible_share=config.max_implausible_share)
         for line in summary.lines():
             typer.echo(line)
         if num_shards == 1:
@@ -42,3 +47,9 @@ def main(
                     f"{k} {'n/a' if v is None else format(v, '.3f')}" for k, v in result.items()
                     if k.endswith(("median", "accuracy"))))
     typer.echo(f"wrote {out}")
+    warnings = summary.plausibility()["plausibility_warnings"]
+    for warning in warnings:
+        typer.secho(f"WARNING: {warning}", fg=typer.colors.YELLOW, err=True)
+    if strict and warnings:
+        typer.secho("detect --strict: too many implausible detections (warning above)", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)

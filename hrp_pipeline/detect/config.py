@@ -80,6 +80,8 @@ class DetectConfig:
     detector: str = "classical"  # one of DETECTORS
     workers: int = 2  # worker processes
     cache_dir: str = ".cache/detect"  # persistent per-clip cache (outside DVC outputs)
+    max_hand_box_share: float = 0.5  # any detector: a hand box over this share of the frame is dropped
+    max_implausible_share: float = 0.2  # more frames with implausible detections: the run warns
     classical: ClassicalConfig = field(default_factory=ClassicalConfig)
     doh_arrays: DohArraysConfig = field(default_factory=DohArraysConfig)
     epic_hoa: EpicHoaConfig = field(default_factory=EpicHoaConfig)
@@ -91,6 +93,9 @@ class DetectConfig:
             raise ValueError(f"detector must be one of {', '.join(DETECTORS)}, got {self.detector!r}")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
+        for name in ("max_hand_box_share", "max_implausible_share"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
         for name in ("doh_arrays", "epic_hoa"):
             if self.detector == name and not getattr(self, name).path:
                 raise ValueError(f"detector {name!r} needs detect.{name}.path")

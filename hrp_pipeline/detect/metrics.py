@@ -73,3 +73,23 @@ def detection_metrics(detections: pd.DataFrame, truth: pd.DataFrame) -> dict:
         "n_frames": int(len(merged)),
         "n_contact_frames": int(true_contact.sum()),
     }
+
+
+#: Ground-truth columns (one value per clip) that the metrics are broken down by.
+GROUP_COLUMNS = ("skin_band", "background_kind")
+
+
+def by_group(truth: pd.DataFrame, metric, columns: tuple[str, ...] = GROUP_COLUMNS) -> dict:
+    """``metric(clip_ids)`` for the clips of each value of each ground-truth column in ``columns``.
+
+    Returns ``{"by_skin_band": {"dark": {...}, ...}, "by_background_kind": {...}}`` for the
+    columns the truth has, values sorted, each with its ``n_clips``.
+    """
+    out = {}
+    for column in columns:
+        if column not in truth.columns:
+            continue
+        groups = truth.groupby(column).clip_id.unique()
+        out[f"by_{column}"] = {str(value): {"n_clips": int(len(ids)), **metric(set(ids))}
+                               for value, ids in sorted(groups.items())}
+    return out

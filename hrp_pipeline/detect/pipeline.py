@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -12,7 +13,7 @@ from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.detect.base import ClipInfo, Detector, to_columns
 from hrp_pipeline.detect.cache import DetectionCache, cache_key
-from hrp_pipeline.detect.metrics import detection_metrics
+from hrp_pipeline.detect.metrics import by_group, detection_metrics
 from hrp_pipeline.detect.types import ClipDetections
 from hrp_pipeline.parallel import map_in_workers
 
@@ -26,6 +27,10 @@ class DetectSummary:
     n_hands: int = 0
     skipped: Counter = field(default_factory=Counter)
     warnings: list[str] = field(default_factory=list)
+    n_frames: int = 0
+    #: Per clip: frames with an implausible detection dropped (reason ``implausible_*``).
+    implausible: dict[str, int] = field(default_factory=dict)
+    max_implausible_share: float = 0.2
 
     def as_dict(self) -> dict:
         # Cache hits and misses are printed, not stored: the output depends on the data only, so
@@ -36,7 +41,26 @@ class DetectSummary:
             "n_hand_detections": self.n_hands,
             "skipped": dict(sorted(self.skipped.items())),
             "warnings": self.warnings,
+            **self.plausibility(),
         }
+
+    def plausibility(self) -> dict:
+        """Share of frames with implausible detections dropped, and the clips far above the run."""
+        frames = sum(self.implausible.values())
+        share = min(1.0, frames / self.n_frames) if self.n_frames else 0.0
+        return {
+            "implausible_frame_share": share,
+            "implausible_clips": {clip: n for clip, n in self.implausible.items() if n},
+            "plausibility_warnings": ([
+                f"{share:.1%} of frames had implausible detections dropped (threshold "
+                f"detect.max_implausible_share = {self.max_implausible_share:.0%}): the detector could not "
+                f"tell hands from the background there (see skipped: {self.implausible_reasons()})"]
+                if share > self.max_implausible_share else []),
+        }
+
+    def implausible_reasons(self) -> str:
+        reasons = {k: v for k, v in sorted(self.skipped.items()) if k.startswith("implausible")}
+        return ", ".join(f"{k} {v}" for k, v in reasons.items()) or "none"
 
     def lines(self) -> list[str]:
         lines = [
@@ -46,6 +70,9 @@ class DetectSummary:
         if self.skipped:
             lines.append("skipped: " + ", ".join(f"{k} {v}" for k, v in sorted(self.skipped.items())))
         lines.extend(f"warning: {w}" for w in self.warnings)
+        worst = sorted(((n, c) for c, n in self.implausible.items() if n), reverse=True)[:5]
+        if worst:
+            lines.append("most implausible frames: " + ", ".join(f"{c} {n}" for n, c in worst))
         return lines
 
 
@@ -78,6 +105,8 @@ def run_detect(
     workers: int = 1,
     shard_index: int = 0,
     num_shards: int = 1,
+    max_hand_box_share: float = 0.5,
+    max_implausible_share: float = 0.2,
 ) -> DetectSummary:
     """Detect every clip of this shard (cache first) and write its part of ``out_dir``.
 
@@ -87,7 +116,7 @@ def run_detect(
     store = load_clips(clips_dir)
     all_clips = [ClipInfo.from_row(row) for _, row in store.manifest.iterrows()]
     clips = shard_of(all_clips, shard_index, num_shards)
-    summary = DetectSummary(detector.name, n_clips=len(clips))
+    summary = DetectSummary(detector.name, n_clips=len(clips), max_implausible_share=max_implausible_share)
     summary.warnings.extend(detector.check_inputs(all_clips))
     cache = DetectionCache(cache_dir)
     keys = {clip.clip_id: cache_key(detector, clip) for clip in clips}
@@ -101,10 +130,14 @@ def run_detect(
                             (detector, str(clips_dir), str(cache_dir))):
         pass
 
-    parts = [cache.get(keys[clip.clip_id], clip.clip_id) for clip in clips]
-    for detections in parts:
+    parts = [drop_implausible(cache.get(keys[clip.clip_id], clip.clip_id), clip.frame_hw, max_hand_box_share)
+             for clip in clips]
+    for clip, detections in zip(clips, parts):
         summary.n_hands += len(detections.hands)
         summary.skipped.update(detections.skipped)
+        summary.n_frames += clip.n_frames
+        summary.implausible[clip.clip_id] = min(clip.n_frames, sum(
+            n for reason, n in detections.skipped.items() if reason.startswith("implausible")))
     columns = _concat([to_columns(d) for d in parts])
 
     if num_shards == 1:
@@ -117,6 +150,21 @@ def run_detect(
         layout.root.mkdir(parents=True, exist_ok=True)
         contract.write_table(layout.part(shard_index, num_shards), "detections", columns)
     return summary
+
+
+def drop_implausible(detections: ClipDetections, frame_hw: tuple[int, int], max_hand_box_share: float) -> ClipDetections:
+    """Any detector's output without hands whose box covers more than ``max_hand_box_share`` of the frame.
+
+    Applied after the cache (the cache keeps what the detector said), counted as
+    ``implausible_hand_box`` in ``skipped``.
+    """
+    limit = max_hand_box_share * frame_hw[0] * frame_hw[1]
+    kept = [h for h in detections.hands if (h.box[2] - h.box[0] + 1) * (h.box[3] - h.box[1] + 1) <= limit]
+    if len(kept) == len(detections.hands):
+        return detections
+    skipped = detections.skipped.copy()
+    skipped["implausible_hand_box"] += len(detections.hands) - len(kept)
+    return ClipDetections(detections.clip_id, kept, skipped)
 
 
 def _concat(parts: list[dict[str, list]]) -> dict[str, list]:
@@ -146,11 +194,18 @@ def write_detect_metrics(detections_dir: Path, clips_dir: Path, path: Path) -> d
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     store = load_clips(clips_dir)
+    summary_path = contract.DetectionsLayout(Path(detections_dir)).summary
+    run = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    plausibility = {k: run[k] for k in ("skipped", "implausible_frame_share", "implausible_clips") if k in run}
     if not store.layout.ground_truth.exists():
-        contract.write_json(path, {"ground_truth": False, "note": "the clips have no ground truth (not synthetic)"})
+        contract.write_json(path, {"ground_truth": False, "note": "the clips have no ground truth (not synthetic)",
+                                   **plausibility})
         return None
-    result = detection_metrics(read_detections(detections_dir, clips_dir), store.ground_truth())
-    contract.write_json(path, {"ground_truth": True, **result})
+    detections, truth = read_detections(detections_dir, clips_dir), store.ground_truth()
+    result = detection_metrics(detections, truth)
+    groups = by_group(truth, lambda ids: detection_metrics(detections[detections.clip_id.isin(ids)],
+                                                           truth[truth.clip_id.isin(ids)]))
+    contract.write_json(path, {"ground_truth": True, **result, **plausibility, **groups})
     return result
 
 

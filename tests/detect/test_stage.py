@@ -23,7 +23,7 @@ def project(write_params, tmp_path):
     """A folder with params.yaml and an ingest of 3 small synthetic clips; returns a runner."""
 
     def setup(n_clips=3, detect=None, ingest=None):
-        params = write_params({"synthetic": {"n_clips": n_clips, "frames_per_clip": 32}, **(ingest or {})},
+        params = write_params({"synthetic": {"n_clips": n_clips, "frames_per_clip": 32, "style": "procedural"}, **(ingest or {})},
                               detect=detect or {"detector": "classical", "workers": 1})
         result = run("ingest", "--params", params, "--out", tmp_path / "clips")
         assert result.exit_code == 0, result.output
@@ -147,3 +147,45 @@ def test_epic_hoa_through_ingest_and_detect(write_video, write_params, tmp_path)
     assert row.has_object
     np.testing.assert_allclose(row.object_box, [43.2, 16, 52.8, 48], atol=1e-4)
     assert json.loads((tmp_path / "m.json").read_text())["ground_truth"] is False
+
+
+def test_a_skin_coloured_scene_warns_and_strict_fails(write_params, tmp_path):
+    """A real photo of coffee on wood in warm light, panned: the colour boxes call it all skin.
+
+    The classical detector must say it cannot tell (every frame dropped as implausible, a
+    warning), never pass the frame on as a hand; ``--strict`` turns the warning into exit 1.
+    """
+    import cv2
+    import skimage.data
+
+    photo = cv2.cvtColor(skimage.data.coffee(), cv2.COLOR_RGB2BGR)
+    path = tmp_path / "videos" / "coffee.mp4"
+    path.parent.mkdir()
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (128, 96))
+    for i in range(40):
+        writer.write(np.ascontiguousarray(cv2.resize(photo[40 + i:340 + i, 60 + 2 * i:460 + 2 * i], (128, 96))))
+    writer.release()
+    params = write_params({"source": "video_dir", "video_dir": {"path": str(path.parent), "clips_csv": ""},
+                           "frame_size": [96, 128]}, future_offset=10, detect={"detector": "classical", "workers": 1})
+    assert run("ingest", "--params", params, "--out", tmp_path / "clips").exit_code == 0
+    args = ["detect", "--params", params, "--clips", tmp_path / "clips", "--out", tmp_path / "dets",
+            "--metrics", tmp_path / "detect.json"]
+    result = run(*args)
+    assert result.exit_code == 0, result.output
+    assert "WARNING" in result.output and "implausible" in result.output
+    assert read_detections(tmp_path / "dets").empty
+    metrics = json.loads((tmp_path / "detect.json").read_text())
+    assert metrics["implausible_frame_share"] == 1.0
+    assert metrics["implausible_clips"] == {"coffee": 40}
+    strict = run(*args, "--strict")
+    assert strict.exit_code == 1 and "--strict" in strict.output
+
+
+def test_any_detectors_huge_hand_box_is_dropped_and_counted():
+    from hrp_pipeline.detect.pipeline import drop_implausible
+    from hrp_pipeline.detect.types import RIGHT, ClipDetections, HandDetection
+
+    hands = [HandDetection(0, RIGHT, (0, 0, 127, 90), 0.9, 0), HandDetection(1, RIGHT, (10, 10, 40, 40), 0.9, 0)]
+    kept = drop_implausible(ClipDetections("c", hands), (96, 128), max_hand_box_share=0.5)
+    assert kept.hands == hands[1:]
+    assert kept.skipped == {"implausible_hand_box": 1}
