@@ -3,7 +3,7 @@ import pandas as pd
 import pytest
 
 from hrp_pipeline import contract
-from hrp_pipeline.detect.classical import ClassicalConfig, detect_frame
+from hrp_pipeline.detect.classical import ClassicalConfig, detect_clip, detect_frame
 from hrp_pipeline.detect.metrics import box_iou, detection_metrics
 from hrp_pipeline.detect.pipeline import collect
 from hrp_pipeline.detect.types import LEFT, RIGHT, ClipDetections
@@ -64,3 +64,25 @@ def test_box_iou_by_hand():
 def test_config_validation(field, value):
     with pytest.raises(ValueError, match=field):
         ClassicalConfig(**{field: value})
+
+
+@pytest.mark.parametrize("field, value", [("bootstrap", "motion"), ("seed_edge", 0), ("seed_min_skin", 1.5),
+                                          ("max_size_change", -1), ("min_object_solidity", 2)])
+def test_new_config_validation(field, value):
+    with pytest.raises(ValueError, match=field):
+        ClassicalConfig(**{field: value})
+
+
+def test_realistic_frames_it_cannot_tell_are_counted_not_passed_on():
+    """Photo tables: where the colour boxes see skin everywhere, every frame is either counted as
+    implausible or carries a hand; nothing implausible is passed on (default: no bootstrap)."""
+    config = SyntheticConfig(n_clips=3, frames_per_clip=64)
+    for index in range(config.n_clips):
+        clip = generate_clip(config, index)
+        found = detect_clip(clip.clip_id, clip.frames, ClassicalConfig())
+        frames_with_hands = {hand.frame_index for hand in found.hands}
+        implausible = sum(n for reason, n in found.skipped.items() if reason.startswith("implausible"))
+        assert implausible > 0 or frames_with_hands
+        for hand in found.hands:
+            x1, y1, x2, y2 = hand.box
+            assert (x2 - x1 + 1) * (y2 - y1 + 1) <= ClassicalConfig().max_hand_area * clip.frames[0].size / 3
