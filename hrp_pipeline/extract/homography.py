@@ -407,19 +407,38 @@ class HomographyChain:
     @classmethod
     def from_frames(cls, frames: np.ndarray | Sequence[np.ndarray],
                     masks: Sequence[np.ndarray | None] | None = None,
-                    config: HomographyConfig = HomographyConfig()) -> HomographyChain:
+                    config: HomographyConfig = HomographyConfig(),
+                    retry_masks: Sequence[np.ndarray | None] | None = None) -> HomographyChain:
         """Features of every frame once (outside its mask), then each consecutive pair matched.
 
         ``frames`` (T, H, W, 3) uint8 RGB; ``masks`` one uint8 (H, W) mask per frame (0 = not
-        used; None for a frame or for all of them: the whole frame).
+        used; None for a frame or for all of them: the whole frame). ``retry_masks``: tighter
+        masks (e.g. a smaller margin around the same boxes) for a second try of the pairs the
+        first masks leave without a homography: on a low-texture table the margin around the
+        hand can take most of the few features there are, and one missing link cuts every chain
+        across it. A retried pair passes the same checks (:func:`estimate_homography`).
         """
-        if masks is not None and len(masks) != len(frames):
-            raise ValueError(f"{len(frames)} frames but {len(masks)} masks")
+        for name, given in (("masks", masks), ("retry_masks", retry_masks)):
+            if given is not None and len(given) != len(frames):
+                raise ValueError(f"{len(frames)} frames but {len(given)} {name}")
         if len(frames) == 0:
             raise ValueError("a clip needs at least one frame")
         features = [sift_features(frame, None if masks is None else masks[t], config)
                     for t, frame in enumerate(frames)]
         pairs = [estimate_homography(features[t], features[t + 1], config) for t in range(len(frames) - 1)]
+        if retry_masks is not None:
+            retried: dict[int, Features] = {}
+
+            def tight(t: int) -> Features:
+                if t not in retried:
+                    retried[t] = sift_features(frames[t], retry_masks[t], config)
+                return retried[t]
+
+            for t, pair in enumerate(pairs):
+                if pair.H is None:
+                    again = estimate_homography(tight(t), tight(t + 1), config)
+                    if again.H is not None:
+                        pairs[t] = again
         return cls(pairs, max_chain=config.max_chain)
 
     def _check_frame(self, t: int) -> int:

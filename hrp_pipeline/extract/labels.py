@@ -48,6 +48,9 @@ from hrp_pipeline.vision.skin_model import ClipSkinModel, hand_connected_skin
 #: Skin connected to the hand boxes covering more than this share of a frame is not a forearm
 #: (a skin-toned counter touching the hand): the frame's forearm is then left unmasked (counted).
 FOREARM_MAX_SHARE = 0.25
+#: Mask margin (px) of the second try of a frame pair left without a homography (see
+#: :meth:`HomographyChain.from_frames`).
+RETRY_MARGIN_PX = 1
 
 
 @dataclass
@@ -172,26 +175,28 @@ def clip_labels(
                   for t in range(n_frames)]
     skin_model = ClipSkinModel.fit(frames, hand_boxes)
     skin_of = _skin_function(skin_model)
-    masks = []
-    forearm_masked = 0
+    masks, tight_masks = [], []
     for t in range(n_frames):
         boxes = hand_boxes[t]
         if t in by_frame:
             rows = by_frame[t]
             objects = _finite_boxes([b for b, o in zip(rows.object_box, rows.has_object) if o])
             boxes = np.concatenate([boxes, objects])
-        mask = background_mask(hw, boxes, config.homography.mask_margin_px)
+        margin = config.homography.mask_margin_px
+        mask = background_mask(hw, boxes, margin)
+        tight = background_mask(hw, boxes, min(margin, RETRY_MARGIN_PX))
         if len(hand_boxes[t]):
             arm = hand_connected_skin(skin_of(frames[t]), hand_boxes[t], FOREARM_MAX_SHARE)
             if arm is None:
                 counts["forearm_mask_implausible"] += 1
             else:
-                forearm_masked += 1
-                margin = 2 * config.homography.mask_margin_px + 1
-                mask[cv2.dilate(arm.astype(np.uint8), np.ones((margin, margin), np.uint8)) > 0] = 0
+                arm = arm.astype(np.uint8)
+                mask[cv2.dilate(arm, np.ones((2 * margin + 1,) * 2, np.uint8)) > 0] = 0
+                tight[cv2.dilate(arm, np.ones((2 * min(margin, RETRY_MARGIN_PX) + 1,) * 2, np.uint8)) > 0] = 0
         masks.append(mask)
+        tight_masks.append(tight)
     chain_start = time.perf_counter()
-    chain = HomographyChain.from_frames(frames, masks, config.homography)
+    chain = HomographyChain.from_frames(frames, masks, config.homography, retry_masks=tight_masks)
     chain_seconds = time.perf_counter() - chain_start
 
     # Contact points and the object box at the contact frame. At the very first contact the hand

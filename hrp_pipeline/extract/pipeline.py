@@ -11,6 +11,7 @@ import pandas as pd
 
 from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
+from hrp_pipeline.detect.metrics import by_group
 from hrp_pipeline.detect.pipeline import read_detections
 from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.coverage import CoverageReport, assess_coverage
@@ -105,7 +106,6 @@ def run_extract(
     summary = ExtractSummary(n_clips=len(jobs), n_frames=int(store.manifest.n_frames.sum()))
     names = contract.LABELS_SCHEMA.names
     columns: dict[str, list] = {name: [] for name in names}
-    homography_errors: list[float] = []
     results: list[ClipLabels] = []
     for result in map_in_workers(_extract_clip, jobs, config.workers, "extract: labelling clips",
                                  _init_worker, (str(clips_dir), config)):
@@ -113,7 +113,6 @@ def run_extract(
             columns[name].extend(result.columns[name])
         summary.masked.update(result.counts)
         summary.clips_with_contact += result.contact_frame >= 0
-        homography_errors.extend(result.homography_errors_px)
         results.append(result)
     report = assess_coverage([r.stats for r in results], [r.counts for r in results], config.coverage)
     clip_ids = [job[0] for job in jobs]
@@ -137,9 +136,20 @@ def run_extract(
     qa = None
     if truth is not None:
         first = store.manifest.iloc[0]
-        qa = label_qa(pd.DataFrame(columns), truth, (int(first.height), int(first.width)), config.future_offset,
-                      homography_errors)
-        contract.write_json(Path(qa_path), {"ground_truth": True, **qa})
+        frame_hw = (int(first.height), int(first.width))
+        labels = pd.DataFrame(columns)
+        errors = {clip_id: r.homography_errors_px for clip_id, r in zip(clip_ids, results)}
+        stats = dict(zip(clip_ids, (r.stats for r in results)))
+
+        def qa_of(ids: set[str]) -> dict:
+            pairs = sum(max(0, stats[c]["n_frames"] - 1) for c in ids)
+            with_h = sum(stats[c]["homography_share"] * max(0, stats[c]["n_frames"] - 1) for c in ids)
+            return {**label_qa(labels[labels.clip_id.isin(ids)], truth[truth.clip_id.isin(ids)], frame_hw,
+                               config.future_offset, [e for c in ids for e in errors[c]]),
+                    "homography_share": with_h / pairs if pairs else None}
+
+        qa = qa_of(set(clip_ids))
+        contract.write_json(Path(qa_path), {"ground_truth": True, **qa, **by_group(truth, qa_of)})
     else:
         contract.write_json(Path(qa_path), {"ground_truth": False,
                                             "note": "the clips have no ground truth (not synthetic)"})

@@ -17,7 +17,10 @@ pooch fetcher is never asked for anything.
 ``.jpg/.jpeg/.png/.bmp/.tif/.tiff/.webp`` below it, in sorted order).
 
 A clip's table is a random crop of one photo (random position, 35-100 % of the photo's shorter
-side, random flip and quarter turn) resized to fill the canvas; a share of clips then gets a
+side, random flip and quarter turn) resized to fill the canvas; crops with too little texture for
+SIFT to measure the camera's motion (a blank sky, the smooth inside of a cup: fewer than
+:data:`MIN_KEYPOINTS_PER_128PX` keypoints) are redrawn, since a textureless plane has no
+measurable motion and is not what this world tests; a share of clips then gets a
 warm tint (incandescent light, varnish). Its :func:`background_kind` is decided on the final
 crop, by this rule, in this order:
 
@@ -179,11 +182,39 @@ def crop_photo(rng: np.random.Generator, photo: Photo, height: int, width: int,
     return out.astype(np.float32)
 
 
+#: A table crop needs this many SIFT keypoints per 128x128 of canvas (the frame sees a quarter
+#: of the canvas): a blank sky or the smooth inside of a cup has no measurable camera motion.
+MIN_KEYPOINTS_PER_128PX = 60
+#: Crops tried before the most textured one is kept.
+_CROP_TRIES = 8
+
+
+def texture_keypoints(rgb: np.ndarray) -> int:
+    """SIFT keypoints of a float or uint8 RGB image (the texture a homography can be fitted on)."""
+    grey = cv2.cvtColor(np.clip(np.asarray(rgb, np.float32), 0, 255).astype(np.uint8), cv2.COLOR_RGB2GRAY)
+    return len(cv2.SIFT_create().detect(grey, None))
+
+
 def table_from_photo(rng: np.random.Generator, photos: tuple[Photo, ...], height: int,
                      width: int) -> tuple[np.ndarray, str]:
-    """(float32 RGB table of ``height x width``, photo name), warm-tinted in 40 % of draws."""
-    photo = pick_photo(rng, photos)
-    table = crop_photo(rng, photo, height, width)
+    """(float32 RGB table of ``height x width``, photo name), warm-tinted in 40 % of draws.
+
+    A crop with fewer than :data:`MIN_KEYPOINTS_PER_128PX` SIFT keypoints per 128 x 128 pixels
+    in the middle of the canvas (what the camera sees) is redrawn (another photo, another crop), up to 8 times; then the most textured is kept.
+    """
+    # The camera looks at the middle of the canvas (a quarter of it): count keypoints there.
+    middle = (slice(height // 4, height - height // 4), slice(width // 4, width - width // 4))
+    need = MIN_KEYPOINTS_PER_128PX * (height // 2) * (width // 2) / 128**2
+    best = None
+    for _ in range(_CROP_TRIES):
+        photo = pick_photo(rng, photos)
+        table = crop_photo(rng, photo, height, width)
+        keypoints = texture_keypoints(table[middle])
+        if best is None or keypoints > best[0]:
+            best = (keypoints, photo, table)
+        if keypoints >= need:
+            break
+    _, photo, table = best
     if rng.random() < 0.4:  # warm light / varnish: red up, blue down
         a = rng.uniform(0.08, 0.22)
         table *= np.array([1 + a, 1 + 0.3 * a, 1 - a], np.float32)
