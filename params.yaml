@@ -50,6 +50,8 @@ detect:
     max_hand_area: 0.3     # share of the frame a hand with its forearm may cover
     max_object_area: 0.25  # share of the frame an object candidate may cover
     min_model_frames: 5    # frames with plausible hands needed to learn the clip's skin colour
+    bootstrap: clusters    # none | clusters: seed hands from colour clusters where the boxes see skin everywhere
+    max_size_change: 0.3   # seed-cluster hands: box area may differ this much from the clip's median
   doh_arrays:              # outputs of the public 100DOH detector, one <clip_id>.npz per clip
     path: ""
     hand_threshold: 0.5

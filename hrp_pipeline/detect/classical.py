@@ -34,19 +34,22 @@ their boxes against the rest of the frame (:class:`hrp_pipeline.vision.skin_mode
 and every frame is detected again with it: on a warm or skin-toned background, the boxes see
 skin everywhere in some frames, the learned model only on the hand.
 
-**Seed hands (``bootstrap: regions``, experimental, off by default).** Where the first pass
-finds too few plausible hands, the seeds come from :mod:`hrp_pipeline.detect.regions`: the
-largest edge-free region per frame that touches the border and lies in the colour boxes, kept
-when its colour is the clip's dominant seed colour. The skin model is learned from them, the
-second pass then drops hands whose box area strays more than ``max_size_change`` from the
-clip's median (``implausible_hand_size``) and looks for objects as compact closed regions
-instead of saturated ones. It is off by default because it is not precise enough: on the 16
-default realistic clips it passes wrong hands on in about a quarter of the clips, and it finds
-a "hand" in a panned photo of coffee on wood with no hand in it.
+**Seed clusters** (``bootstrap: clusters``, the default). Where the first pass finds too few
+plausible hands (the boxes see skin everywhere: wood, cardboard, skin-toned or warm-lit tables),
+:mod:`hrp_pipeline.detect.seeds` clusters the clip's colours and keeps the skin-hued cluster
+whose mask holds one forearm-shaped component, entering from below, in the most frames. In each
+frame where it does, that component is the hand; the frames where it does not are counted as
+``cannot_tell_no_arm_like_component``, a clip with no such cluster as
+``cannot_tell_no_seed_hands``; hands whose box area strays more than ``max_size_change`` from
+the clip's median are dropped (``implausible_hand_size``). Measured on the 16 default realistic clips: hand recall 0.06 with
+``bootstrap: none``, 0.66 with it; its hands' wrist error median 3.2 px (of 128) against 1.4 px
+on the procedural world.
 
-What it cannot do: find a hand in a clip where the colour boxes never isolate it (a table of the
-hand's colour in every frame), or an object that is neither saturated nor apart from the table
-in colour; those frames come out without a hand or an object, and are counted.
+What it cannot do: find objects on photo tables (saturation means nothing there, and dull,
+skin-coloured or photo-textured objects are not saturated: measured object IoU 0 on the default
+realistic clips, so no contact is reported there); tell a hand from a forearm-shaped strip of
+table of a skin hue; find a hand in a clip where no colour cluster isolates it. Those frames
+come out without a hand or an object, and are counted.
 """
 
 from __future__ import annotations
@@ -59,14 +62,14 @@ import numpy as np
 
 from hrp_pipeline.data import ClipStore
 from hrp_pipeline.detect.base import ClipInfo, Detector
-from hrp_pipeline.detect.regions import consistent_seeds, hand_candidates, object_regions
+from hrp_pipeline.detect.seeds import seed_components
 from hrp_pipeline.detect.types import LEFT, NO_CONTACT, PORTABLE, RIGHT, ClipDetections, HandDetection
 from hrp_pipeline.vision.skin import skin_mask
 from hrp_pipeline.vision.skin_model import ClipSkinModel
 
 
 #: How the second pass finds its first hands when the colour boxes give too few (module docstring).
-BOOTSTRAPS = ("none", "regions")
+BOOTSTRAPS = ("none", "clusters")
 
 
 @dataclass(frozen=True)
@@ -82,24 +85,15 @@ class ClassicalConfig:
     max_hand_area: float = 0.3  # share of the frame a hand with its forearm may cover
     max_object_area: float = 0.25  # share of the frame an object candidate may cover
     min_model_frames: int = 5  # frames with plausible hands needed to learn the clip's skin colour
-    seed_edge: float = 1.5  # colour edge (delta E per pixel) that bounds a seed hand region
-    seed_min_skin: float = 0.8  # share of a seed region inside the fixed skin colour boxes
-    seed_max_delta_e: float = 12.0  # a seed's colour may differ this much from the clip's dominant one
-    bootstrap: str = "none"  # none | regions: seed hands from flat skin-box regions when the boxes see skin everywhere
-    max_size_change: float = 0.3  # learned-skin pass: a hand box's area may differ this much from the clip median
-    object_edge: float = 1.5  # colour edge (delta E per pixel) that bounds an object region
-    min_object_solidity: float = 0.8  # object region area / its convex hull's area
+    bootstrap: str = "clusters"  # none | clusters: seed hands from colour clusters when the boxes see skin everywhere
+    max_size_change: float = 0.3  # seed-cluster hands: a box's area may differ this much from the clip median
 
     def __post_init__(self) -> None:
         for name in ("max_skin_share", "max_hand_area", "max_object_area"):
             if not 0 < getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
-        for name in ("seed_edge", "seed_max_delta_e", "object_edge", "max_size_change"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("seed_min_skin", "min_object_solidity"):
-            if not 0 <= getattr(self, name) <= 1:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not self.max_size_change > 0:
+            raise ValueError(f"max_size_change must be positive, got {self.max_size_change}")
         if self.bootstrap not in BOOTSTRAPS:
             raise ValueError(f"bootstrap must be one of {', '.join(BOOTSTRAPS)}, got {self.bootstrap!r}")
         if self.min_model_frames < 1:
@@ -209,7 +203,7 @@ def _touches_border(component: np.ndarray) -> bool:
 
 
 def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 0, skin: np.ndarray | None = None,
-                 skipped: Counter | None = None, objects_by: str = "saturation") -> list[HandDetection]:
+                 skipped: Counter | None = None) -> list[HandDetection]:
     """Hands (with contact and active object) in one RGB frame.
 
     ``skin``: the frame's skin mask (default: the fixed colour boxes). Implausible findings are
@@ -230,14 +224,7 @@ def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 
         else:
             hands.append(analyse_hand(c, config.hand_length_ratio))
     hands = [x for x in hands if x is not None]
-    if not hands:
-        objects = []
-    elif objects_by == "saturation":
-        objects = object_candidates(frame, skin, config)
-    else:
-        area = h * w
-        objects = object_regions(frame, skin, config.object_edge, int(config.min_object_area * area),
-                                 int(config.max_object_area * area), config.min_object_solidity)
+    objects = object_candidates(frame, skin, config) if hands else []
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * config.contact_margin_px + 1,) * 2)
     out = []
     for hand in hands:
@@ -272,7 +259,7 @@ def _stray_skin_share(skin: np.ndarray, boxes: np.ndarray) -> float:
 
 
 def detect_clip(clip_id: str, frames: np.ndarray, config: ClassicalConfig) -> ClipDetections:
-    """Both passes over one clip's frames (module docstring)."""
+    """One clip's detections: the colour boxes, else the clip's learned skin, else seed clusters (module docstring)."""
     first = ClipDetections(clip_id)
     per_frame, stray = [], []
     for t, frame in enumerate(frames):
@@ -285,25 +272,40 @@ def detect_clip(clip_id: str, frames: np.ndarray, config: ClassicalConfig) -> Cl
     # first pass stands; otherwise learn this clip's skin colour from its plausible hands.
     if not first.skipped and np.median(stray) <= _MAX_STRAY_SKIN:
         return first
-    objects_by = "saturation"
     if sum(len(boxes) > 0 for boxes in per_frame) < config.min_model_frames:
-        if config.bootstrap == "none":
-            return first
-        per_frame = _seed_boxes(frames, config, first.skipped)
-        objects_by = "regions"
-        if sum(len(boxes) > 0 for boxes in per_frame) < config.min_model_frames:
-            first.skipped["no_seed_hands"] += 1
-            return first
+        if config.bootstrap == "clusters":
+            return _detect_by_clusters(clip_id, frames, config, first.skipped)
+        return first
     model = ClipSkinModel.fit(frames, per_frame)
     if model is None:
         return first
     second = ClipDetections(clip_id)
     for t, frame in enumerate(frames):
-        second.hands.extend(detect_frame(frame, config, t, skin=model.mask(frame), skipped=second.skipped,
-                                         objects_by=objects_by))
-    if objects_by == "regions":
-        second.hands = _consistent_size(second.hands, config.max_size_change, second.skipped)
+        second.hands.extend(detect_frame(frame, config, t, skin=model.mask(frame), skipped=second.skipped))
     return second
+
+
+def _detect_by_clusters(clip_id: str, frames: np.ndarray, config: ClassicalConfig, skipped: Counter) -> ClipDetections:
+    """Hands from the seed cluster's arm-like component, in the frames that have exactly one.
+
+    The component is the frame's skin mask for :func:`detect_frame`; frames without one (the
+    hand merged with or broken by the table's colours) get no hand and are counted
+    (``cannot_tell_no_arm_like_component``), as are clips with no seed cluster
+    (``cannot_tell_no_seed_hands``).
+    """
+    result = ClipDetections(clip_id)
+    seeds = seed_components(frames, config.min_model_frames, frame_step=1)
+    if not seeds:
+        result.skipped = skipped.copy()
+        result.skipped["cannot_tell_no_seed_hands"] += 1
+        return result
+    for t, frame in enumerate(frames):
+        if t not in seeds:
+            result.skipped["cannot_tell_no_arm_like_component"] += 1
+            continue
+        result.hands.extend(detect_frame(frame, config, t, skin=seeds[t], skipped=result.skipped))
+    result.hands = _consistent_size(result.hands, config.max_size_change, result.skipped)
+    return result
 
 
 def _consistent_size(hands: list[HandDetection], max_change: float, skipped: Counter) -> list[HandDetection]:
@@ -326,26 +328,9 @@ def _consistent_size(hands: list[HandDetection], max_change: float, skipped: Cou
     return sorted(kept, key=lambda hand: (hand.frame_index, hand.side))
 
 
-def _seed_boxes(frames: np.ndarray, config: ClassicalConfig, skipped: Counter) -> list[np.ndarray]:
-    """Per frame, the hand box of a seed region (module docstring), empty where none.
-    """
-    h, w = frames.shape[1:3]
-    seeds = [hand_candidates(frame, skin_mask(frame), config.seed_edge, int(config.min_hand_area * h * w),
-                             int(config.max_hand_area * h * w), config.seed_min_skin) for frame in frames]
-    keep = consistent_seeds(frames, seeds, config.seed_max_delta_e)
-    hands = {t: analyse_hand(seed, config.hand_length_ratio) for t, (seed, ok) in enumerate(zip(seeds, keep)) if ok}
-    hands = {t: hand for t, hand in hands.items() if hand is not None}
-    empty = [np.zeros((0, 4)) for _ in frames]
-    if len(hands) < config.min_model_frames:
-        return empty
-    for t, hand in hands.items():
-        empty[t] = np.asarray([hand.box], np.float64)
-    return empty
-
-
 class ClassicalDetector(Detector):
     name = "classical"
-    version = "2"
+    version = "3"
 
     def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
         return detect_clip(clip.clip_id, store.frames(clip.clip_id), self.config)

@@ -18,6 +18,11 @@ from hrp_pipeline.detect.types import ClipDetections
 from hrp_pipeline.parallel import map_in_workers
 
 
+#: Prefixes of the ``skipped`` reasons that mean "the detector could not tell" (frames without a
+#: trustworthy hand): they make up the implausible-frame share the run is checked against.
+CANNOT_TELL = ("implausible", "cannot_tell")
+
+
 @dataclass
 class DetectSummary:
     detector: str
@@ -28,7 +33,8 @@ class DetectSummary:
     skipped: Counter = field(default_factory=Counter)
     warnings: list[str] = field(default_factory=list)
     n_frames: int = 0
-    #: Per clip: frames with an implausible detection dropped (reason ``implausible_*``).
+    #: Per clip: frames with an implausible detection dropped, or where the detector could not tell
+    #: (reasons ``implausible_*``, ``cannot_tell_*``).
     implausible: dict[str, int] = field(default_factory=dict)
     max_implausible_share: float = 0.2
 
@@ -52,14 +58,14 @@ class DetectSummary:
             "implausible_frame_share": share,
             "implausible_clips": {clip: n for clip, n in self.implausible.items() if n},
             "plausibility_warnings": ([
-                f"{share:.1%} of frames had implausible detections dropped (threshold "
+                f"{share:.1%} of frames had implausible detections dropped or no trustworthy hand (threshold "
                 f"detect.max_implausible_share = {self.max_implausible_share:.0%}): the detector could not "
                 f"tell hands from the background there (see skipped: {self.implausible_reasons()})"]
                 if share > self.max_implausible_share else []),
         }
 
     def implausible_reasons(self) -> str:
-        reasons = {k: v for k, v in sorted(self.skipped.items()) if k.startswith("implausible")}
+        reasons = {k: v for k, v in sorted(self.skipped.items()) if k.startswith(CANNOT_TELL)}
         return ", ".join(f"{k} {v}" for k, v in reasons.items()) or "none"
 
     def lines(self) -> list[str]:
@@ -137,7 +143,7 @@ def run_detect(
         summary.skipped.update(detections.skipped)
         summary.n_frames += clip.n_frames
         summary.implausible[clip.clip_id] = min(clip.n_frames, sum(
-            n for reason, n in detections.skipped.items() if reason.startswith("implausible")))
+            n for reason, n in detections.skipped.items() if reason.startswith(CANNOT_TELL)))
     columns = _concat([to_columns(d) for d in parts])
 
     if num_shards == 1:

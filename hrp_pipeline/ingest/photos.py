@@ -10,8 +10,9 @@ pooch fetcher is never asked for anything.
   ``ihc``, ``motorcycle_left``, ``retina`` and ``rocket``; scikit-learn's ``china.jpg`` and
   ``flower.jpg`` (``load_sample_images``);
 * grey texture photographs (scikit-image's ``brick``, ``grass``, ``gravel``), each colour-mapped
-  to a ``wood``, ``cardboard`` or ``skin`` palette: the warm, brownish surfaces of real kitchens
-  and desks, which colour-threshold hand detectors confuse with hands.
+  to a ``wood``, ``cardboard`` or ``skin`` palette (the warm, brownish surfaces of real kitchens
+  and desks, which colour-threshold hand detectors confuse with hands) and to a ``stone``,
+  ``slate`` or ``laminate`` one (the grey, blue-grey and green-grey counters of the rest).
 
 ``SyntheticConfig.backgrounds`` names a folder of the user's own images instead (every
 ``.jpg/.jpeg/.png/.bmp/.tif/.tiff/.webp`` below it, in sorted order).
@@ -67,6 +68,10 @@ PALETTES = {
     "wood": ((78.0, 46.0, 24.0), (196.0, 142.0, 88.0)),
     "cardboard": ((120.0, 88.0, 56.0), (214.0, 178.0, 130.0)),
     "skin": ((150.0, 96.0, 72.0), (238.0, 192.0, 160.0)),
+    # Ordinary counters too (granite, slate, laminate): real kitchens are not all wood.
+    "stone": ((62.0, 64.0, 66.0), (204.0, 204.0, 200.0)),
+    "slate": ((44.0, 56.0, 72.0), (150.0, 168.0, 188.0)),
+    "laminate": ((58.0, 74.0, 66.0), (176.0, 194.0, 182.0)),
 }
 _MAX_SIDE = 512  # photos are stored downscaled to this longer side (canvases are 256 at 128 px)
 

@@ -66,23 +66,52 @@ def test_config_validation(field, value):
         ClassicalConfig(**{field: value})
 
 
-@pytest.mark.parametrize("field, value", [("bootstrap", "motion"), ("seed_edge", 0), ("seed_min_skin", 1.5),
-                                          ("max_size_change", -1), ("min_object_solidity", 2)])
+@pytest.mark.parametrize("field, value", [("bootstrap", "motion"), ("max_size_change", -1), ("max_skin_share", 0),
+                                          ("max_hand_area", 1.5), ("min_model_frames", 0)])
 def test_new_config_validation(field, value):
     with pytest.raises(ValueError, match=field):
         ClassicalConfig(**{field: value})
 
 
-def test_realistic_frames_it_cannot_tell_are_counted_not_passed_on():
-    """Photo tables: where the colour boxes see skin everywhere, every frame is either counted as
-    implausible or carries a hand; nothing implausible is passed on (default: no bootstrap)."""
-    config = SyntheticConfig(n_clips=3, frames_per_clip=64)
+@pytest.fixture(scope="module")
+def realistic_run():
+    """Classical detections (default config) and truth of 8 default realistic clips (photo tables)."""
+    config = SyntheticConfig(n_clips=8, frames_per_clip=64)
+    detections, truth, skipped = [], {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}, []
     for index in range(config.n_clips):
         clip = generate_clip(config, index)
         found = detect_clip(clip.clip_id, clip.frames, ClassicalConfig())
-        frames_with_hands = {hand.frame_index for hand in found.hands}
+        detections.append(found)
+        skipped.append(found.skipped)
+        append_truth_rows(clip.clip_id, clip.truth, truth)
+    return collect(detections), pd.DataFrame(truth), skipped
+
+
+@pytest.mark.slow
+def test_realistic_hands_are_found_or_counted(realistic_run):
+    """Photo tables (wood, skin-toned, warm, grey; light to dark skin): measured, not assumed.
+
+    Measured here: hand recall 0.66 and wrist error median 3.2 px on the 16 default clips; the
+    first 8 are asserted with a margin. Objects are not found on photo tables (documented).
+    """
+    detections, truth, skipped = realistic_run
+    m = detection_metrics(detections, truth)
+    assert m["hand_recall"] >= 0.5, m
+    assert m["wrist_error_px_median"] <= 4.0, m  # 3 % of the 128 px frame
+    per_clip = detections.groupby("clip_id").frame_index.nunique()
+    for clip_id, counts in zip(sorted(truth.clip_id.unique()), skipped):
+        with_hands = int(per_clip.get(clip_id, 0))
+        cannot_tell = sum(n for reason, n in counts.items() if reason.startswith(("implausible", "cannot_tell")))
+        assert with_hands + cannot_tell >= 64 * 0.9, (clip_id, with_hands, dict(counts))
+
+
+def test_without_the_bootstrap_the_colour_boxes_cannot_tell_on_photo_tables():
+    config = SyntheticConfig(n_clips=2, frames_per_clip=40)
+    for index in range(config.n_clips):
+        clip = generate_clip(config, index)
+        found = detect_clip(clip.clip_id, clip.frames, ClassicalConfig(bootstrap="none"))
         implausible = sum(n for reason, n in found.skipped.items() if reason.startswith("implausible"))
-        assert implausible > 0 or frames_with_hands
+        assert implausible >= 0.9 * len(clip.frames), dict(found.skipped)
         for hand in found.hands:
             x1, y1, x2, y2 = hand.box
             assert (x2 - x1 + 1) * (y2 - y1 + 1) <= ClassicalConfig().max_hand_area * clip.frames[0].size / 3
