@@ -130,12 +130,44 @@ def label_sheet(labels_dir: str | Path, clips_dir: str | Path, n: int = 12, colu
     ranked = pd.concat([ranked[ranked._full], ranked[~ranked._full]])
     picks = ranked.groupby("clip_id", sort=False).head(max(1, n // max(1, labels.clip_id.nunique()) + 1))
     picks = picks.head(n)
+    tiles = [_label_tile(store.frame(row.clip_id, int(row.frame_index)), row, scale, f"{row.clip_id} t={row.frame_index}")
+             for row in picks.itertuples()]
+    return _with_legend(_grid(tiles, columns))
+
+
+def worst_clips_sheet(labels_dir: str | Path, clips_dir: str | Path, worst: int = 4, columns: int = 4,
+                      scale: int = 2) -> np.ndarray:
+    """One row per clip, the ``worst`` clips first: lowest homography share, then hand coverage.
+
+    Each row shows ``columns`` frames spread over the clip with whatever labels they got (none
+    where every label was masked); the first tile is captioned with the clip's homography share,
+    hand coverage and, for degraded clips, the reason ``extract`` recorded.
+    """
+    from hrp_pipeline.extract.pipeline import read_clip_qa, read_labels
+
+    store = load_clips(clips_dir)
+    labels = read_labels(labels_dir)
+    by_frame = {(r.clip_id, int(r.frame_index)): r for r in labels.itertuples()}
+    clips = read_clip_qa(labels_dir).sort_values(["homography_share", "hand_coverage"], na_position="first")
     tiles = []
-    for row in picks.itertuples():
-        frame = store.frame(row.clip_id, int(row.frame_index))
-        h, w = frame.shape[:2]
-        image = np.ascontiguousarray(cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST))
-        sx, sy = w * scale, h * scale
+    for clip in clips.head(worst).itertuples():
+        n = int(clip.n_frames)
+        for k, t in enumerate(np.linspace(0, n - 1, columns).round().astype(int)):
+            cover = "n/a" if clip.hand_coverage is None or np.isnan(clip.hand_coverage) else f"{clip.hand_coverage:.0%}"
+            caption = f"{clip.clip_id} H {clip.homography_share:.0%} hand {cover}" if k == 0 else f"t={t}"
+            tile = _label_tile(store.frame(clip.clip_id, int(t)), by_frame.get((clip.clip_id, int(t))), scale, caption)
+            if k == 1 and clip.degraded:
+                _label(tile, str(clip.reason)[:40], tile.shape[0] - 6)
+            tiles.append(tile)
+    return _with_legend(_grid(tiles, columns))
+
+
+def _label_tile(frame: np.ndarray, row, scale: int, caption: str) -> np.ndarray:
+    """One frame, upscaled, with the labels of its row (None: no labels) and a caption."""
+    h, w = frame.shape[:2]
+    image = np.ascontiguousarray(cv2.resize(frame, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST))
+    sx, sy = w * scale, h * scale
+    if row is not None:
         if row.object_mask:
             x1, y1, x2, y2 = row.object
             cv2.rectangle(image, (int(x1 * sx), int(y1 * sy)), (int(x2 * sx), int(y2 * sy)), OBJECT, 2)
@@ -147,12 +179,19 @@ def label_sheet(labels_dir: str | Path, clips_dir: str | Path, n: int = 12, colu
             x, y = row.hand
             cv2.circle(image, (int(x * sx), int(y * sy)), 5, WRIST, -1)
             cv2.circle(image, (int(x * sx), int(y * sy)), 5, (0, 0, 0), 1)
-        _label(image, f"{row.clip_id} t={row.frame_index}", 12)
-        tiles.append(np.pad(image, ((1, 1), (1, 1), (0, 0))))
+    _label(image, caption, 12)
+    return np.pad(image, ((1, 1), (1, 1), (0, 0)))
+
+
+def _grid(tiles: list[np.ndarray], columns: int) -> np.ndarray:
+    tiles = list(tiles)
     while len(tiles) % columns:
         tiles.append(np.zeros_like(tiles[0]))
     rows = [np.concatenate(tiles[i : i + columns], axis=1) for i in range(0, len(tiles), columns)]
-    sheet = np.concatenate(rows, axis=0)
+    return np.concatenate(rows, axis=0)
+
+
+def _with_legend(sheet: np.ndarray) -> np.ndarray:
     legend = np.zeros((18, sheet.shape[1], 3), np.uint8)
     x = 4
     for name, colour in (("contact (5 GMM means)", CONTACT), ("future wrist", WRIST), ("active object", OBJECT)):

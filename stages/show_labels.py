@@ -18,11 +18,15 @@ def main(
     n: Annotated[int, typer.Option(min=1, help="Samples to show.")] = 12,
     columns: Annotated[int, typer.Option(min=1, help="Samples per row.")] = 4,
     scale: Annotated[int, typer.Option(min=1, help="Upscaling factor of each frame.")] = 2,
+    worst: Annotated[int, typer.Option(min=0, help="Instead: one row per clip for the N clips whose labels came "
+                                                   "out worst (homography share, hand coverage), with the reason.")] = 0,
 ) -> None:
     """Contact means, future wrist and active-object box over sample frames (like the paper's Fig. 3)."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
-    from hrp_pipeline.viz import label_sheet, write_png
+    from hrp_pipeline.viz import label_sheet, worst_clips_sheet, write_png
 
     with user_errors():
-        path = write_png(label_sheet(labels, clips, n=n, columns=columns, scale=scale), out)
+        sheet = worst_clips_sheet(labels, clips, worst=worst, columns=columns, scale=scale) if worst else \
+            label_sheet(labels, clips, n=n, columns=columns, scale=scale)
+        path = write_png(sheet, out)
     typer.echo(f"wrote {path}")

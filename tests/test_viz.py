@@ -52,8 +52,10 @@ def test_label_sheet_on_labels_written_here(write_params, tmp_path):
     from hrp_pipeline.viz import CONTACT
 
     runner = CliRunner()
-    params = write_params({"synthetic": {"n_clips": 2, "frames_per_clip": 40}}, future_offset=10,
-                          detect={"workers": 1, "cache_dir": str(tmp_path / "cache")})
+    # The procedural world: every label kind is drawn (the classical detector finds no objects on
+    # the realistic world's photo tables).
+    params = write_params({"synthetic": {"n_clips": 2, "frames_per_clip": 40, "style": "procedural"}},
+                          future_offset=10, detect={"workers": 1, "cache_dir": str(tmp_path / "cache")})
     for stage, args in (("ingest", ["--out", tmp_path / "clips"]),
                         ("detect", ["--clips", tmp_path / "clips", "--out", tmp_path / "dets", "--metrics",
                                     tmp_path / "d.json"]),
@@ -68,3 +70,9 @@ def test_label_sheet_on_labels_written_here(write_params, tmp_path):
     assert image.shape == (18 + 2 * 258, 2 * 258, 3)
     assert colour_pixels(image[18:], CONTACT) > 20 and colour_pixels(image[18:], WRIST) > 20
     assert colour_pixels(image[18:], OBJECT) > 100
+    # The worst clips, one row each, captioned with their homography share and hand coverage.
+    result = runner.invoke(app, ["show-labels", "--labels", str(tmp_path / "labels"), "--clips", str(tmp_path / "clips"),
+                                 "--out", str(tmp_path / "worst.png"), "--worst", "2", "--columns", "3"])
+    assert result.exit_code == 0, result.output
+    worst = cv2.imread(str(tmp_path / "worst.png"))
+    assert worst.shape == (18 + 2 * 258, 3 * 258, 3)

@@ -26,7 +26,9 @@ summed into ``metrics/detect.json``; nothing implausible is passed on as a hand)
 - a skin component covering more than ``max_hand_area`` of the frame, or one that does not
   reach the frame border (a forearm enters the view from outside), is dropped
   (``implausible_hand_area``, ``implausible_hand_no_border``);
-- object candidates larger than ``max_object_area`` are not objects (a saturated wall).
+- object candidates larger than ``max_object_area`` are not objects (a saturated wall), and in a
+  frame saturated over more than 15 % outside the skin (a photo table) no object is reported
+  (``objects_unknown_saturated_scene``): saturation cannot single one out there.
 
 **Two passes per clip.** The first pass uses the fixed colour boxes. When it finds plausible
 hands in at least ``min_model_frames`` frames, a skin colour model of this clip is learned from
@@ -181,10 +183,24 @@ def analyse_hand(component: np.ndarray, hand_length_ratio: float) -> _Hand | Non
     return _Hand(side, box, wrist_xy, tip, hand_mask, score)
 
 
-def object_candidates(frame: np.ndarray, skin: np.ndarray, config: ClassicalConfig) -> list[np.ndarray]:
-    """Masks of saturated, non-skin regions large enough to be objects."""
+#: More of the frame saturated (outside the skin) than this: saturation cannot single out an object.
+_MAX_SATURATED_SHARE = 0.15
+
+
+def object_candidates(frame: np.ndarray, skin: np.ndarray, config: ClassicalConfig,
+                      skipped: Counter | None = None) -> list[np.ndarray]:
+    """Masks of saturated, non-skin regions large enough to be objects.
+
+    None where the scene itself is saturated (a photo table: more than 15 % of the frame outside
+    the skin): saturation cannot tell the object there, so no object is reported rather than a
+    patch of table (counted as ``objects_unknown_saturated_scene``).
+    """
     saturation = cv2.cvtColor(frame, cv2.COLOR_RGB2HSV)[..., 1]
     mask = ((saturation >= config.min_object_saturation) & ~skin).astype(np.uint8)
+    if mask.mean() > _MAX_SATURATED_SHARE:
+        if skipped is not None:
+            skipped["objects_unknown_saturated_scene"] += 1
+        return []
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
@@ -224,7 +240,7 @@ def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 
         else:
             hands.append(analyse_hand(c, config.hand_length_ratio))
     hands = [x for x in hands if x is not None]
-    objects = object_candidates(frame, skin, config) if hands else []
+    objects = object_candidates(frame, skin, config, skipped) if hands else []
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * config.contact_margin_px + 1,) * 2)
     out = []
     for hand in hands:

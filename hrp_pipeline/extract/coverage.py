@@ -118,6 +118,6 @@ def assess_coverage(stats: list[dict], masked: list[Counter], config: CoverageCo
     if any(degraded):
         notes.append(f"{sum(degraded)} of {len(stats)} clips are far below the run's typical values "
                         "(listed in metrics/labels.json under degraded_clips; draw them with "
-                        "`hrp-pipeline show-labels --worst`)")
+                        "`hrp-pipeline show-labels --worst 4`)")
     return CoverageReport(degraded, reasons, run_share, run_hand, median_share, median_hand, warnings, notes)
 

@@ -15,16 +15,16 @@ from stages.cli import app
 runner = CliRunner()
 
 
-@pytest.fixture(scope="module")
-def pipeline_run(tmp_path_factory):
+@pytest.fixture(scope="module", params=["procedural", "realistic"])
+def pipeline_run(tmp_path_factory, request):
     import yaml
 
     from tests.conftest import REPO
 
-    root = tmp_path_factory.mktemp("extract")
+    root = tmp_path_factory.mktemp(f"extract-{request.param}")
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     params["future_offset"] = 15
-    params["ingest"]["synthetic"].update(n_clips=4, frames_per_clip=48)
+    params["ingest"]["synthetic"].update(n_clips=4, frames_per_clip=48, style=request.param)
     params["detect"].update(workers=1, cache_dir=str(root / "cache"))
     params["extract"].update(workers=2, rows_per_shard=50)
     (root / "params.yaml").write_text(yaml.safe_dump(params))
@@ -39,13 +39,22 @@ def pipeline_run(tmp_path_factory):
         result = runner.invoke(app, [stage, "--params", p, *map(str, args)])
         assert result.exit_code == 0, result.output
         outputs[stage] = result.output
-    return root, outputs
+    return root, outputs, request.param
 
 
 def test_label_quality_meets_the_targets(pipeline_run):
-    root, outputs = pipeline_run
+    root, outputs, style = pipeline_run
     qa = json.loads((root / "labels_qa.json").read_text())
     assert qa["ground_truth"] is True
+    assert qa["homography_share"] >= 0.95
+    if style == "realistic":
+        # Photo tables through the classical detector: hands from seed clusters and no objects
+        # (documented in hrp_pipeline/detect/classical.py): hand labels, measured; no object or
+        # contact label rather than a wrong one.
+        assert qa["n_hand_labels"] > 30 and qa["wrist_error_frac_median"] <= 0.035, qa
+        assert qa["n_object_labels"] == qa["n_contact_labels"] == 0
+        assert set(qa["by_skin_band"]) and set(qa["by_background_kind"])
+        return
     assert qa["wrist_error_frac_median"] <= 0.02
     assert qa["object_iou_median"] >= 0.8
     assert qa["contact_error_frac_median"] <= 0.03
@@ -55,7 +64,7 @@ def test_label_quality_meets_the_targets(pipeline_run):
 
 
 def test_shards_open_with_pandas_alone(pipeline_run):
-    root, _ = pipeline_run
+    root, _, _ = pipeline_run
     shards = sorted((root / "labels").glob("shard-*.parquet"))
     assert len(shards) > 1 and shards[0].name == "shard-00000.parquet"
     table = pd.concat(pd.read_parquet(p) for p in shards)
@@ -70,7 +79,7 @@ def test_shards_open_with_pandas_alone(pipeline_run):
 
 
 def test_dataset_gives_frames_and_labels(pipeline_run):
-    root, _ = pipeline_run
+    root, _, _ = pipeline_run
     dataset = AffordanceDataset(root / "labels", root / "clips", image_size=64)
     labels = read_labels(root / "labels")
     assert len(dataset) == len(labels)
