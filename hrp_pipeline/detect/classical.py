@@ -40,7 +40,9 @@ skin everywhere in some frames, the learned model only on the hand.
 plausible hands (the boxes see skin everywhere: wood, cardboard, skin-toned or warm-lit tables),
 :mod:`hrp_pipeline.detect.seeds` clusters the clip's colours and keeps the skin-hued cluster
 whose mask holds one forearm-shaped component, entering from below, in the most frames. In each
-frame where it does, that component is the hand; the frames where it does not are counted as
+frame where it does, that component, grown by up to 4 px into skin of the colour learned from
+the seeds (fingertips and shaded edges that fell into another cluster), is the hand; the frames
+where it does not are counted as
 ``cannot_tell_no_arm_like_component``, a clip with no such cluster as
 ``cannot_tell_no_seed_hands``; hands whose box area strays more than ``max_size_change`` from
 the clip's median are dropped (``implausible_hand_size``). Measured on the 16 default realistic clips: hand recall 0.06 with
@@ -64,7 +66,7 @@ import numpy as np
 
 from hrp_pipeline.data import ClipStore
 from hrp_pipeline.detect.base import ClipInfo, Detector
-from hrp_pipeline.detect.seeds import seed_components
+from hrp_pipeline.detect.seeds import ClipColours
 from hrp_pipeline.detect.types import LEFT, NO_CONTACT, PORTABLE, RIGHT, ClipDetections, HandDetection
 from hrp_pipeline.vision.skin import skin_mask
 from hrp_pipeline.vision.skin_model import ClipSkinModel
@@ -171,7 +173,11 @@ def analyse_hand(component: np.ndarray, hand_length_ratio: float) -> _Hand | Non
     breadth = float(distal.max())
     hand_length = hand_length_ratio * breadth
     wrist_s = max(0.0, length - hand_length)
-    wrist = entry + wrist_s * d
+    # Across the axis, the wrist is the middle of the arm's cross-section there (the axis from the
+    # entry point to the fingertip need not run down the middle of a turned or bent hand).
+    k = min(n_bins - 1, int(wrist_s))
+    middle = 0.5 * (lo[k] + hi[k]) if np.isfinite(lo[k]) else 0.0
+    wrist = entry + wrist_s * d + middle * n
     hand_pixels = s >= wrist_s
     hand_mask = np.zeros_like(component)
     hand_mask[ys[hand_pixels], xs[hand_pixels]] = True
@@ -219,11 +225,12 @@ def _touches_border(component: np.ndarray) -> bool:
 
 
 def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 0, skin: np.ndarray | None = None,
-                 skipped: Counter | None = None) -> list[HandDetection]:
+                 skipped: Counter | None = None, colours: ClipColours | None = None) -> list[HandDetection]:
     """Hands (with contact and active object) in one RGB frame.
 
     ``skin``: the frame's skin mask (default: the fixed colour boxes). Implausible findings are
-    dropped and counted in ``skipped`` (module docstring).
+    dropped and counted in ``skipped`` (module docstring). ``colours``: the clip's colour
+    clusters, to look for objects there where saturation cannot single one out (photo tables).
     """
     skipped = Counter() if skipped is None else skipped
     skin = skin_mask(frame) if skin is None else skin
@@ -241,6 +248,9 @@ def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 
             hands.append(analyse_hand(c, config.hand_length_ratio))
     hands = [x for x in hands if x is not None]
     objects = object_candidates(frame, skin, config, skipped) if hands else []
+    if hands and not objects and colours is not None:
+        area = (config.min_object_area, config.max_object_area)
+        objects = [obj for hand in hands for obj in colours.objects_near(frame_index, skin, hand.tip, area)]
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * config.contact_margin_px + 1,) * 2)
     out = []
     for hand in hands:
@@ -287,7 +297,14 @@ def detect_clip(clip_id: str, frames: np.ndarray, config: ClassicalConfig) -> Cl
     # Where the colour boxes isolate the hands (no frame skipped, next to no skin elsewhere), the
     # first pass stands; otherwise learn this clip's skin colour from its plausible hands.
     if not first.skipped and np.median(stray) <= _MAX_STRAY_SKIN:
-        return first
+        if any(hand.object_box is not None for hand in first.hands):
+            return first
+        # The hands stand out but no object does by saturation (dull objects, a photo table):
+        # look for objects among the clip's colour clusters instead.
+        colours, again = ClipColours.of(frames), ClipDetections(clip_id)
+        for t, frame in enumerate(frames):
+            again.hands.extend(detect_frame(frame, config, t, skipped=again.skipped, colours=colours))
+        return again
     if sum(len(boxes) > 0 for boxes in per_frame) < config.min_model_frames:
         if config.bootstrap == "clusters":
             return _detect_by_clusters(clip_id, frames, config, first.skipped)
@@ -310,18 +327,35 @@ def _detect_by_clusters(clip_id: str, frames: np.ndarray, config: ClassicalConfi
     (``cannot_tell_no_seed_hands``).
     """
     result = ClipDetections(clip_id)
-    seeds = seed_components(frames, config.min_model_frames, frame_step=1)
+    colours = ClipColours.of(frames)
+    seeds = colours.seed_components(config.min_model_frames, frame_step=1)
     if not seeds:
         result.skipped = skipped.copy()
         result.skipped["cannot_tell_no_seed_hands"] += 1
         return result
+    model = ClipSkinModel.fit_masks(frames, seeds)
     for t, frame in enumerate(frames):
         if t not in seeds:
             result.skipped["cannot_tell_no_arm_like_component"] += 1
             continue
-        result.hands.extend(detect_frame(frame, config, t, skin=seeds[t], skipped=result.skipped))
+        skin = seeds[t] if model is None else _grown(seeds[t], model.mask(frame))
+        result.hands.extend(detect_frame(frame, config, t, skin=skin, skipped=result.skipped, colours=colours))
     result.hands = _consistent_size(result.hands, config.max_size_change, result.skipped)
     return result
+
+
+#: A seed component grows by at most this many pixels into skin of its own learned colour.
+_GROW_PX = 4
+
+
+def _grown(seed: np.ndarray, skin: np.ndarray) -> np.ndarray:
+    """``seed`` plus the pixels of ``skin`` within ``_GROW_PX`` of it (fingertips or shaded edges
+    that fell into another colour cluster), as one component."""
+    near = cv2.dilate(seed.astype(np.uint8), np.ones((2 * _GROW_PX + 1,) * 2, np.uint8)).astype(bool)
+    grown = (seed | (skin & near)).astype(np.uint8)
+    n, labels = cv2.connectedComponents(grown, connectivity=8)
+    keep = np.unique(labels[seed])
+    return np.isin(labels, keep[keep > 0])
 
 
 def _consistent_size(hands: list[HandDetection], max_change: float, skipped: Counter) -> list[HandDetection]:

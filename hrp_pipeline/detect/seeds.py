@@ -20,6 +20,10 @@ module finds a few frames whose hand it can trust from colour and shape alone:
 4. **The seed cluster** is the candidate with the most frames holding exactly one
    arm-like component (at least ``min_frames``); its components in those frames are the seeds.
 
+The same clusters give **object candidates** at a fingertip (:meth:`ClipColours.objects_near`):
+on a photo table saturation means nothing, but an object is a compact patch of its own colours
+beside the hand, with a closed outline, where a patch of grain or gravel is not compact.
+
 What it cannot do: tell a hand from a strip-shaped surface of a skin hue entering from below
 (a wooden board's edge), or find a hand whose colour the clustering merges with the table's
 (the same hue and brightness): then it returns no seeds and the detector says it cannot tell.
@@ -28,13 +32,14 @@ What it cannot do: tell a hand from a strip-shaped surface of a skin hue enterin
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from hrp_pipeline.vision.skin_model import lab
 
-__all__ = ["SKIN_CHROMA", "SKIN_HUE_DEG", "seed_components"]
+__all__ = ["SKIN_CHROMA", "SKIN_HUE_DEG", "ClipColours", "seed_components"]
 
 #: Hue angle (degrees) and chroma of the CIE Lab skin locus used for the seed cluster.
 SKIN_HUE_DEG = (45.0, 70.0)
@@ -47,6 +52,9 @@ _AREA = (0.015, 0.3)
 _MIN_ENTRY_Y = 0.4
 _MIN_ELONGATION = 2.0
 _MIN_FILL = 0.55
+#: Object candidates: at most this far (px) from the fingertip, and this solid (area / hull area).
+_OBJECT_REACH_PX = 4
+_OBJECT_SOLIDITY = 0.8
 
 
 def _arm_like(component: np.ndarray) -> bool:
@@ -67,37 +75,82 @@ def _in_skin_locus(centre_lab: np.ndarray) -> bool:
     return SKIN_HUE_DEG[0] <= hue <= SKIN_HUE_DEG[1] and SKIN_CHROMA[0] <= chroma <= SKIN_CHROMA[1]
 
 
+@dataclass(frozen=True)
+class ClipColours:
+    """A clip's colour clusters: every pixel's cluster (T, H, W) and the centres (K, 3, CIE Lab)."""
+
+    assign: np.ndarray
+    centres: np.ndarray
+
+    @classmethod
+    def of(cls, frames: np.ndarray) -> ClipColours:
+        """k-means of the clip's Lab colours (module docstring, step 1); deterministic."""
+        frames = np.asarray(frames)
+        T, h, w = frames.shape[:3]
+        weights = np.array([_L_WEIGHT, 1.0, 1.0], np.float32)
+        colours = np.stack([lab(f) for f in frames]).reshape(-1, 3) * weights
+        cv2.setRNGSeed(0)
+        criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.5)
+        _, _, centres = cv2.kmeans(np.ascontiguousarray(colours[::_SAMPLE_STEP]), _K, None, criteria, 2,
+                                   cv2.KMEANS_PP_CENTERS)
+        assign = np.empty(len(colours), np.int32)
+        for start in range(0, len(colours), 1 << 16):  # nearest centre, in chunks (bounded memory)
+            chunk = colours[start:start + (1 << 16)]
+            assign[start:start + len(chunk)] = ((chunk[:, None, :] - centres[None]) ** 2).sum(-1).argmin(1)
+        return cls(assign.reshape(T, h, w), centres / weights)
+
+    def components(self, t: int, k: int) -> tuple[int, np.ndarray, np.ndarray]:
+        """(n, labels, stats) of cluster ``k``'s opened and closed mask in frame ``t``."""
+        mask = cv2.morphologyEx((self.assign[t] == k).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+        return cv2.connectedComponentsWithStats(mask, connectivity=8)[:3]
+
+    def seed_components(self, min_frames: int, frame_step: int = _FRAME_STEP) -> dict[int, np.ndarray]:
+        """``{frame: (H, W) bool mask of its seed hand with forearm}`` (steps 2-4); empty when none can be trusted."""
+        T, h, w = self.assign.shape
+        candidates: list[dict[int, np.ndarray]] = []  # per skin-hued cluster: its arm-like component per frame
+        for k, centre in enumerate(self.centres):
+            if not _in_skin_locus(centre):
+                continue
+            found: dict[int, np.ndarray] = {}
+            for t in range(0, T, frame_step):
+                n, labels, stats = self.components(t, k)
+                arms = [labels == j for j in range(1, n)
+                        if _AREA[0] <= stats[j, cv2.CC_STAT_AREA] / (h * w) <= _AREA[1] and _arm_like(labels == j)]
+                if len(arms) == 1:
+                    found[t] = arms[0]
+            if len(found) >= min_frames:
+                candidates.append(found)
+        return max(candidates, key=len) if candidates else {}
+
+    def objects_near(self, t: int, hand: np.ndarray, tip: np.ndarray, area: tuple[float, float]) -> list[np.ndarray]:
+        """Object candidates at a fingertip in frame ``t``: compact cluster components beside the hand.
+
+        Components of any cluster, outside the ``hand`` mask (with its forearm), of ``area`` (a
+        share of the frame), off the frame border, solid (at least 80 % of their convex hull:
+        a rounded box, a cup, not a strip of grain) and within 4 px of the fingertip ``tip``.
+        """
+        T, h, w = self.assign.shape
+        out = []
+        for k in range(len(self.centres)):
+            n, labels, stats = self.components(t, k)
+            for j in range(1, n):
+                if not area[0] <= stats[j, cv2.CC_STAT_AREA] / (h * w) <= area[1]:
+                    continue
+                x, y, bw, bh = stats[j, :4]
+                if x == 0 or y == 0 or x + bw >= w or y + bh >= h:
+                    continue
+                component = (labels == j) & ~hand
+                ys, xs = np.nonzero(component)
+                if len(xs) == 0 or np.min((xs - tip[0]) ** 2 + (ys - tip[1]) ** 2) > _OBJECT_REACH_PX**2:
+                    continue
+                contours, _ = cv2.findContours(component.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+                hull = cv2.contourArea(cv2.convexHull(np.concatenate(contours)))
+                if len(xs) / max(hull, 1.0) >= _OBJECT_SOLIDITY:
+                    out.append(component)
+        return out
+
+
 def seed_components(frames: np.ndarray, min_frames: int, frame_step: int = _FRAME_STEP) -> dict[int, np.ndarray]:
     """``{frame index: (H, W) bool mask of its seed hand with forearm}``; empty when none can be trusted."""
-    frames = np.asarray(frames)
-    T, h, w = frames.shape[:3]
-    weights = np.array([_L_WEIGHT, 1.0, 1.0], np.float32)
-    colours = np.stack([lab(f) for f in frames]).reshape(-1, 3) * weights
-    cv2.setRNGSeed(0)
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.5)
-    _, _, centres = cv2.kmeans(np.ascontiguousarray(colours[::_SAMPLE_STEP]), _K, None, criteria, 2,
-                               cv2.KMEANS_PP_CENTERS)
-    assign = np.empty(len(colours), np.int32)
-    for start in range(0, len(colours), 1 << 16):  # nearest centre, in chunks (bounded memory)
-        chunk = colours[start:start + (1 << 16)]
-        assign[start:start + len(chunk)] = ((chunk[:, None, :] - centres[None]) ** 2).sum(-1).argmin(1)
-    assign = assign.reshape(T, h, w)
-    opening, closing = np.ones((3, 3), np.uint8), np.ones((5, 5), np.uint8)
-    candidates: list[dict[int, np.ndarray]] = []  # per skin-hued cluster: its arm-like component per frame
-    for k, centre in enumerate(centres):
-        if not _in_skin_locus(centre / weights):
-            continue
-        found: dict[int, np.ndarray] = {}
-        for t in range(0, T, frame_step):
-            mask = cv2.morphologyEx((assign[t] == k).astype(np.uint8), cv2.MORPH_OPEN, opening)
-            mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, closing)
-            n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-            arms = [labels == j for j in range(1, n)
-                    if _AREA[0] <= stats[j, cv2.CC_STAT_AREA] / (h * w) <= _AREA[1] and _arm_like(labels == j)]
-            if len(arms) == 1:
-                found[t] = arms[0]
-        if len(found) >= min_frames:
-            candidates.append(found)
-    if not candidates:
-        return {}
-    return max(candidates, key=len)
+    return ClipColours.of(frames).seed_components(min_frames, frame_step)

@@ -144,6 +144,30 @@ class ClipSkinModel:
                 near[grown] = True
             if colours is not None:
                 background.append(colours[~near][::3])
+        return cls._from_samples(skin, background, max_background_share)
+
+    @classmethod
+    def fit_masks(cls, frames: np.ndarray | Sequence[np.ndarray], masks: dict[int, np.ndarray],
+                  max_background_share: float = MAX_BACKGROUND_SHARE) -> ClipSkinModel | None:
+        """Learn the model from seed pixels: ``masks[t]`` (H, W) bool, pixels known to be skin in frame ``t``.
+
+        The background samples are the pixels of those frames away from the seeds (outside the
+        seed mask dilated by a tenth of the frame side). None with too few seed pixels.
+        """
+        skin, background = [], []
+        for t, mask in masks.items():
+            _check_rgb(frames[t])
+            colours = lab(frames[t])
+            skin.append(colours[mask])
+            k = max(3, (min(mask.shape) // 10) | 1)
+            near = cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
+            background.append(colours[~near][::3])
+        return cls._from_samples(skin, background, max_background_share)
+
+    @classmethod
+    def _from_samples(cls, skin: list[np.ndarray], background: list[np.ndarray],
+                      max_background_share: float) -> ClipSkinModel | None:
+        """The trimmed skin Gaussian and its background-calibrated threshold (module docstring)."""
         if not skin:
             return None
         x = _even_subsample(np.concatenate(skin).astype(np.float64), _MAX_SAMPLES)
