@@ -38,7 +38,7 @@ def test_show_clips_draws_detections_too(write_params, tmp_path):
     from hrp_pipeline.viz import DETECTED_HAND
 
     runner = CliRunner()
-    params = write_params({"synthetic": {"n_clips": 1, "frames_per_clip": 32}}, detect={"workers": 1})
+    params = write_params({"synthetic": {"n_clips": 1, "frames_per_clip": 32, "style": "procedural"}}, detect={"workers": 1})
     assert runner.invoke(app, ["ingest", "--params", str(params), "--out", str(tmp_path / "clips")]).exit_code == 0
     result = runner.invoke(app, ["detect", "--params", str(params), "--clips", str(tmp_path / "clips"),
                                  "--out", str(tmp_path / "dets"), "--metrics", str(tmp_path / "m.json")])
