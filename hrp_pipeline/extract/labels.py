@@ -5,7 +5,8 @@ For frame ``t`` of a clip with ``T`` frames, ``W x H`` pixels:
 - **contact** (``c_t``): the clip is assumed to start without contact. The active hand's contact
   track (100DOH states portable/fixed with a matched object) is smoothed (Savitzky-Golay) and its
   first contact frame ``j`` found. The contact points at ``j`` (hand-exterior skin pixels in the
-  hand box ∩ object box, :mod:`.contacts`; when the first touch is a graze with fewer than
+  hand box ∩ object box, :mod:`.contacts`, with the clip's skin colour learned from its hand
+  boxes, :mod:`hrp_pipeline.vision.skin_model`; when the first touch is a graze with fewer than
   ``min_contact_points``, from the first frame of the contact, at most ``contact_search_frames``
   later, that has enough) are projected into frame ``t`` by ``H_{j->t}``; those
   inside the frame are fitted with a GMM of ``contact_modes`` components and the label is the
@@ -176,6 +177,7 @@ def clip_labels(
     skin_model = ClipSkinModel.fit(frames, hand_boxes)
     skin_of = _skin_function(skin_model)
     masks, tight_masks = [], []
+    forearm_implausible = 0  # frames whose hand-connected skin was too large to be a forearm
     for t in range(n_frames):
         boxes = hand_boxes[t]
         if t in by_frame:
@@ -188,7 +190,7 @@ def clip_labels(
         if len(hand_boxes[t]):
             arm = hand_connected_skin(skin_of(frames[t]), hand_boxes[t], FOREARM_MAX_SHARE)
             if arm is None:
-                counts["forearm_mask_implausible"] += 1
+                forearm_implausible += 1
             else:
                 arm = arm.astype(np.uint8)
                 mask[cv2.dilate(arm, np.ones((2 * margin + 1,) * 2, np.uint8)) > 0] = 0
@@ -312,6 +314,6 @@ def clip_labels(
         "hand_coverage": (int(np.sum(columns["hand_mask"])) / hand_possible) if hand_possible else None,
         "has_contact": contact_frame >= 0,
         "skin_ambiguity": None if skin_model is None else skin_model.ambiguity,
-        "forearm_mask_implausible": int(counts["forearm_mask_implausible"]),
+        "forearm_mask_implausible": forearm_implausible,
     }
     return ClipLabels(columns, contact_frame, hand_side, counts, homography_errors, seconds, stats)

@@ -20,6 +20,9 @@ skin from the detections, against *this clip's* background:
    threshold alone would have let in) says how hard the clip was: near 0 a clean separation,
    near 1 a table of the hand's own colour, where colour alone cannot tell (callers count it).
 
+:meth:`ClipSkinModel.fit_masks` learns the same model from seed pixels known to be skin (the
+classical detector's seed clusters) instead of box cores.
+
 Where the skin mask is used, it is further bounded by the detections: contact points are taken
 inside the hand box (:mod:`hrp_pipeline.extract.contacts`) and the forearm masked for the
 homographies is the skin *connected to a hand box* (:func:`hand_connected_skin`), capped in area.

@@ -119,3 +119,14 @@ def test_background_share_is_bounded_for_any_photo_and_skin_tone(name, rgb, x, y
     model = ClipSkinModel.fit([frame], [hand_box(hand)])
     background = ~cv2.dilate((hand | arm).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
     assert model.mask(frame)[background].mean() <= MAX_BACKGROUND_SHARE + 0.05
+
+
+def test_a_model_learned_from_seed_pixels_finds_the_rest_of_the_hand() -> None:
+    """Seeds covering part of the palm (a colour cluster's share of it) give the whole hand back."""
+    frame, hand, arm = draw_hand(photo("chelsea"), TONES["dark"])
+    seed = hand.copy()
+    seed[:, : int(np.nonzero(hand)[1].mean())] = False  # half of the palm only
+    model = ClipSkinModel.fit_masks([frame], {0: seed})
+    mask = model.mask(frame)
+    assert (mask & hand).sum() / hand.sum() > 0.8
+    assert mask[~(hand | arm)].mean() <= MAX_BACKGROUND_SHARE + 0.02
