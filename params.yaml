@@ -68,6 +68,7 @@ extract:                   # affordance labels; future_offset (top level) is the
   contact_search_frames: 5 # first touch a graze: take the points from up to 5 frames later
   smoothing_window: 7      # Savitzky-Golay window (odd, frames) for the hand tracks
   smoothing_polyorder: 2
+  max_wrist_jump: 0.05     # a detected wrist this far (share of the width) from its neighbours' median is dropped
   contact_label_frames: before_contact  # before_contact (t < first contact, as the paper) | all
   sample_frames: labelled  # labelled (rows with at least one label) | all
   frame_stride: 1          # every n-th frame becomes a sample

@@ -58,3 +58,27 @@ def smooth_contact(frames: np.ndarray, in_contact: np.ndarray, window: int = 7, 
     """
     smoothed = smooth_track(frames, np.asarray(in_contact, dtype=np.float64), window, polyorder)
     return smoothed >= 0.5
+
+
+def track_outliers(frames: np.ndarray, values: np.ndarray, max_deviation: float, window: int = 7) -> np.ndarray:
+    """(T,) bool: samples farther than ``max_deviation`` from the median of their neighbours.
+
+    The neighbours of a sample are the samples of its run within ``window // 2`` frames of it
+    (itself included); runs of fewer than 3 samples have no outliers. A detector's one-frame
+    mistake (a wrist on a strip of table) is then dropped before smoothing rather than smeared
+    over its neighbours by the Savitzky-Golay filter.
+    """
+    values = np.asarray(values, dtype=np.float64).reshape(len(frames), -1)
+    frames = np.asarray(frames)
+    out = np.zeros(len(frames), bool)
+    half = window // 2
+    for run in contiguous_runs(frames):
+        n = run.stop - run.start
+        if n < 3:
+            continue
+        v = values[run]
+        for i in range(n):
+            lo, hi = max(0, i - half), min(n, i + half + 1)
+            median = np.median(v[lo:hi], axis=0)
+            out[run.start + i] = float(np.linalg.norm(v[i] - median)) > max_deviation
+    return out

@@ -21,6 +21,7 @@ class ExtractConfig:
     contact_search_frames: int = 5  # a graze at j: take the points from up to this many frames later
     smoothing_window: int = 7  # Savitzky-Golay window (frames, odd) for hand tracks
     smoothing_polyorder: int = 2
+    max_wrist_jump: float = 0.05  # a wrist this far (share of the width) from its neighbours' median: dropped
     contact_label_frames: str = "before_contact"  # frames t that get a contact label: t < j, or all
     sample_frames: str = "labelled"  # rows for frames with at least one label, or every frame
     frame_stride: int = 1  # take every n-th frame of a clip as a sample
@@ -46,6 +47,8 @@ class ExtractConfig:
             raise ValueError(f"contact_label_frames must be one of {', '.join(CONTACT_LABEL_FRAMES)}")
         if self.sample_frames not in SAMPLE_FRAMES:
             raise ValueError(f"sample_frames must be one of {', '.join(SAMPLE_FRAMES)}")
+        if not 0 < self.max_wrist_jump <= 1:
+            raise ValueError(f"max_wrist_jump must be in (0, 1], got {self.max_wrist_jump}")
         if self.contact_search_frames < 0:
             raise ValueError(f"contact_search_frames must be >= 0, got {self.contact_search_frames}")
         for name in ("frame_stride", "rows_per_shard", "workers"):

@@ -67,7 +67,8 @@ class CoverageReport:
 
 def _reason(stats: dict, masked: Counter, why: list[str]) -> str:
     parts = list(why)
-    top = [f"{name} {count}" for name, count in masked.most_common(3)]
+    # hand_past_clip_end is the same in every clip (the last future_offset frames): not a reason.
+    top = [f"{name} {count}" for name, count in masked.most_common() if name != "hand_past_clip_end"][:3]
     if top:
         parts.append("most masked: " + ", ".join(top))
     if stats.get("skin_ambiguity") is not None and stats["skin_ambiguity"] >= 0.5:

@@ -13,7 +13,9 @@ For frame ``t`` of a clip with ``T`` frames, ``W x H`` pixels:
   means, sorted by x then y, divided by (W, H). Only frames ``t < j`` get it by default
   (``contact_label_frames: before_contact``, as in the paper: where the hand *will* touch).
 - **hand** (``h_t``): the smoothed wrist of the label hand at ``t + k`` (``k = future_offset``),
-  projected back into frame ``t`` by ``H_{t+k->t}``, divided by (W, H).
+  projected back into frame ``t`` by ``H_{t+k->t}``, divided by (W, H). Before smoothing, a
+  detected wrist farther than ``max_wrist_jump`` x the width from the median of its neighbours
+  is dropped (a frame the detector got wrong; counted as ``hand_not_detected_at_t_plus_k``).
 - **object** (``b_t``): the active object's box at ``j`` projected into frame ``t`` (the box around
   the projected corners, clipped to the frame), divided by (W, H, W, H).
 
@@ -38,7 +40,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from hrp_pipeline.detect.smoothing import smooth_contact, smooth_track
+from hrp_pipeline.detect.smoothing import smooth_contact, smooth_track, track_outliers
 from hrp_pipeline.detect.types import OBJECT_CONTACT, RIGHT
 from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.contacts import contact_means, contact_points
@@ -229,8 +231,10 @@ def clip_labels(
     wrist_at: dict[int, np.ndarray] = {}
     if active is not None:
         track = tracks[active]
-        smoothed = smooth_track(track.frames, track.wrists, config.smoothing_window, config.smoothing_polyorder)
-        wrist_at = {int(f): smoothed[i] for i, f in enumerate(track.frames)}
+        keep = ~track_outliers(track.frames, track.wrists, config.max_wrist_jump * w, config.smoothing_window)
+        frames_kept = track.frames[keep]
+        smoothed = smooth_track(frames_kept, track.wrists[keep], config.smoothing_window, config.smoothing_polyorder)
+        wrist_at = {int(f): smoothed[i] for i, f in enumerate(frames_kept)}
 
     columns: dict[str, list] = {name: [] for name in (
         "clip_id", "frame_index", "contact", "contact_mask", "hand", "hand_mask", "object", "object_mask",

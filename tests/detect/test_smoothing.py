@@ -56,3 +56,16 @@ def test_smoothing_is_finite_and_keeps_length(values, window):
     frames = np.arange(len(values))
     out = smooth_track(frames, np.array(values), window, 2)
     assert out.shape == (len(values),) and np.all(np.isfinite(out))
+
+
+def test_track_outliers_drop_a_one_frame_jump_and_nothing_else():
+    from hrp_pipeline.detect.smoothing import track_outliers
+
+    frames = np.arange(20)
+    values = np.stack([frames * 1.5, 40 + frames * 0.5], axis=1).astype(float)  # a steady reach
+    values[7] += [25.0, -10.0]  # one wrong detection
+    out = track_outliers(frames, values, max_deviation=6.0)
+    assert out.tolist() == [t == 7 for t in frames]
+    # Separate runs are judged on their own; runs of fewer than 3 samples never.
+    assert not track_outliers(np.array([0, 1, 5, 6, 7]), np.array([[0, 0], [50, 50], [0, 0], [1, 1], [2, 2]]),
+                              max_deviation=6.0).any()
