@@ -274,7 +274,11 @@ _MAX_STRAY_SKIN = 0.02
 
 
 def _stray_skin_share(skin: np.ndarray, boxes: np.ndarray) -> float:
-    """Share of the frame's pixels outside the hands' boxes (grown by their size) that are skin."""
+    """Share of the pixels outside the hands' boxes (grown by their size) that are skin.
+
+    (Coarser than :func:`hrp_pipeline.vision.skin_model.stray_skin_share`, which follows the
+    forearm: here the grown boxes stand in for it, and the detector's figures were measured so.)
+    """
     h, w = skin.shape
     near = np.zeros_like(skin)
     for x1, y1, x2, y2 in boxes:

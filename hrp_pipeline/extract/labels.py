@@ -46,7 +46,7 @@ from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.contacts import contact_means, contact_points
 from hrp_pipeline.extract.homography import HomographyChain, background_mask, project_box, project_points
 from hrp_pipeline.vision.skin import skin_mask
-from hrp_pipeline.vision.skin_model import ClipSkinModel, hand_connected_skin
+from hrp_pipeline.vision.skin_model import ClipSkinModel, boxes_isolate_skin, hand_connected_skin
 
 #: Skin connected to the hand boxes covering more than this share of a frame is not a forearm
 #: (a skin-toned counter touching the hand): the frame's forearm is then left unmasked (counted).
@@ -129,9 +129,10 @@ def _finite_boxes(boxes) -> np.ndarray:
     return out[ok]
 
 
-def _skin_function(model: ClipSkinModel | None):
-    """frame -> skin mask: the clip's learned model, or the colour boxes when none could be learned."""
-    return skin_mask if model is None else model.mask
+def _skin_function(model: ClipSkinModel | None, frames: np.ndarray, hand_boxes: list[np.ndarray]):
+    """frame -> skin mask: the colour boxes where they see skin only at the hands (or no model
+    could be learned), else the clip's learned model."""
+    return skin_mask if model is None or boxes_isolate_skin(frames, hand_boxes) else model.mask
 
 
 def _grid(hw: tuple[int, int], n: int = 5) -> np.ndarray:
@@ -177,7 +178,7 @@ def clip_labels(
     hand_boxes = [_finite_boxes(by_frame[t].hand_box) if t in by_frame else np.zeros((0, 4))
                   for t in range(n_frames)]
     skin_model = ClipSkinModel.fit(frames, hand_boxes)
-    skin_of = _skin_function(skin_model)
+    skin_of = _skin_function(skin_model, frames, hand_boxes)
     masks, tight_masks = [], []
     forearm_implausible = 0  # frames whose hand-connected skin was too large to be a forearm
     for t in range(n_frames):

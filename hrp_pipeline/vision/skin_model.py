@@ -41,9 +41,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from hrp_pipeline.vision.skin import _check_rgb, kernel_sizes
+from hrp_pipeline.vision.skin import _check_rgb, kernel_sizes, skin_mask
 
-__all__ = ["MAX_BACKGROUND_SHARE", "ClipSkinModel", "hand_connected_skin", "lab"]
+__all__ = ["MAX_BACKGROUND_SHARE", "MAX_STRAY_SKIN", "ClipSkinModel", "boxes_isolate_skin", "hand_connected_skin",
+           "lab", "stray_skin_share"]
 
 #: At most this share of the background samples may be called skin (threshold calibration).
 MAX_BACKGROUND_SHARE = 0.05
@@ -236,3 +237,36 @@ def hand_connected_skin(skin: np.ndarray, hand_boxes, max_share: float) -> np.nd
     if out.mean() > max_share:
         return None
     return out
+
+
+#: Median share of skin-box pixels away from the hands up to which the colour boxes are trusted.
+MAX_STRAY_SKIN = 0.02
+
+
+def stray_skin_share(skin: np.ndarray, hand_boxes, max_hand_share: float = 0.25) -> float:
+    """Share of a frame's pixels that ``skin`` calls skin away from the hands.
+
+    The hands' own skin is what :func:`hand_connected_skin` connects to ``hand_boxes`` (hand and
+    forearm, at most ``max_hand_share`` of the frame); when that is implausible (a table of skin
+    colour touching the hand) every skin pixel counts as stray.
+    """
+    hands = hand_connected_skin(skin, hand_boxes, max_hand_share)
+    stray = skin if hands is None else skin & ~hands
+    return float(stray.mean())
+
+
+def boxes_isolate_skin(frames: np.ndarray | Sequence[np.ndarray], hand_boxes: Sequence[np.ndarray],
+                       max_frames: int = 16) -> bool:
+    """Whether the fixed colour boxes see skin only at the hands in this clip.
+
+    The median :func:`stray_skin_share` of the fixed-box mask over up to ``max_frames`` frames
+    with hand boxes is at most :data:`MAX_STRAY_SKIN`: the table is not skin-coloured, and the
+    boxes' own mask (which keeps the shaded outline of the hand that a trimmed Gaussian drops)
+    can be used as it is.
+    """
+    with_boxes = [t for t, boxes in enumerate(hand_boxes) if len(_boxes(boxes))]
+    if not with_boxes:
+        return False
+    picks = [with_boxes[i] for i in np.linspace(0, len(with_boxes) - 1, min(max_frames, len(with_boxes))).astype(int)]
+    shares = [stray_skin_share(skin_mask(frames[t]), hand_boxes[t]) for t in picks]
+    return float(np.median(shares)) <= MAX_STRAY_SKIN

@@ -130,3 +130,14 @@ def test_a_model_learned_from_seed_pixels_finds_the_rest_of_the_hand() -> None:
     mask = model.mask(frame)
     assert (mask & hand).sum() / hand.sum() > 0.8
     assert mask[~(hand | arm)].mean() <= MAX_BACKGROUND_SHARE + 0.02
+
+
+def test_the_colour_boxes_are_trusted_only_where_they_isolate_the_hand() -> None:
+    from hrp_pipeline.vision.skin_model import boxes_isolate_skin
+
+    rng = np.random.default_rng(0)
+    blue = np.clip(rng.normal([70, 90, 150], 12, (SIZE, SIZE, 3)), 0, 255).astype(np.uint8)
+    for background, expected in ((blue, True), (photo("coffee"), False)):
+        frame, hand, _ = draw_hand(background, TONES["medium"])
+        assert boxes_isolate_skin([frame], [hand_box(hand)]) is expected
+    assert boxes_isolate_skin([blue], [np.zeros((0, 4))]) is False  # no hand: nothing to trust
