@@ -11,9 +11,11 @@ out from the background). Per frame:
    hand axis runs from the entry to the fingertip. The widest cross-section of the distal part
    (palm with thumb) gives the hand breadth ``B``; the wrist lies ``hand_length_ratio * B``
    back from the fingertip along the axis (the hand length / breadth proportion of human hands).
-   The hand box is the box of the component's pixels beyond the wrist (palm and fingers).
+   Across the axis the wrist is the middle of the arm's cross-section there. The hand box is
+   the box of the component's pixels beyond the wrist (palm and fingers).
 4. **Objects**: strongly saturated, non-skin regions (the table is duller), opened and closed,
-   large enough; the active object of a hand is the candidate nearest its fingertip.
+   large enough (or colour-cluster patches, below); the active object of a hand is the
+   candidate nearest its fingertip.
 5. **Contact**: the hand (dilated by ``contact_margin_px``) overlaps that object on at least
    ``min_contact_area`` of the frame (a graze is not a grasp). A single frame
    cannot tell a portable from a fixed object, so contact is reported as ``portable`` (3).
@@ -42,18 +44,22 @@ plausible hands (the boxes see skin everywhere: wood, cardboard, skin-toned or w
 whose mask holds one forearm-shaped component, entering from below, in the most frames. In each
 frame where it does, that component, grown by up to 4 px into skin of the colour learned from
 the seeds (fingertips and shaded edges that fell into another cluster), is the hand; the frames
-where it does not are counted as
-``cannot_tell_no_arm_like_component``, a clip with no such cluster as
-``cannot_tell_no_seed_hands``; hands whose box area strays more than ``max_size_change`` from
-the clip's median are dropped (``implausible_hand_size``). Measured on the 16 default realistic clips: hand recall 0.06 with
-``bootstrap: none``, 0.66 with it; its hands' wrist error median 3.2 px (of 128) against 1.4 px
-on the procedural world.
+where it does not are counted as ``cannot_tell_no_arm_like_component``, a clip with no such
+cluster as ``cannot_tell_no_seed_hands``; hands whose box area strays more than
+``max_size_change`` from the clip's median are dropped (``implausible_hand_size``). Objects,
+where saturation means nothing, are compact patches of the clip's colour clusters at the
+fingertip (:meth:`hrp_pipeline.detect.seeds.ClipColours.objects_near`).
 
-What it cannot do: find objects on photo tables (saturation means nothing there, and dull,
-skin-coloured or photo-textured objects are not saturated: measured object IoU 0 on the default
-realistic clips, so no contact is reported there); tell a hand from a forearm-shaped strip of
-table of a skin hue; find a hand in a clip where no colour cluster isolates it. Those frames
-come out without a hand or an object, and are counted.
+Measured on the 16 default realistic clips (``metrics/detect.json``): hand recall 0.06 with
+``bootstrap: none``, 0.68 with it, wrist error median 2.4 px (of 128; 0.7 px on the procedural
+world), objects found in about a fifth of the contact frames.
+
+What it cannot do: find most objects on photo tables (dull, skin-coloured or photo-textured
+objects break up into several clusters or merge with the table); tell a hand from a
+forearm-shaped strip of table of a skin hue, or from a skin-coloured object it carries (the
+component then grows over the object and the wrist drifts); find a hand in a clip where no
+colour cluster isolates it. Those frames come out without a hand or an object, and are counted,
+except the merged hand-and-object frames, which the size check catches only in part.
 """
 
 from __future__ import annotations
