@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-__all__ = ["CoverageConfig", "CoverageReport", "assess_coverage"]
+__all__ = ["CoverageConfig", "CoverageReport", "assess_coverage", "pooled_homography_share"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,13 @@ def _reason(stats: dict, masked: Counter, why: list[str]) -> str:
     return "; ".join(parts)
 
 
+def pooled_homography_share(stats: list[dict]) -> float | None:
+    """Share of all consecutive frame pairs of these clips (``ClipLabels.stats``) with a homography; None without pairs."""
+    pairs = np.array([max(0, s["n_frames"] - 1) for s in stats], float)
+    shares = np.array([s["homography_share"] for s in stats], float)
+    return float((shares * pairs).sum() / pairs.sum()) if pairs.sum() else None
+
+
 def assess_coverage(stats: list[dict], masked: list[Counter], config: CoverageConfig) -> CoverageReport:
     """Flag degraded clips and check the run's thresholds.
 
@@ -87,9 +94,10 @@ def assess_coverage(stats: list[dict], masked: list[Counter], config: CoverageCo
     ``masked[i]`` its masking reasons (reason -> count).
     """
     shares = np.array([s["homography_share"] for s in stats], float)
-    pairs = np.array([max(0, s["n_frames"] - 1) for s in stats], float)
     covered = [s["hand_coverage"] for s in stats]
-    run_share = float((shares * pairs).sum() / pairs.sum()) if pairs.sum() else 1.0
+    run_share = pooled_homography_share(stats)
+    if run_share is None:  # no frame pairs at all: no homography failed
+        run_share = 1.0
     possible = sum(s["hand_possible"] for s in stats)
     run_hand = sum(s["hand_labels"] for s in stats) / possible if possible else None
     median_share = float(np.median(shares)) if len(shares) else 1.0

@@ -46,7 +46,7 @@ from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.contacts import contact_means, contact_points
 from hrp_pipeline.extract.homography import HomographyChain, background_mask, project_box, project_points
 from hrp_pipeline.vision.skin import skin_mask
-from hrp_pipeline.vision.skin_model import ClipSkinModel, boxes_isolate_skin, hand_connected_skin
+from hrp_pipeline.vision.skin_model import ClipSkinModel, boxes_isolate_skin, hand_connected_skin, valid_boxes
 
 #: Skin connected to the hand boxes covering more than this share of a frame is not a forearm
 #: (a skin-toned counter touching the hand): the frame's forearm is then left unmasked (counted).
@@ -122,13 +122,6 @@ def _inside(points: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
         (points[:, 1] >= 0) & (points[:, 1] <= h - 1)
 
 
-def _finite_boxes(boxes) -> np.ndarray:
-    """(n, 4) float64 of the finite, well-ordered boxes in a sequence of boxes."""
-    out = np.asarray([list(b) for b in boxes], np.float64).reshape(-1, 4)
-    ok = np.isfinite(out).all(axis=1) & (out[:, 2] >= out[:, 0]) & (out[:, 3] >= out[:, 1])
-    return out[ok]
-
-
 def _skin_function(model: ClipSkinModel | None, frames: np.ndarray, hand_boxes: list[np.ndarray]):
     """frame -> skin mask: the colour boxes where they see skin only at the hands (or no model
     could be learned), else the clip's learned model."""
@@ -175,21 +168,22 @@ def clip_labels(
     # learned per clip from the hand boxes (never the whole-frame colour test, which calls wood
     # and warm light skin), and only skin connected to a hand box is masked, capped in area.
     by_frame = {f: rows for f, rows in detections.groupby("frame_index")} if not detections.empty else {}
-    hand_boxes = [_finite_boxes(by_frame[t].hand_box) if t in by_frame else np.zeros((0, 4))
+    hand_boxes = [valid_boxes(by_frame[t].hand_box) if t in by_frame else np.zeros((0, 4))
                   for t in range(n_frames)]
     skin_model = ClipSkinModel.fit(frames, hand_boxes)
     skin_of = _skin_function(skin_model, frames, hand_boxes)
     masks, tight_masks = [], []
     forearm_implausible = 0  # frames whose hand-connected skin was too large to be a forearm
+    margin = config.homography.mask_margin_px
+    tight_margin = min(margin, RETRY_MARGIN_PX)
     for t in range(n_frames):
         boxes = hand_boxes[t]
         if t in by_frame:
             rows = by_frame[t]
-            objects = _finite_boxes([b for b, o in zip(rows.object_box, rows.has_object) if o])
+            objects = valid_boxes([b for b, o in zip(rows.object_box, rows.has_object) if o])
             boxes = np.concatenate([boxes, objects])
-        margin = config.homography.mask_margin_px
         mask = background_mask(hw, boxes, margin)
-        tight = background_mask(hw, boxes, min(margin, RETRY_MARGIN_PX))
+        tight = background_mask(hw, boxes, tight_margin)
         if len(hand_boxes[t]):
             arm = hand_connected_skin(skin_of(frames[t]), hand_boxes[t], FOREARM_MAX_SHARE)
             if arm is None:
@@ -197,7 +191,7 @@ def clip_labels(
             else:
                 arm = arm.astype(np.uint8)
                 mask[cv2.dilate(arm, np.ones((2 * margin + 1,) * 2, np.uint8)) > 0] = 0
-                tight[cv2.dilate(arm, np.ones((2 * min(margin, RETRY_MARGIN_PX) + 1,) * 2, np.uint8)) > 0] = 0
+                tight[cv2.dilate(arm, np.ones((2 * tight_margin + 1,) * 2, np.uint8)) > 0] = 0
         masks.append(mask)
         tight_masks.append(tight)
     chain_start = time.perf_counter()

@@ -14,7 +14,7 @@ from hrp_pipeline.data import load_clips
 from hrp_pipeline.detect.metrics import by_group
 from hrp_pipeline.detect.pipeline import read_detections
 from hrp_pipeline.extract.config import ExtractConfig
-from hrp_pipeline.extract.coverage import CoverageReport, assess_coverage
+from hrp_pipeline.extract.coverage import CoverageReport, assess_coverage, pooled_homography_share
 from hrp_pipeline.extract.labels import ClipLabels, clip_labels
 from hrp_pipeline.extract.qa import label_qa
 from hrp_pipeline.parallel import map_in_workers
@@ -32,7 +32,6 @@ class ExtractSummary:
     clips_with_contact: int = 0
     n_shards: int = 0
     coverage: dict = field(default_factory=dict)  # CoverageReport.as_dict
-    clip_qa: dict = field(default_factory=dict)  # per-group QA against the ground truth (synthetic)
 
     @property
     def warnings(self) -> list[str]:
@@ -142,11 +141,9 @@ def run_extract(
         stats = dict(zip(clip_ids, (r.stats for r in results)))
 
         def qa_of(ids: set[str]) -> dict:
-            pairs = sum(max(0, stats[c]["n_frames"] - 1) for c in ids)
-            with_h = sum(stats[c]["homography_share"] * max(0, stats[c]["n_frames"] - 1) for c in ids)
             return {**label_qa(labels[labels.clip_id.isin(ids)], truth[truth.clip_id.isin(ids)], frame_hw,
                                config.future_offset, [e for c in ids for e in errors[c]]),
-                    "homography_share": with_h / pairs if pairs else None}
+                    "homography_share": pooled_homography_share([stats[c] for c in ids])}
 
         qa = qa_of(set(clip_ids))
         contract.write_json(Path(qa_path), {"ground_truth": True, **qa, **by_group(truth, qa_of)})

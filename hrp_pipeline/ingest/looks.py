@@ -21,7 +21,7 @@ import numpy as np
 
 from hrp_pipeline.ingest.photos import Photo, crop_photo
 
-__all__ = ["SKIN_BANDS", "ita", "object_patch", "sample_skin_tone", "skin_band"]
+__all__ = ["SKIN_BANDS", "hsv_to_rgb", "ita", "object_patch", "sample_skin_tone", "skin_band"]
 
 SKIN_BANDS = ("light", "medium", "dark")
 _ITA_RANGES = {"light": (44.0, 62.0), "medium": (13.0, 38.0), "dark": (-50.0, 7.0)}
@@ -61,7 +61,8 @@ def sample_skin_tone(rng: np.random.Generator) -> tuple[np.ndarray, str]:
     raise RuntimeError(f"no skin tone found in band {band}")  # pragma: no cover - ranges have margins
 
 
-def _hsv_to_rgb(h: float, s: float, v: float) -> np.ndarray:
+def hsv_to_rgb(h: float, s: float, v: float) -> np.ndarray:
+    """OpenCV-scale hue (0..180), saturation and value in 0..1 -> float RGB 0..255."""
     px = np.array([[[h, s * 255.0, v * 255.0]]], np.float32)
     px[..., 1:] = np.clip(px[..., 1:], 0, 255)
     return cv2.cvtColor(px.astype(np.uint8), cv2.COLOR_HSV2RGB)[0, 0].astype(np.float32)
@@ -81,7 +82,7 @@ def object_patch(rng: np.random.Generator, outline: np.ndarray, w: float, h: flo
     if look < 0.2:  # skin-coloured (a wooden spoon, bread, a cardboard box)
         base = sample_skin_tone(rng)[0] * rng.uniform(0.85, 1.1)
     else:
-        base = _hsv_to_rgb(rng.uniform(0, 180), rng.uniform(0.15, 0.9), rng.uniform(0.3, 0.95))
+        base = hsv_to_rgb(rng.uniform(0, 180), rng.uniform(0.15, 0.9), rng.uniform(0.3, 0.95))
     if look >= 0.65 and photos:  # textured with a photo crop
         photo = photos[int(rng.integers(len(photos)))]
         rgb = crop_photo(rng, photo, ph, pw, min_share=0.15)
@@ -89,7 +90,7 @@ def object_patch(rng: np.random.Generator, outline: np.ndarray, w: float, h: flo
     else:
         rgb = np.ascontiguousarray(np.broadcast_to(base, (ph, pw, 3)), np.float32)
         if rng.random() < 0.6:  # a label-like inner rectangle in another colour
-            label = tuple(float(c) for c in _hsv_to_rgb(rng.uniform(0, 180), rng.uniform(0, 0.8), rng.uniform(0.3, 1)))
+            label = tuple(float(c) for c in hsv_to_rgb(rng.uniform(0, 180), rng.uniform(0, 0.8), rng.uniform(0.3, 1)))
             iw, ih = w * rng.uniform(0.3, 0.55), h * rng.uniform(0.3, 0.55)
             x0 = pw / 2 - iw / 2 + rng.uniform(-0.15, 0.15) * w
             y0 = ph / 2 - ih / 2 + rng.uniform(-0.15, 0.15) * h

@@ -39,15 +39,16 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["CODECS", "Lighting", "apply_codec", "camera_blur", "line_kernel", "psnr"]
+__all__ = ["CODECS", "Lighting", "apply_codec", "camera_blur", "line_kernel", "psnr", "smooth_noise"]
 
 CODECS = ("mp4v", "jpeg", "none")
 
 
-def _smooth(rng: np.random.Generator, n: int, dims: int, sigma: float) -> np.ndarray:
+def smooth_noise(rng: np.random.Generator, n: int, dims: int, sigma: float) -> np.ndarray:
+    """(n, dims) stationary Gaussian noise with unit variance, smoothed over ~sigma frames."""
     half = int(math.ceil(3 * sigma))
     kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
-    kernel /= math.sqrt(float(np.sum(kernel**2)))
+    kernel /= math.sqrt(float(np.sum(kernel**2)))  # unit output variance
     raw = rng.standard_normal((n + 2 * half, dims))
     return np.stack([np.convolve(raw[:, k], kernel, mode="valid") for k in range(dims)], 1)
 
@@ -57,7 +58,7 @@ class Lighting:
 
     def __init__(self, rng: np.random.Generator, n_frames: int, frame_hw: tuple[int, int], strength: float) -> None:
         self.strength = float(strength)
-        z = _smooth(rng, n_frames, 5, sigma=10.0)
+        z = smooth_noise(rng, n_frames, 5, sigma=10.0)
         t = np.arange(n_frames) / max(1, n_frames - 1)
         # A light switched, a cloud, the wearer turning to a window: one smooth step of 15-35 %
         # at a random moment, plus a slow wander.

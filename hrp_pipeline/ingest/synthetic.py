@@ -295,13 +295,6 @@ def _not_skin(rgb: np.ndarray) -> np.ndarray:
     return np.clip(out, 0.0, 255.0)
 
 
-def _hsv_to_rgb(h: float, s: float, v: float) -> np.ndarray:
-    """OpenCV-scale hue (0..180), saturation and value in 0..1 -> float RGB 0..255."""
-    px = np.array([[[h, s * 255.0, v * 255.0]]], np.float32)
-    px[..., 1:] = np.clip(px[..., 1:], 0, 255)
-    return cv2.cvtColor(px.astype(np.uint8), cv2.COLOR_HSV2RGB)[0, 0].astype(np.float32)
-
-
 # Skin tones at the ends of the per-clip range; both (and every mix of them, also darkened
 # to 60 %) lie in both skin boxes.
 _SKIN_LIGHT = np.array([232.0, 185.0, 150.0], np.float32)
@@ -311,7 +304,7 @@ _SKIN_DARK = np.array([150.0, 95.0, 65.0], np.float32)
 def _table_texture(rng: np.random.Generator, height: int, width: int, scale: float) -> np.ndarray:
     """Static table texture, float32 (height, width, 3) RGB. ``scale`` = frame side / 128."""
     hue = rng.uniform(85, 125) if rng.random() < 0.7 else rng.uniform(40, 80)
-    base = _hsv_to_rgb(hue, rng.uniform(0.08, 0.3), rng.uniform(0.5, 0.68))
+    base = looks.hsv_to_rgb(hue, rng.uniform(0.08, 0.3), rng.uniform(0.5, 0.68))
     # Low-frequency shading: a coarse random grid blown up to the canvas.
     coarse = rng.normal(0.0, 1.0, (6, 6)).astype(np.float32)
     shade = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_CUBIC)[..., None]
@@ -323,7 +316,7 @@ def _table_texture(rng: np.random.Generator, height: int, width: int, scale: flo
             c = base * rng.uniform(0.45, 1.45)
         else:  # an accent in the allowed hues
             accent = rng.uniform(85, 130) if rng.random() < 0.6 else rng.uniform(40, 85)
-            c = _hsv_to_rgb(accent, rng.uniform(0.1, 0.42), rng.uniform(0.3, 0.95))
+            c = looks.hsv_to_rgb(accent, rng.uniform(0.1, 0.42), rng.uniform(0.3, 0.95))
         c = _not_skin(c)
         return (float(c[0]), float(c[1]), float(c[2]))
 
@@ -361,7 +354,7 @@ def _object_patch(rng: np.random.Generator, w: float, h: float, scale: float) ->
     """
     pw, ph = int(math.ceil(w)) + 4, int(math.ceil(h)) + 4
     hue = rng.choice([rng.uniform(100, 122), rng.uniform(50, 75), rng.uniform(132, 150)])
-    base = _not_skin(_hsv_to_rgb(hue, rng.uniform(0.62, 0.9), rng.uniform(0.5, 0.85)))
+    base = _not_skin(looks.hsv_to_rgb(hue, rng.uniform(0.62, 0.9), rng.uniform(0.5, 0.85)))
     rgb = np.ascontiguousarray(np.broadcast_to(base, (ph, pw, 3)), np.float32)
     lighter = tuple(float(c) for c in _not_skin(base * 1.35))
     darker = tuple(float(c) for c in base * 0.55)
@@ -404,16 +397,7 @@ def _rounded_rect(w: float, h: float, r: float, n: int = 6) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
-# Smooth random processes and the camera.
-
-
-def _smooth_noise(rng: np.random.Generator, n: int, dims: int, sigma: float) -> np.ndarray:
-    """(n, dims) stationary Gaussian noise with unit variance, smoothed over ~sigma frames."""
-    half = int(math.ceil(3 * sigma))
-    kernel = np.exp(-0.5 * (np.arange(-half, half + 1) / sigma) ** 2)
-    kernel /= math.sqrt(float(np.sum(kernel**2)))  # unit output variance
-    raw = rng.standard_normal((n + 2 * half, dims))
-    return np.stack([np.convolve(raw[:, k], kernel, mode="valid") for k in range(dims)], 1)
+# The camera (its smooth random walk is realism.smooth_noise).
 
 
 # Bounds of the camera walk (as fractions of the frame side, radians, log zoom, tilt).
@@ -430,7 +414,7 @@ def _camera_path(rng: np.random.Generator, config: SyntheticConfig, canvas_hw: t
     side = float(min(height, width))
     # Each parameter: bound * tanh(motion * 0.6 * z) for smooth unit noise z: a bounded walk
     # whose steps grow with camera_motion (0 = the base view in every frame).
-    z = np.tanh(config.camera_motion * 0.6 * _smooth_noise(rng, T, 6, sigma=8.0))
+    z = np.tanh(config.camera_motion * 0.6 * realism.smooth_noise(rng, T, 6, sigma=8.0))
     tx, ty = _CAM_SHIFT * side * z[:, 0], _CAM_SHIFT * side * z[:, 1]
     rot, zoom = _CAM_ROT * z[:, 2], np.exp(_CAM_ZOOM * z[:, 3])
     gx, gy = _CAM_TILT / (0.5 * side) * z[:, 4], _CAM_TILT / (0.5 * side) * z[:, 5]
@@ -563,7 +547,7 @@ def _sample_layout(rng: np.random.Generator, config: SyntheticConfig, kind: int,
     t_start = float(np.clip(target - x_cross * reach, 0.0, max(0.0, T - 1 - reach)))
     ta = t_start + reach
     e = _ease((t - t_start) / reach)[:, None]
-    idle = _smooth_noise(rng, T, 3, sigma=5.0) * (1.0 - e)  # fades out during the reach
+    idle = realism.smooth_noise(rng, T, 3, sigma=5.0) * (1.0 - e)  # fades out during the reach
     bow = rng.uniform(-0.1, 0.1) * L * np.sin(np.pi * e)  # slightly curved reach
     wrist = w0 + e * (wc - w0) + bow * n_perp + 0.04 * L * idle[:, :2]
     angle = angle_0 + e[:, 0] * (angle_c - angle_0) + 0.03 * idle[:, 2]
@@ -591,7 +575,7 @@ def _sample_layout(rng: np.random.Generator, config: SyntheticConfig, kind: int,
         obj_angle = np.where(after, obj_angle + rho, obj_angle)
     elif kind == CONTACT_FIXED:
         # Resting on the object: a jitter of ~1 % of the hand length, no object motion.
-        jitter = _smooth_noise(rng, T, 3, sigma=3.0)
+        jitter = realism.smooth_noise(rng, T, 3, sigma=3.0)
         wrist = wrist + after[:, None] * 0.012 * L * jitter[:, :2]
         angle = angle + after * 0.01 * jitter[:, 2]
     else:
@@ -866,7 +850,7 @@ def generate_clip(config: SyntheticConfig, index: int) -> SyntheticClip:
     else:
         table = _table_texture(scene_rng, hc, wc, scale)
     hs = _camera_path(camera_rng, config, (hc, wc))
-    gains = (1.0 + 0.04 * np.tanh(_smooth_noise(camera_rng, config.frames_per_clip, 1, sigma=4.0)[:, 0]))
+    gains = (1.0 + 0.04 * np.tanh(realism.smooth_noise(camera_rng, config.frames_per_clip, 1, sigma=4.0)[:, 0]))
     gains = gains.astype(np.float32)
     # Base view -> plane: the centred camera sees the middle of the canvas at unit scale.
     offset = np.array([(wc - 1) / 2 - (width - 1) / 2, (hc - 1) / 2 - (height - 1) / 2])

@@ -44,7 +44,7 @@ import numpy as np
 from hrp_pipeline.vision.skin import _check_rgb, kernel_sizes, skin_mask
 
 __all__ = ["MAX_BACKGROUND_SHARE", "MAX_STRAY_SKIN", "ClipSkinModel", "boxes_isolate_skin", "hand_connected_skin",
-           "lab", "stray_skin_share"]
+           "lab", "stray_skin_share", "valid_boxes"]
 
 #: At most this share of the background samples may be called skin (threshold calibration).
 MAX_BACKGROUND_SHARE = 0.05
@@ -70,8 +70,9 @@ def lab(rgb: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(flat, cv2.COLOR_RGB2Lab).reshape(rgb.shape[:-1] + (3,))
 
 
-def _boxes(boxes) -> np.ndarray:
-    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+def valid_boxes(boxes) -> np.ndarray:
+    """(n, 4) float64 of the finite, well-ordered (``x1 <= x2``, ``y1 <= y2``) boxes in a sequence of boxes."""
+    boxes = np.asarray([list(b) for b in boxes], np.float64).reshape(-1, 4)
     ok = np.isfinite(boxes).all(axis=1) & (boxes[:, 2] >= boxes[:, 0]) & (boxes[:, 3] >= boxes[:, 1])
     return boxes[ok]
 
@@ -131,7 +132,7 @@ class ClipSkinModel:
             raise ValueError(f"{len(frames)} frames but {len(hand_boxes)} hand-box lists")
         skin, background = [], []
         for frame, boxes in zip(frames, hand_boxes):
-            boxes = _boxes(boxes)
+            boxes = valid_boxes(boxes)
             if len(boxes) == 0:
                 continue
             _check_rgb(frame)
@@ -217,7 +218,7 @@ def hand_connected_skin(skin: np.ndarray, hand_boxes, max_share: float) -> np.nd
     a skin-coloured counter that touches it). None when that still covers more than
     ``max_share`` of the frame: the caller must not trust it (and should count it).
     """
-    boxes = _boxes(hand_boxes)
+    boxes = valid_boxes(hand_boxes)
     hw = skin.shape
     out = np.zeros(hw, bool)
     if len(boxes) == 0 or not skin.any():
@@ -264,7 +265,7 @@ def boxes_isolate_skin(frames: np.ndarray | Sequence[np.ndarray], hand_boxes: Se
     boxes' own mask (which keeps the shaded outline of the hand that a trimmed Gaussian drops)
     can be used as it is.
     """
-    with_boxes = [t for t, boxes in enumerate(hand_boxes) if len(_boxes(boxes))]
+    with_boxes = [t for t, boxes in enumerate(hand_boxes) if len(valid_boxes(boxes))]
     if not with_boxes:
         return False
     picks = [with_boxes[i] for i in np.linspace(0, len(with_boxes) - 1, min(max_frames, len(with_boxes))).astype(int)]
