@@ -33,7 +33,7 @@ ingest:
     video_subdir: v2/full_scale
 
 detect:
-  detector: classical      # classical | doh_arrays | epic_hoa
+  detector: classical      # classical | doh | doh_arrays | epic_hoa
   workers: 2               # worker processes
   cache_dir: .cache/detect # per-clip cache, kept across `dvc repro` runs (see docs/detections.md)
   max_hand_box_share: 0.5  # any detector: a hand box over this share of the frame is dropped (counted)
@@ -52,6 +52,17 @@ detect:
     min_model_frames: 5    # frames with plausible hands needed to learn the clip's skin colour
     bootstrap: clusters    # none | clusters: seed hands from colour clusters where the boxes see skin everywhere
     max_size_change: 0.3   # seed-cluster hands: box area may differ this much from the clip's median
+  doh:                     # the public 100DOH model run here (docs/real-data.md: where to get the checkpoint)
+    checkpoint: models/doh/faster_rcnn_1_8_132028.pth
+    device: auto           # auto (cuda when available) | cpu | cuda
+    batch_size: 4          # frames per forward pass
+    autocast: none         # none | bf16 | fp16: half precision on a GPU
+    hand_threshold: 0.5
+    object_threshold: 0.5
+    scale: 600             # shorter side the model sees (the demo's); longer side at most max_size
+    max_size: 1000
+    save_arrays: ""        # folder: also write <clip_id>.npz for detector doh_arrays ("" = no)
+    wrists: ""             # folder of <clip_id>.wrist.npz hand keypoints ("" = hand-box centres)
   doh_arrays:              # outputs of the public 100DOH detector, one <clip_id>.npz per clip
     path: ""
     hand_threshold: 0.5

@@ -13,6 +13,7 @@ from hrp_pipeline.detect.base import ClipInfo, Detector, file_fingerprint
 from hrp_pipeline.detect.classical import ClassicalConfig, ClassicalDetector
 from hrp_pipeline.detect.doh import DetectionInputError
 from hrp_pipeline.detect.doh_arrays import DohArraysConfig
+from hrp_pipeline.detect.doh_detector import DohConfig, DohDetector
 from hrp_pipeline.detect.epic_hoa import EpicHoaConfig
 from hrp_pipeline.detect.types import ClipDetections
 
@@ -72,7 +73,7 @@ class EpicHoaDetector(Detector):
                                     clip.frame_hw, self.config, clip_id=clip.clip_id)
 
 
-DETECTORS = ("classical", "doh_arrays", "epic_hoa")
+DETECTORS = ("classical", "doh", "doh_arrays", "epic_hoa")
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,7 @@ class DetectConfig:
     max_hand_box_share: float = 0.5  # any detector: a hand box over this share of the frame is dropped
     max_implausible_share: float = 0.2  # more frames with implausible detections: the run warns
     classical: ClassicalConfig = field(default_factory=ClassicalConfig)
+    doh: DohConfig = field(default_factory=DohConfig)
     doh_arrays: DohArraysConfig = field(default_factory=DohArraysConfig)
     epic_hoa: EpicHoaConfig = field(default_factory=EpicHoaConfig)
 
@@ -108,6 +110,8 @@ class DetectConfig:
         """The configured detector; relative paths are taken from ``base_dir``."""
         if self.detector == "classical":
             return ClassicalDetector(self.classical)
+        if self.detector == "doh":
+            return DohDetector(self.doh, Path(base_dir))
         section = getattr(self, self.detector)
         folder = Path(section.path)
         folder = folder if folder.is_absolute() else Path(base_dir) / folder

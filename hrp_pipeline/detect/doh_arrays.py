@@ -17,6 +17,7 @@ frame size) and are scaled to the ingested frame.
 
 from __future__ import annotations
 
+import os
 import re
 from collections import Counter
 from collections.abc import Iterable
@@ -207,15 +208,35 @@ def import_clip(
     clip, or an array of the wrong shape.
     """
     folder = Path(folder)
+    path = detection_file(folder, clip_id)
+    if not path.is_file():
+        result = ClipDetections(clip_id=clip_id)
+        result.skipped["no_detection_file"] = 1
+        return result
+    return clip_from_arrays(read_npz(path), path, clip_id, n_frames, frame_hw, config,
+                            wrist_file(folder, clip_id))
+
+
+def clip_from_arrays(
+    arrays: dict[str, np.ndarray],
+    path: Path,
+    clip_id: str,
+    n_frames: int,
+    frame_hw: tuple[int, int],
+    config: DohArraysConfig,
+    wrists_path: Path | None = None,
+) -> ClipDetections:
+    """The detections of one clip from the arrays of its npz file (the layout above).
+
+    The one conversion from 100DOH arrays to detections: the importer calls it on the arrays it
+    read from ``path``, the ``doh`` detector on the arrays it computed (``path`` then names the
+    file they were or would be saved to, for error messages). A ``wrists_path`` that exists
+    gives the hands their wrists.
+    """
     if n_frames < 0:
         raise ValueError(f"n_frames must be >= 0, got {n_frames}")
     frame_hw = (int(frame_hw[0]), int(frame_hw[1]))
-    path = detection_file(folder, clip_id)
     result = ClipDetections(clip_id=clip_id)
-    if not path.is_file():
-        result.skipped["no_detection_file"] = 1
-        return result
-    arrays = read_npz(path)
     image_hw = _image_hw(arrays[IMAGE_SIZE_KEY], path) if IMAGE_SIZE_KEY in arrays else frame_hw
     hand_rows, object_rows = _split_detections(arrays, path, n_frames)
     empty = np.zeros((0, 10))
@@ -226,8 +247,27 @@ def import_clip(
             object_threshold=config.object_threshold, offset="doh", path=path)
         result.hands.extend(hands)
         result.skipped.update(skipped)
-    wrists_path = wrist_file(folder, clip_id)
-    if wrists_path.is_file():
+    if wrists_path is not None and wrists_path.is_file():
         wrists = _read_wrists(wrists_path, n_frames, image_hw, frame_hw, result.skipped)
         result.hands = _attach_wrists(result.hands, wrists, result.skipped)
     return result
+
+
+def frame_arrays(per_frame: list[tuple[np.ndarray, np.ndarray]], image_hw: tuple[int, int]) -> dict[str, np.ndarray]:
+    """The npz layout for per-frame ``(hand_dets, obj_dets)``: a frame's key only where it has
+    rows (a missing key means no detections), plus ``image_size``."""
+    arrays: dict[str, np.ndarray] = {IMAGE_SIZE_KEY: np.asarray(image_hw, np.int64)}
+    for frame, (hand_dets, obj_dets) in enumerate(per_frame):
+        for name, rows in (("hand_dets", hand_dets), ("obj_dets", obj_dets)):
+            if len(rows):
+                arrays[f"{name}_{frame}"] = np.asarray(rows, np.float32)
+    return arrays
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` to ``path`` atomically (temp file, then rename), folders made as needed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as handle:
+        np.savez_compressed(handle, **arrays)
+    os.replace(tmp, path)

@@ -119,7 +119,7 @@ def test_doh_arrays_through_the_stage_with_bad_input(project):
 def test_unknown_detector_is_a_clear_error(project):
     root, setup, detect = project
     result = detect(setup(detect={"detector": "yolo"}))
-    assert result.exit_code == 1 and "detector must be one of classical, doh_arrays, epic_hoa" in result.output
+    assert result.exit_code == 1 and "detector must be one of classical, doh, doh_arrays, epic_hoa" in result.output
 
 
 def test_epic_hoa_through_ingest_and_detect(write_video, write_params, tmp_path):
