@@ -1,5 +1,6 @@
-"""EPIC-KITCHENS-100 detections: the wire-format decoder, and files written in the public format
-(a pickle of serialized protobuf messages) by a small encoder below."""
+"""EPIC-KITCHENS-100 detections: messages and files in the public format (a pickle of serialized
+protobuf messages), built by a small hand-written encoder below, so that the schema the module
+declares is checked against the published wire format and not against itself."""
 
 from __future__ import annotations
 
@@ -13,16 +14,14 @@ import pytest
 
 from hrp_pipeline.detect.doh import DetectionInputError
 from hrp_pipeline.detect.epic_hoa import (
-    FRAME_DETECTIONS,
+    SCHEMA,
+    Detections,
     EpicHoaConfig,
     ProtobufDecodeError,
     clip_files,
     decode_frame,
-    decode_message,
     import_clip,
-    iter_fields,
     load_messages,
-    read_varint,
     video_frame_number,
 )
 from hrp_pipeline.detect.types import FIXED, LEFT, NO_CONTACT, PORTABLE, RIGHT
@@ -30,7 +29,7 @@ from hrp_pipeline.detect.types import FIXED, LEFT, NO_CONTACT, PORTABLE, RIGHT
 CONFIG = EpicHoaConfig(path="epic")
 
 
-# --- a small protobuf encoder (the writer side of types.proto) -----------------------------------
+# --- a small protobuf encoder, by hand (the writer side of types.proto) -------------------------
 
 def varint(value: int) -> bytes:
     value &= (1 << 64) - 1  # negative numbers: two's complement, 10 bytes
@@ -87,62 +86,112 @@ def write_video(folder: Path, video_id: str, n: int, special: dict[int, bytes] |
     return path
 
 
-# --- the decoder ---------------------------------------------------------------------------------
-
-def test_varints():
-    assert read_varint(b"\x01", 0) == (1, 1)
-    assert read_varint(b"\xac\x02", 0) == (300, 2)  # the protobuf docs' example
-    assert read_varint(b"\x00\xff\xff\xff\xff\xff\xff\xff\xff\xff\x01", 1) == (2**64 - 1, 11)
-    with pytest.raises(ProtobufDecodeError, match="truncated"):
-        read_varint(b"\xac", 0)
-    with pytest.raises(ProtobufDecodeError, match="10 bytes"):
-        read_varint(b"\xff" * 11, 0)
-
-
-def test_iter_fields_reads_every_wire_type():
-    data = f_varint(1, 150) + key(2, 1) + b"\x01" * 8 + f_bytes(3, b"abc") + f_float(4, 0.5)
-    assert list(iter_fields(data)) == [(1, 0, 150), (2, 1, b"\x01" * 8), (3, 2, b"abc"),
-                                       (4, 5, struct.pack("<f", 0.5))]
-
-
-@pytest.mark.parametrize("data", [
-    f_bytes(3, b"abc")[:-1],            # payload runs past the end
-    key(1, 5) + b"\x00\x00",           # fixed32 cut short
-    key(1, 3),                          # group (proto2 only)
-    key(0, 0) + b"\x01",                # field number 0
-])
-def test_iter_fields_rejects_malformed_data(data):
-    with pytest.raises(ProtobufDecodeError):
-        list(iter_fields(data))
-
-
-def test_decode_defaults_unknown_fields_repeated_and_merge():
-    message = decode_frame(b"")
-    assert (message.video_id, message.frame_number) == ("", 0)
-    assert message.hand_rows.shape == (0, 10) and message.object_rows.shape == (0, 10)
-    unknown = f_varint(9, 7) + key(10, 1) + b"\x00" * 8 + f_float(11, 1.0) + f_bytes(12, b"\xff\xff")
-    data = (unknown + frame("P01_01", -3, objects=[obj((0.25, 0.5, 0.75, 1.0), 0.5)])
-            + f_bytes(4, obj((0.0, 0.0, 0.5, 0.5), 0.25)))  # a second repeated element, after the rest
-    message = decode_frame(data)
-    assert (message.video_id, message.frame_number) == ("P01_01", -3)  # negative int32: 10-byte varint
-    assert message.object_rows[:, :5].tolist() == [[0.25, 0.5, 0.75, 1.0, 0.5], [0.0, 0.0, 0.5, 0.5, 0.25]]
-    # a singular submessage given twice merges: the second bbox sets only `right`
-    merged = decode_message(f_bytes(1, bbox(0.25, 0.5, 0.75, 1.0)) + f_bytes(1, f_float(3, 0.5)),
-                            FRAME_DETECTIONS[3][1])
-    assert merged["bbox"] == {"left": 0.25, "top": 0.5, "right": 0.5, "bottom": 1.0}
-
+# --- decoding: hand-made wire bytes against the schema declared in the module --------------------
 
 def test_decode_hand_fields():
     data = frame("P01_01", 5, hands=[hand((0.25, 0.5, 0.5, 0.75), 0.75, PORTABLE, (0.125, -0.25), LEFT)])
     message = decode_frame(data)
+    assert (message.video_id, message.frame_number) == ("P01_01", 5)
     assert message.hand_rows.tolist() == [[0.25, 0.5, 0.5, 0.75, 0.75, PORTABLE, 0.0, 0.125, -0.25, LEFT]]
+    assert message.object_rows.shape == (0, 10)
 
 
-def test_wrong_wire_type_for_a_known_field():
-    with pytest.raises(ProtobufDecodeError, match="frame_number"):
-        decode_frame(f_float(2, 1.0))
-    with pytest.raises(ProtobufDecodeError, match="UTF-8"):
-        decode_frame(f_bytes(1, b"\xff\xfe"))
+def test_decode_objects_repeated_in_any_order():
+    data = (frame("P01_01", 2, objects=[obj((0.25, 0.5, 0.75, 1.0), 0.5)])
+            + f_bytes(4, obj((0.0, 0.0, 0.5, 0.5), 0.25)))  # a second repeated element, after the rest
+    rows = decode_frame(data).object_rows
+    assert rows.tolist() == [[0.25, 0.5, 0.75, 1.0, 0.5] + [0.0] * 5, [0.0, 0.0, 0.5, 0.5, 0.25] + [0.0] * 5]
+
+
+def test_runtime_serialization_is_the_hand_made_wire_format():
+    # what the EPIC library writes (the protobuf runtime) is byte for byte the encoder above
+    # (with no field at its default value: proto3 leaves those out, the encoder writes them)
+    message = Detections(video_id="P01_01", frame_number=300)
+    h = message.hands.add(score=0.75, state=PORTABLE, side=RIGHT)
+    h.bbox.left, h.bbox.top, h.bbox.right, h.bbox.bottom = 0.25, 0.5, 0.5, 0.75
+    h.object_offset.x, h.object_offset.y = 0.125, -0.25
+    o = message.objects.add(score=0.5)
+    o.bbox.left, o.bbox.top, o.bbox.right, o.bbox.bottom = 0.25, 0.5, 0.75, 1.0
+    assert message.SerializeToString() == frame(
+        "P01_01", 300, hands=[hand((0.25, 0.5, 0.5, 0.75), 0.75, PORTABLE, (0.125, -0.25), RIGHT)],
+        objects=[obj((0.25, 0.5, 0.75, 1.0), 0.5)])
+
+
+def test_schema_names_and_enums_are_the_published_ones():
+    # (field numbers and types are checked on the wire by the tests above; names and enum values
+    # are not on the wire)
+    assert (SCHEMA.package, SCHEMA.syntax) == ("model.detections", "proto3")
+    assert [m.name for m in SCHEMA.message_type] == ["FloatVector", "BBox", "HandDetection", "ObjectDetection",
+                                                     "Detections"]
+    (hand_message,) = (m for m in SCHEMA.message_type if m.name == "HandDetection")
+    enums = {e.name: [(v.name, v.number) for v in e.value] for e in hand_message.enum_type}
+    assert enums == {"HandState": [("NO_CONTACT", 0), ("SELF_CONTACT", 1), ("ANOTHER_PERSON", 2),
+                                   ("PORTABLE_OBJECT", 3), ("STATIONARY_OBJECT", 4)],
+                     "HandSide": [("LEFT", 0), ("RIGHT", 1)]}
+    assert (NO_CONTACT, PORTABLE, FIXED, LEFT, RIGHT) == (0, 3, 4, 0, 1)  # the project's numbers agree
+
+
+def test_decode_defaults_and_unknown_fields():
+    message = decode_frame(b"")
+    assert (message.video_id, message.frame_number) == ("", 0)
+    assert message.hand_rows.shape == (0, 10) and message.object_rows.shape == (0, 10)
+    # unknown fields of every wire type (varint, fixed64, length-delimited, fixed32), before and
+    # inside the messages, are skipped
+    unknown = f_varint(9, 7) + key(10, 1) + b"\x00" * 8 + f_bytes(12, b"\xff\xff") + f_float(11, 1.0)
+    message = decode_frame(unknown + frame("P01_01", 4, hands=[hand((0.25, 0.5, 0.5, 0.75), 0.75) + unknown]))
+    assert (message.video_id, message.frame_number) == ("P01_01", 4)
+    assert message.hand_rows.tolist() == [[0.25, 0.5, 0.5, 0.75, 0.75, NO_CONTACT, 0.0, 0.0, 0.0, RIGHT]]
+
+
+@pytest.mark.parametrize("encoded, number", [
+    (b"\x01", 1),
+    (b"\xac\x02", 300),  # the protobuf docs' varint example
+    (b"\xff\xff\xff\xff\x07", 2**31 - 1),
+    (b"\xfd\xff\xff\xff\xff\xff\xff\xff\xff\x01", -3),  # negative int32: a 10-byte varint
+])
+def test_frame_number_varints(encoded, number):
+    assert decode_frame(key(2, 0) + encoded).frame_number == number
+
+
+def test_singular_fields_last_wins_and_submessages_merge():
+    # frame_number given twice: the last one wins; a hand's bbox given twice merges (the second
+    # sets only `right`)
+    data = frame("P01_01", 7, hands=[hand((0.25, 0.5, 0.75, 1.0)) + f_bytes(1, f_float(3, 0.5))]) + f_varint(2, 8)
+    message = decode_frame(data)
+    assert message.frame_number == 8
+    assert message.hand_rows[0, :4].tolist() == [0.25, 0.5, 0.5, 1.0]
+
+
+def test_known_field_with_another_wire_type_is_an_unknown_field():
+    # protobuf keeps a field whose wire type does not match the schema as an unknown field (it
+    # could come from a schema that changed the field's type); the known field keeps its default.
+    # (The hand-written decoder this module had before refused such a message.)
+    message = decode_frame(frame("P01_01", 3) + f_float(2, 1.0) + f_varint(3, 1))
+    assert (message.video_id, message.frame_number, len(message.hand_rows)) == ("P01_01", 3, 0)
+    assert decode_frame(f_float(2, 1.0)).frame_number == 0
+
+
+def test_out_of_range_enums_stay_integers():
+    # proto3 enums are open: values outside the schema come through as the integers they are
+    hands = [hand((0.0, 0.0, 0.25, 0.25), state=7), hand((0.5, 0.0, 0.75, 0.25), side=2),
+             hand((0.0, 0.5, 0.25, 0.75), state=-1)]
+    rows = decode_frame(frame("P01_01", 1, hands=hands)).hand_rows
+    assert rows[:, 5].tolist() == [7, NO_CONTACT, -1] and rows[:, 9].tolist() == [RIGHT, 2, RIGHT]
+
+
+@pytest.mark.parametrize("data", [
+    f_bytes(3, b"abc")[:-1],            # payload runs past the end
+    key(1, 5) + b"\x00\x00",            # fixed32 cut short (here an unknown field, still checked)
+    key(2, 0) + b"\xac",                # truncated varint
+    key(2, 0) + b"\xff" * 11,           # varint longer than 10 bytes
+    key(1, 3),                          # group without its end (proto2 only)
+    key(0, 0) + b"\x01",                # field number 0
+    frame("P01_01", 1, hands=[b"\x0a\x07" + f_float(1, 0.5)]),  # a hand whose bbox runs past its end
+    f_bytes(1, b"\xff\xfe"),            # video_id that is not UTF-8
+])
+def test_malformed_messages_raise(data):
+    with pytest.raises(ProtobufDecodeError):
+        decode_frame(data)
 
 
 # --- frame mapping -------------------------------------------------------------------------------
@@ -225,6 +274,35 @@ def test_unordered_file_is_looked_up_by_frame_number(tmp_path):
     # 25 fps at 50: clip frames 0, 1 are video frames 1, 3
     clip = import_clip(tmp_path, "P01_01", 0.0, 25.0, 2, (256, 456), CONFIG)
     assert [(h.frame_index, h.box) for h in clip.hands] == [(1, (228.0, 128.0, 342.0, 192.0))]
+
+
+def test_out_of_range_states_and_sides_are_dropped(tmp_path):
+    hands = [hand((0.0, 0.0, 0.25, 0.25), state=7), hand((0.5, 0.0, 0.75, 0.25), side=2),
+             hand((0.0, 0.5, 0.25, 0.75), state=-1), hand((0.5, 0.5, 0.75, 0.75), state=FIXED, side=LEFT)]
+    write_video(tmp_path, "P01_01", 1, {1: frame("P01_01", 1, hands)})
+    clip = import_clip(tmp_path, "P01_01", 0.0, 10.0, 1, (256, 456), CONFIG)
+    assert [(h.side, h.contact_state) for h in clip.hands] == [(LEFT, FIXED)]
+    assert clip.skipped == {"hand_bad_contact_state": 2, "hand_bad_side": 1}
+
+
+def test_frame_number_of_another_wire_type_reads_as_missing(tmp_path):
+    # frame 1's number as a float is an unknown field to protobuf: the message reads as frame 0,
+    # so frame 1 has no message
+    write_video(tmp_path, "P01_01", 2, {1: f_bytes(1, b"P01_01") + f_float(2, 1.0)})
+    clip = import_clip(tmp_path, "P01_01", 0.0, 50.0, 2, (256, 456), CONFIG)
+    assert clip.hands == [] and clip.skipped == {"missing_frame": 1}
+
+
+def test_corrupt_message_found_by_frame_number_counts_as_corrupt(tmp_path):
+    # frame 1 lies last and its hand is damaged: it is still found by its frame number (the
+    # lookup reads only that field) and counted as corrupt, not as missing
+    damaged = frame("P01_01", 1) + f_bytes(3, b"\x0a\x07" + f_float(1, 0.5))
+    messages = [frame("P01_01", 2, hands=[hand((0.0, 0.0, 0.25, 0.25))]), frame("P01_01", 3), damaged]
+    (tmp_path / "P01_01.pkl").write_bytes(pickle.dumps(messages))
+    clip = import_clip(tmp_path, "P01_01", 0.0, 50.0, 3, (256, 456), CONFIG)
+    # frame 3's expected position (3 - 1) holds the damaged message: corrupt as well
+    assert clip.skipped == {"corrupt_message": 2}
+    assert [h.frame_index for h in clip.hands] == [1]
 
 
 def test_corrupt_message_skips_that_frame(tmp_path, caplog):
