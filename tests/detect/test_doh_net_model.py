@@ -310,7 +310,7 @@ def random_net() -> HandObjectNet:
 def test_batched_equals_batch_one(random_net) -> None:
     torch.set_flush_denormal(True)
     frames = textured_frames(3, 64, 96)
-    cfg = dict(device="cpu", scale=64, score_threshold=0.0)
+    cfg = {"device": "cpu", "scale": 64, "score_threshold": 0.0}
     one = DohRunner(random_net, RunnerConfig(batch_size=1, **cfg)).detect(frames)
     three = DohRunner(random_net, RunnerConfig(batch_size=3, **cfg)).detect(frames)
     two = DohRunner(random_net, RunnerConfig(batch_size=2, **cfg)).detect(frames)  # 2 + 1

@@ -68,7 +68,7 @@ def ref_roi_align(feat: np.ndarray, rois: np.ndarray, ph: int, pw: int, scale: f
 
 
 def c_round(v: float) -> int:
-    return int(math.floor(abs(v) + 0.5)) * (1 if v >= 0 else -1)
+    return (math.floor(abs(v) + 0.5)) * (1 if v >= 0 else -1)
 
 
 def ref_roi_pool(feat: np.ndarray, rois: np.ndarray, ph: int, pw: int, scale: float) -> np.ndarray:
@@ -82,10 +82,10 @@ def ref_roi_pool(feat: np.ndarray, rois: np.ndarray, ph: int, pw: int, scale: fl
         bh, bw = f32(rh) / f32(ph), f32(rw) / f32(pw)
         for p in range(ph):
             for q in range(pw):
-                h0 = min(max(int(math.floor(f32(p) * bh)) + sh, 0), height)
-                h1 = min(max(int(math.ceil(f32(p + 1) * bh)) + sh, 0), height)
-                w0 = min(max(int(math.floor(f32(q) * bw)) + sw, 0), width)
-                w1 = min(max(int(math.ceil(f32(q + 1) * bw)) + sw, 0), width)
+                h0 = min(max((math.floor(f32(p) * bh)) + sh, 0), height)
+                h1 = min(max((math.ceil(f32(p + 1) * bh)) + sh, 0), height)
+                w0 = min(max((math.floor(f32(q) * bw)) + sw, 0), width)
+                w1 = min(max((math.ceil(f32(q + 1) * bw)) + sw, 0), width)
                 if h1 <= h0 or w1 <= w0:
                     continue
                 out[n, :, p, q] = feat[b, :, h0:h1, w0:w1].reshape(c, -1).max(axis=1)

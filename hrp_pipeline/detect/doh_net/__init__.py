@@ -8,10 +8,19 @@ without torchvision, loading its checkpoint with an exact key check. One module 
 it keeps on purpose.
 """
 
-from hrp_pipeline.detect.doh_net.checkpoint import CheckpointError, checkpoint_sha256, load_checkpoint
+from hrp_pipeline.detect.doh_net.checkpoint import (
+    CheckpointError,
+    checkpoint_sha256,
+    load_checkpoint,
+)
 from hrp_pipeline.detect.doh_net.model import HandObjectNet, NetOutput
 from hrp_pipeline.detect.doh_net.roi_ops import nms, roi_align, roi_pool
-from hrp_pipeline.detect.doh_net.runner import DohRunner, RunnerConfig, image_blob, image_scale
+from hrp_pipeline.detect.doh_net.runner import (
+    DohRunner,
+    RunnerConfig,
+    image_blob,
+    image_scale,
+)
 
 __all__ = [
     "CheckpointError",

@@ -28,7 +28,11 @@ from torch import nn
 from torch.nn import functional as F
 
 from hrp_pipeline.detect.doh_net.backbone import resnet101_c4
-from hrp_pipeline.detect.doh_net.heads import ExtensionLayer, box_predictors, enlarge_rois
+from hrp_pipeline.detect.doh_net.heads import (
+    ExtensionLayer,
+    box_predictors,
+    enlarge_rois,
+)
 from hrp_pipeline.detect.doh_net.proposals import (
     NUM_ANCHORS,
     POST_NMS_TOP_N,
@@ -87,7 +91,9 @@ class HandObjectNet(nn.Module):
         self.extension_layer = ExtensionLayer()
         self.eval()
 
-    def train(self, mode: bool = True) -> HandObjectNet:  # noqa: ARG002 - inference only
+    def train(self, mode: bool = True) -> HandObjectNet:
+        """Inference only: every module stays in eval mode whatever ``mode`` says."""
+        del mode
         return super().train(False)
 
     def pool(self, base_feat: torch.Tensor, rois: torch.Tensor) -> torch.Tensor:
