@@ -21,6 +21,8 @@ Quirks kept from the public code:
   *zeros* (box ``[0, 0, 0, 0]``) with the image's batch index; the detector scores those rows
   like real RoIs, so a 1 x 1 px box at the origin can come out as a detection.
 - Sorting is stable here (ties in input order); the public ``torch.sort`` is not.
+- The public pre-NMS cut tests ``6000 < scores.numel()`` over the whole batch, not per image;
+  slicing past the end is a no-op, so per image ``[:6000]`` here gives the same proposals.
 """
 
 from __future__ import annotations

@@ -21,6 +21,10 @@ Quirks kept from the public code (besides those of :mod:`.proposals`, :mod:`.hea
 - Object rows carry the contact, offset and side columns too (meaningless for objects).
 - Zero-padded proposal rows are scored like real RoIs (see :mod:`.proposals`).
 - NMS follows the device: ``IoU >= 0.3`` suppresses on CPU, ``IoU > 0.3`` on CUDA.
+- The demo has two thresholds, ``--thresh_hand`` and ``--thresh_obj`` (both 0.5 by default);
+  ``score_threshold`` here is one value for both classes.
+- Boxes are clipped to the resized blob (``W' - 1``, ``H' - 1``) *before* dividing by the
+  factor, so a box touching the right edge ends at ``(W' - 1) / factor``, not at ``W - 1``.
 
 Greedy NMS restricted to rows with score > t equals NMS on all rows, then keeping those > t
 (a lower-scored row can never suppress a higher one), so a run at a low ``score_threshold`` can
