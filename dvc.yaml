@@ -142,8 +142,28 @@ stages:
       - policy
     outs:
       - models/policies/${item.encoder}/${item.task}/seed-${item.seed}
+  # Reference rows, from the same demos and starts: no image (proprio), a random encoder (random).
+  train_reference:
+    matrix:
+      reference: ${sim.references}
+      task: ${sim.tasks}
+      seed: ${seeds}
+    cmd: hrp-pipeline train-policy --params params.yaml --encoder models/base --reference ${item.reference} --task ${item.task} --seed ${item.seed} --demos data/demos --out models/policies/${item.reference}/${item.task}/seed-${item.seed}
+    deps:
+      - models/base
+      - data/demos/${item.task}.zarr
+      - stages/train_policy.py
+      - hrp_pipeline/policy
+      - hrp_pipeline/encoders
+      - hrp_pipeline/training.py
+      - hrp_pipeline/images.py
+      - hrp_pipeline/contract.py
+    params:
+      - policy
+    outs:
+      - models/policies/${item.reference}/${item.task}/seed-${item.seed}
   evaluate:
-    cmd: hrp-pipeline evaluate --params params.yaml --encoder base=models/base --encoder hrp=models/hrp --policies models/policies --metrics metrics/eval.json --plot-rows metrics/eval_episodes.json --chart reports/eval.png --gifs reports/rollouts
+    cmd: hrp-pipeline evaluate --params params.yaml --encoder base=models/base --encoder hrp=models/hrp --policies models/policies --metrics metrics/eval.json --paired metrics/eval_paired.json --plot-rows metrics/eval_episodes.json --chart reports/eval.png --gifs reports/rollouts
     deps:
       - models/policies
       - models/base
@@ -159,11 +179,15 @@ stages:
       - sim.camera
       - sim.image_size
       - sim.eval_episodes
+      - sim.eval_batch
+      - sim.references
       - sim.seed
       - sim.workers
       - seeds
     metrics:
       - metrics/eval.json:
+          cache: false
+      - metrics/eval_paired.json:
           cache: false
     plots:
       - metrics/eval_episodes.json:
@@ -181,6 +205,7 @@ stages:
     cmd: hrp-pipeline report --params params.yaml --out reports/results.md --labels data/labels --clips data/clips --eval-chart reports/eval.png
     deps:
       - metrics/eval.json
+      - metrics/eval_paired.json
       - metrics/labels_qa.json
       - reports/eval.png
       - data/labels
@@ -188,6 +213,7 @@ stages:
       - stages/report.py
       - hrp_pipeline/report.py
       - hrp_pipeline/evaluation.py
+      - hrp_pipeline/sim/paired.py
       - hrp_pipeline/viz.py
     params:
       - future_offset

@@ -150,7 +150,9 @@ sim:                       # MetaWorld v3 (CortexBench protocol, REFERENCE.md se
   camera: top_cap2         # the CortexBench camera (added programmatically), or a stock camera
   image_size: 128          # rendered frames; the policy resizes them to the encoder's size
   demos_per_task: 10       # successful scripted-expert demos kept per task
-  eval_episodes: 3         # evaluation rollouts per (encoder, task), horizon 500
+  eval_episodes: 10        # evaluation rollouts per (encoder, task, seed), horizon 500
+  eval_batch: 8            # envs stepping together per evaluation worker (same outcomes for any value)
+  references: [proprio, random]  # reference policies from the same starts: no image, random encoder
   seed: 0
   workers: 2               # evaluation worker processes (one rendering env each)
 
@@ -165,5 +167,6 @@ policy:                    # behaviour cloning (REFERENCE.md section 6), one pol
   modes: 5                 # GMM modes
   augment: true            # random resized crop + blur (finetune mode)
   bf16: true               # finetune mode
+  embed_bf16: true         # frozen mode: demos and live frames embedded with bfloat16 weights
   log_every: 100
   checkpoint_every: 1000

@@ -1,56 +1,72 @@
 """Benchmark of evaluation rollouts: policy steps/s against the raw env step + render rate.
 
-    .venv/bin/python benchmarks/bench_eval.py [--task drawer-open-v3] [--steps 200] [--image-size 128]
+    .venv/bin/python benchmarks/bench_eval.py [--task drawer-open-v3] [--steps 200] [--image-size 128] [--batch 8]
 
 A policy on the default encoder architecture (ViT-Ti/16 at 112 px, random weights: speed does
-not depend on training) acts on every rendered frame through the evaluation harness; the raw
-rate steps the same env with zero actions and renders, without any policy. Prints both rates
-and their ratio.
+not depend on training; bfloat16 embedding as the default ``policy.embed_bf16``) acts on every
+rendered frame through the evaluation harness (:func:`run_episodes`, ``--batch`` envs stepping
+together, as an evaluation worker does with ``sim.eval_batch``); the raw rate steps one of the
+same envs with zero actions and renders, without any policy, in the same process and run. Both
+use one core (torch threads 1, Mesa ``LP_NUM_THREADS=1``, as evaluation workers do). Prints both
+rates, their ratio, and the one-frame-at-a-time rate (``--batch 1``) for comparison.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
-import numpy as np
-import torch
+os.environ.setdefault("LP_NUM_THREADS", "1")  # as in evaluation workers (before Mesa loads)
 
-import hrp_pipeline  # noqa: F401  (headless GL before mujoco)
-from hrp_pipeline.encoders.vit import vit
-from hrp_pipeline.policy.policy import BCPolicy
-from hrp_pipeline.sim.metaworld_env import make_env
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+import hrp_pipeline  # noqa: E402,F401  (headless GL before mujoco)
+from hrp_pipeline.encoders.vit import vit  # noqa: E402
+from hrp_pipeline.policy.policy import BCPolicy  # noqa: E402
+from hrp_pipeline.sim.evaluate import close_envs, run_episodes  # noqa: E402
+from hrp_pipeline.sim.metaworld_env import make_env  # noqa: E402
+
+
+def rollout_rate(envs: list, policy: BCPolicy, steps: int) -> float:
+    start = time.perf_counter()
+    results = run_episodes(envs, policy, list(range(1, len(envs) + 1)), horizon=steps)
+    return sum(r.steps for r in results) / (time.perf_counter() - start)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="drawer-open-v3")
-    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--steps", type=int, default=200, help="steps per env")
     parser.add_argument("--image-size", type=int, default=128)
+    parser.add_argument("--batch", type=int, default=8, help="envs stepping together (sim.eval_batch)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (evaluation workers use 1)")
+    parser.add_argument("--fp32", action="store_true", help="embed in float32 (policy.embed_bf16: false)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
     encoder = vit("tiny", image_size=112)
-    policy = BCPolicy(encoder.embed_dim, 4, 4, encoder=encoder)
+    policy = BCPolicy(encoder.embed_dim, 4, 4, encoder=encoder, embed_bf16=not args.fp32)
     policy.fit_normaliser(np.random.default_rng(0).normal(size=(16, 4)), np.random.default_rng(1).uniform(-1, 1, (16, 4)))
     policy.eval()
-    env = make_env(args.task, seed=0, image_size=args.image_size)
-
-    env.reset(seed=1)
-    start = time.perf_counter()
-    for _ in range(args.steps):
-        env.step(np.zeros(4, np.float32))
-    raw = args.steps / (time.perf_counter() - start)
-
-    obs = env.reset(seed=1)
-    start = time.perf_counter()
-    for _ in range(args.steps):
-        obs, *_ = env.step(policy.act(obs))
-    rollout = args.steps / (time.perf_counter() - start)
-    env.close()
-    print(f"{args.task}, {args.image_size}x{args.image_size} frames, torch threads {args.threads}")
-    print(f"raw env step + render:            {raw:7.1f} steps/s")
-    print(f"evaluation rollout (policy acts): {rollout:7.1f} steps/s = {rollout / raw:.2f} x the raw rate")
+    envs = [make_env(args.task, seed=0, image_size=args.image_size) for _ in range(args.batch)]
+    try:
+        policy.act_batch([envs[0].reset(seed=0)], [None])  # warm up (and make the bf16 copy)
+        envs[0].reset(seed=1)
+        start = time.perf_counter()
+        for _ in range(args.steps):
+            envs[0].step(np.zeros(4, np.float32))
+        raw = args.steps / (time.perf_counter() - start)
+        single = rollout_rate(envs[:1], policy, args.steps)
+        batched = rollout_rate(envs, policy, args.steps)
+    finally:
+        close_envs(envs)
+    print(f"{args.task}, {args.image_size}x{args.image_size} frames, torch threads {args.threads}, "
+          f"{'fp32' if args.fp32 else 'bf16'} embedding")
+    print(f"raw env step + render:                      {raw:7.1f} steps/s")
+    print(f"evaluation rollout, 1 env:                  {single:7.1f} steps/s = {single / raw:.2f} x the raw rate")
+    print(f"evaluation rollout, {args.batch} envs batched:        {batched:7.1f} steps/s = {batched / raw:.2f} x the raw rate")
 
 
 if __name__ == "__main__":

@@ -1,12 +1,16 @@
 """The ``evaluate`` stage: success rates of every (encoder, task, seed) policy, the paper's measure.
 
-Each policy seed (params ``seeds``) is rolled out ``sim.eval_episodes`` times from its own starts;
+Each policy seed (params ``seeds``) is rolled out ``sim.eval_episodes`` times from its own starts
+(every policy of a seed, base, HRP and the reference rows of ``sim.references``, from the same
+starts), ``sim.eval_batch`` envs stepping together in each worker (:func:`hrp_pipeline.sim.evaluate.run_episodes`);
 a cell pools its seeds x episodes rollouts: mean success and the standard error of that mean
 (sample std / sqrt(n), n = seeds x episodes), so the error covers both the policy's seed and the
 episode's start. Outputs: ``metrics/eval.json`` laid out like the paper's tables,
 ``{encoder: {task: {"mean", "stderr", "n"}, "average": {"mean", "stderr", "n"}}}`` (the average
 pools every task's rollouts); per-episode rows for ``dvc plots``; a bar chart (base vs HRP per
-task, with standard errors, like the paper's Fig. 5); and a short rollout GIF per task.
+task, with standard errors, like the paper's Fig. 5); and a short rollout GIF per task. The
+paired comparison, HRP minus base over (seed, start) pairs per task and pooled (exact McNemar
+test, Newcombe interval: :mod:`hrp_pipeline.sim.paired`), goes to ``metrics/eval_paired.json``.
 """
 
 from __future__ import annotations
@@ -23,26 +27,46 @@ from hrp_pipeline.sim.config import SimConfig
 
 @dataclass(frozen=True)
 class EvalJob:
-    encoder: str
+    """One task and policy seed: every policy of it (name, policy dir, encoder dir or "") in turn."""
+
     task: str
     seed: int
-    policy_dir: str
-    encoder_dir: str
-    record: bool
+    policies: tuple[tuple[str, str, str], ...]
+    record: str  # the name whose first episode is recorded for the GIF ("" = none)
 
 
-def _run_job(job: EvalJob) -> dict:
-    import hrp_pipeline  # noqa: F401  (headless GL before mujoco)
-    from hrp_pipeline.policy.train import load_policy
-    from hrp_pipeline.sim.evaluate import evaluate
+def _envs(task: str, render: bool, count: int) -> list:
+    """This worker's ``count`` envs of ``task`` (kept across jobs; one task at a time per kind)."""
+    from hrp_pipeline.sim.evaluate import close_envs
+    from hrp_pipeline.sim.metaworld_env import make_env
 
     config = _WORKER["config"]
-    policy = load_policy(Path(job.policy_dir), Path(job.encoder_dir))
-    results = evaluate(job.task, policy, config.eval_episodes, config.seed, config.image_size, config.camera,
-                       record_first=job.record, stream=job.seed)
-    return {"encoder": job.encoder, "task": job.task, "seed": job.seed, "successes": [r.success for r in results],
-            "steps": [r.steps for r in results], "seeds": [r.seed for r in results],
-            "frames": results[0].frames if job.record else []}
+    cached_task, envs = _WORKER["envs"].get(render, ("", []))
+    if cached_task != task:
+        close_envs(envs)  # closed and collected before the next renderer exists (REFERENCE.md 8)
+    while len(envs) < count:
+        envs.append(make_env(task, seed=config.seed, image_size=config.image_size, camera=config.camera,
+                             render=render))
+    _WORKER["envs"][render] = (task, envs)
+    return envs[:count]
+
+
+def _run_job(job: EvalJob) -> list[dict]:
+    import hrp_pipeline  # noqa: F401  (headless GL before mujoco)
+    from hrp_pipeline.policy.train import load_policy
+    from hrp_pipeline.sim.evaluate import eval_starts, run_episodes
+
+    config = _WORKER["config"]
+    starts = eval_starts(config.seed, config.eval_episodes, job.seed)
+    rows = []
+    for name, policy_path, encoder_path in job.policies:
+        policy = load_policy(Path(policy_path), Path(encoder_path) if encoder_path else None)
+        envs = _envs(job.task, policy.needs_image, min(config.eval_batch, len(starts)))
+        results = run_episodes(envs, policy, starts, record_first=name == job.record)
+        rows.append({"encoder": name, "task": job.task, "seed": job.seed, "successes": [r.success for r in results],
+                     "steps": [r.steps for r in results], "seeds": [r.seed for r in results],
+                     "frames": results[0].frames if name == job.record else []})
+    return rows
 
 
 _WORKER: dict = {}
@@ -53,7 +77,50 @@ def _init(config: SimConfig) -> None:
 
     # Mesa's software rasteriser starts a thread per core by default; the pool already uses them.
     os.environ.setdefault("LP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)  # also inline (workers: 1): small batches on 2 threads only spin
     _WORKER["config"] = config
+    _WORKER["envs"] = {}
+
+
+def paired_table(rows: list[dict], tasks: list[str], first: str = "hrp", second: str = "base") -> dict:
+    """``first`` minus ``second`` per task and pooled over tasks, over (seed, start) pairs:
+    :func:`hrp_pipeline.sim.paired.paired_difference` (exact McNemar, Newcombe interval)."""
+    from hrp_pipeline.sim.paired import paired_difference
+
+    def outcomes(name: str, task: str) -> dict[tuple[int, int], bool]:
+        return {(r["seed"], start): s for r in rows if r["encoder"] == name and r["task"] == task
+                for start, s in zip(r["seeds"], r["successes"])}
+
+    table, pooled_a, pooled_b = {}, [], []
+    for task in tasks:
+        a, b = outcomes(first, task), outcomes(second, task)
+        if set(a) != set(b):
+            raise ValueError(f"{first} and {second} were not evaluated from the same starts on {task}")
+        keys = sorted(a)
+        table[task] = paired_difference([a[k] for k in keys], [b[k] for k in keys])
+        pooled_a += [a[k] for k in keys]
+        pooled_b += [b[k] for k in keys]
+    table["average"] = paired_difference(pooled_a, pooled_b)
+    return {f"{first}-{second}": table}
+
+
+def format_paired(paired: dict, tasks: list[str]) -> str:
+    """The paired differences as lines of text (one per task, then the pooled one)."""
+    from hrp_pipeline.sim.paired import describe
+
+    lines = []
+    for key, table in paired.items():
+        first, second = key.split("-", 1)
+        for task in [*tasks, "average"]:
+            label = "all tasks" if task == "average" else task.removesuffix("-v3")
+            lines.append(f"{label:>22}: {describe(table[task], METHOD_WORDS.get(first, first), METHOD_WORDS.get(second, second))}")
+    return "\n".join(lines)
+
+
+#: How the text names each evaluated policy (the reference rows first in :data:`REFERENCE_ROWS`).
+METHOD_WORDS = {"hrp": "HRP", "base": "base", "proprio": "no image", "random": "random encoder"}
 
 
 def eval_table(rows: list[dict], encoders: list[str], tasks: list[str]) -> dict:
@@ -130,23 +197,43 @@ def policy_dir(policies_root: Path, encoder: str, task: str, seed: int) -> Path:
     return Path(policies_root) / encoder / task / f"seed-{seed}"
 
 
-def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path], policies_root: Path,
-                 metrics_path: Path, plot_rows_path: Path, chart_path: Path, gif_dir: Path) -> dict:
-    """Evaluate every (encoder, task, seed) policy in worker processes; write the metrics and pictures."""
+def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path | None],
+                  policies_root: Path, record: str = "") -> list[dict]:
+    """Per (policy, task, seed) rows of per-episode outcomes; ``encoders`` maps a name to its
+    encoder directory, or to ``None`` for a reference policy that carries its own (or none).
+    One job per (task, seed) in worker processes; every policy of a job runs from the same starts."""
     tasks = list(config.tasks)
     names = list(encoders)
     missing = [str(policy_dir(policies_root, n, t, s)) for n in names for t in tasks for s in seeds
                if not policy_dir(policies_root, n, t, s).is_dir()]
     if missing:
         raise FileNotFoundError(f"no trained policy in {', '.join(missing)} (run the train_policy stages)")
-    jobs = [EvalJob(name, task, seed, str(policy_dir(policies_root, name, task, seed)), str(encoders[name]),
-                    record=(name == names[-1] and seed == seeds[0]))
-            for task in tasks for seed in seeds for name in names]
-    rows = list(map_in_workers(_run_job, jobs, config.workers, "evaluate: policy rollouts", _init, (config,)))
-    table = eval_table(rows, names, tasks)
+    jobs = [EvalJob(task, seed, tuple((n, str(policy_dir(policies_root, n, task, seed)),
+                                       str(encoders[n]) if encoders[n] is not None else "") for n in names),
+                    record if seed == seeds[0] else "")
+            for task in tasks for seed in seeds]
+    return [row for rows in map_in_workers(_run_job, jobs, config.workers, "evaluate: policy rollouts", _init,
+                                           (config,)) for row in rows]
+
+
+def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path], policies_root: Path,
+                 metrics_path: Path, plot_rows_path: Path, chart_path: Path, gif_dir: Path,
+                 paired_path: Path | None = None) -> tuple[dict, dict]:
+    """Evaluate every (encoder, task, seed) policy, and the reference policies of
+    ``config.references``, in worker processes; write the metrics and pictures. Returns the
+    success table and the paired HRP-minus-base table."""
+    tasks = list(config.tasks)
+    names = list(encoders)
+    everything: dict[str, Path | None] = {**encoders, **{r: None for r in config.references}}
+    rows = evaluate_rows(config, seeds, everything, policies_root, record=names[-1])
+    table = eval_table(rows, list(everything), tasks)
+    paired = paired_table(rows, tasks) if {"hrp", "base"} <= set(names) else {}
     metrics_path = Path(metrics_path)
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     metrics_path.write_text(json.dumps(table, indent=2) + "\n")
+    if paired_path is not None:
+        Path(paired_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(paired_path).write_text(json.dumps(paired, indent=2) + "\n")
     plot_rows = [{"encoder": r["encoder"], "task": r["task"].removesuffix("-v3"), "policy_seed": r["seed"],
                   "episode": i, "start_seed": start, "success": int(s), "steps": steps}
                  for r in rows for i, (s, steps, start) in enumerate(zip(r["successes"], r["steps"], r["seeds"]))]
@@ -156,4 +243,4 @@ def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, 
     for r in rows:
         if r["frames"]:
             write_gif(r["frames"], Path(gif_dir) / f"{r['task']}-{r['encoder']}.gif")
-    return table
+    return table, paired

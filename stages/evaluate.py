@@ -18,20 +18,26 @@ def main(
         "models/policies"),
     metrics: Annotated[Path, typer.Option(help="The success table (JSON).")] = Path("metrics/eval.json"),
     plot_rows: Annotated[Path, typer.Option(help="Per-episode rows for dvc plots.")] = Path("metrics/eval_episodes.json"),
+    paired: Annotated[Path, typer.Option(help="HRP minus base over (seed, start) pairs (JSON).")] = Path(
+        "metrics/eval_paired.json"),
     chart: Annotated[Path, typer.Option(help="Bar chart PNG.")] = Path("reports/eval.png"),
     gifs: Annotated[Path, typer.Option(help="Folder for one rollout GIF per task.")] = Path("reports/rollouts"),
 ) -> None:
-    """Roll out every (encoder, task, seed) policy sim.eval_episodes times at fixed starts; print the table."""
+    """Roll out every (encoder, task, seed) policy and the reference policies (sim.references)
+    sim.eval_episodes times at fixed starts; print the table and the paired HRP-minus-base test."""
     from hrp_pipeline.config import load_params
-    from hrp_pipeline.evaluation import format_table, run_evaluate
+    from hrp_pipeline.evaluation import format_paired, format_table, run_evaluate
     from hrp_pipeline.sim.config import SimConfig, seeds_from_params
 
     with user_errors():
         values = load_params(params)
         config, seeds = SimConfig.from_params(values), seeds_from_params(values)
         encoders = dict(item.split("=", 1) for item in encoder)
-        table = run_evaluate(config, seeds, {k: Path(v) for k, v in encoders.items()}, policies, metrics,
-                             plot_rows, chart, gifs)
+        table, pairs = run_evaluate(config, seeds, {k: Path(v) for k, v in encoders.items()}, policies, metrics,
+                                    plot_rows, chart, gifs, paired)
     typer.echo(f"MetaWorld success rate, mean ± standard error over {len(seeds)} seed(s) x "
                f"{config.eval_episodes} episodes:")
     typer.echo(format_table(table, list(config.tasks)))
+    if pairs:
+        typer.echo("Paired over (seed, start), HRP minus base:")
+        typer.echo(format_paired(pairs, list(config.tasks)))

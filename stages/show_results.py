@@ -11,9 +11,11 @@ import typer
 
 def main(
     metrics: Annotated[Path, typer.Option(help="The evaluate stage's success table.")] = Path("metrics/eval.json"),
+    paired: Annotated[Path, typer.Option(help="The evaluate stage's paired test (HRP minus base).")] = Path(
+        "metrics/eval_paired.json"),
 ) -> None:
-    """Print success rates per encoder and task, mean ± standard error, like the paper's tables."""
-    from hrp_pipeline.evaluation import format_table
+    """Print success rates per encoder and task, mean ± standard error, and the paired HRP-minus-base test."""
+    from hrp_pipeline.evaluation import format_paired, format_table
 
     if not metrics.exists():
         typer.secho(f"error: {metrics} does not exist (run `dvc repro` first)", fg=typer.colors.RED, err=True)
@@ -23,3 +25,6 @@ def main(
     n = next(iter(table.values()))[tasks[0]]["n"]
     typer.echo(f"MetaWorld success rate, mean ± standard error over {n} rollouts (seeds x episodes) per task:")
     typer.echo(format_table(table, tasks))
+    if paired.exists() and (pairs := json.loads(paired.read_text())):
+        typer.echo("Paired over (seed, start) pairs, HRP minus base (exact McNemar test, Newcombe 95% interval):")
+        typer.echo(format_paired(pairs, tasks))

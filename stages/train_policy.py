@@ -19,6 +19,9 @@ def main(
     params: ParamsOption = Path("params.yaml"),
     demos: Annotated[Path, typer.Option(help="The demos output.")] = DEMOS_DIR,
     plots: Annotated[Path | None, typer.Option(help="dvclive directory for the loss curve.")] = None,
+    reference: Annotated[str | None, typer.Option(
+        help="A reference policy instead: proprio (no image) or random (a random encoder of --encoder's "
+             "architecture).")] = None,
 ) -> None:
     """Embed the task's demos with the encoder (frozen) or fine-tune it (finetune), train a GMM policy."""
     from hrp_pipeline.config import load_params
@@ -29,7 +32,8 @@ def main(
     with user_errors(CheckpointError):
         config = PolicyConfig.from_params(load_params(params))
         logger = DvcLiveLogger(plots, resume=False)
-        meta = run_train_policy(config, encoder, demos, task, out, seed=seed, log=logger)
+        meta = run_train_policy(config, encoder, demos, task, out, seed=seed, log=logger, reference=reference)
         logger.close()
-    typer.echo(f"{task} on {encoder}, seed {seed}: policy trained on {meta['n_frames']} frames "
-               f"({meta['n_episodes']} demos, {config.encoder_mode} encoder), written to {out}")
+    what = {"proprio": "no image", "random": "random encoder"}.get(reference or "", f"{config.encoder_mode} encoder")
+    typer.echo(f"{task} on {reference or encoder}, seed {seed}: policy trained on {meta['n_frames']} frames "
+               f"({meta['n_episodes']} demos, {what}), written to {out}")

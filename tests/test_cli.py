@@ -47,7 +47,8 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
 
     reads = {"ingest": IngestConfig.PARAMS, "detect": DetectConfig.PARAMS, "extract": ExtractConfig.PARAMS,
              "base_encoder": EncoderConfig.PARAMS, "pretrain": PretrainConfig.PARAMS, "demos": SimConfig.DEMOS_PARAMS,
-             "train_policy": PolicyConfig.PARAMS, "evaluate": SimConfig.EVAL_PARAMS, "report": REPORT_PARAMS}
+             "train_policy": PolicyConfig.PARAMS, "train_reference": PolicyConfig.PARAMS,
+             "evaluate": SimConfig.EVAL_PARAMS, "report": REPORT_PARAMS}
     assert set(stages) == set(reads), "every stage's params must be checked here"
     for name, keys in reads.items():
         assert sorted(stages[name]["params"]) == sorted(keys), name

@@ -108,9 +108,14 @@ class GMMHead(nn.Module):
         draws come from ``generator`` (on the generator's device) when given, so the same
         generator state gives the same actions.
         """
+        return self.draw(self.params(features, low_noise), generator, mode)
+
+    @staticmethod
+    def draw(params: GMMParams, generator: torch.Generator | None = None, mode: str = "sample") -> torch.Tensor:
+        """The draws of :meth:`sample` from already computed ``params`` (``(B, action_dim)``)."""
         if mode not in SAMPLE_MODES:
             raise ValueError(f"mode must be one of {SAMPLE_MODES}, got {mode!r}")
-        means, stds, logits = self.params(features, low_noise)
+        means, stds, logits = params
         draw_device = generator.device if generator is not None else means.device
         if mode == "most_likely":
             index = logits.argmax(dim=1)
@@ -118,7 +123,7 @@ class GMMHead(nn.Module):
             probs = torch.softmax(logits, dim=1).to(draw_device)
             index = torch.multinomial(probs, 1, generator=generator).squeeze(1).to(means.device)
         rows = torch.arange(means.shape[0], device=means.device)
-        noise = torch.randn(means.shape[0], self.action_dim, generator=generator, device=draw_device)
+        noise = torch.randn(means.shape[0], means.shape[2], generator=generator, device=draw_device)
         return means[rows, index] + stds[rows, index] * noise.to(means.device)
 
     def extra_repr(self) -> str:

@@ -31,6 +31,17 @@ Encoder modes:
 Images are resized (bilinear, antialiased) to ``image_size`` (default: the encoder's) before
 the augmentation, at training and at acting alike.
 
+Acting on many observations at once (:meth:`BCPolicy.act_batch`, the evaluation's path; ``act``
+is its batch of one) gives every row the same action whatever the batch: the frozen encoder runs
+on fixed chunks of :data:`EMBED_CHUNK` frames (a short chunk padded by repeating its last frame),
+because a matrix product's rounding depends on how many rows it has, not on which rows; the MLP
+and the GMM's parameters likewise; then each row draws its mode and noise with its own generator. With ``embed_bf16``
+(the frozen default) the frozen encoder runs on a bfloat16 copy of its weights, 2-3x faster on
+these CPUs (REFERENCE.md section 8); :meth:`BCPolicy.embed_frozen` is also what embeds the demos,
+so training and evaluation embeddings come from the same computation.
+
+No image at all (a reference row, proprioception only): ``embed_dim=0`` and no encoder.
+
 Normalisation statistics are buffers of the module (diffusion_policy keeps its normaliser
 inside the policy), so they travel in its ``state_dict``: proprio mean/std, and the per
 dimension action min/max that map the actions onto ``[-1, 1]``, the range of the GMM's tanh
@@ -56,10 +67,10 @@ from hrp_pipeline.encoders.vit import VisionTransformer
 from hrp_pipeline.images import resize_square
 from hrp_pipeline.policy.augment import AugmentConfig
 from hrp_pipeline.policy.augment import augment as augment_images
-from hrp_pipeline.policy.gmm import GMMHead
+from hrp_pipeline.policy.gmm import GMMHead, GMMParams
 
 __all__ = [
-    "ACTION", "ACTION_BOUNDS", "AUG_SEED", "EMBEDDING", "IMAGE", "PROPRIO", "BCPolicy",
+    "ACTION", "ACTION_BOUNDS", "AUG_SEED", "EMBED_CHUNK", "EMBEDDING", "IMAGE", "PROPRIO", "BCPolicy",
     "augment_seeds", "bc_loss", "images_to_float",
 ]
 
@@ -71,6 +82,9 @@ AUG_SEED = "aug_seed"
 
 #: The env's action box (MetaWorld): :meth:`BCPolicy.act` clips to it.
 ACTION_BOUNDS = (-1.0, 1.0)
+
+#: Frames per encoder call when acting or embedding demos (fixed: see the module docstring).
+EMBED_CHUNK = 8
 
 _TINY = 1e-6  # a std or half-range below this is treated as a constant dimension
 
@@ -117,6 +131,8 @@ class BCPolicy(nn.Module):
         image_size: side the images are resized to for the encoder (default its ``image_size``).
         augment: ``True`` for the default :class:`AugmentConfig`, a config, or ``False``/``None``.
         min_std: the GMM's std floor, also its evaluation std.
+        embed_bf16: a frozen encoder embeds through a bfloat16 copy of its weights
+            (:meth:`embed_frozen`); ignored when fine-tuning.
     """
 
     def __init__(
@@ -132,10 +148,13 @@ class BCPolicy(nn.Module):
         image_size: int | None = None,
         augment: bool | AugmentConfig | None = True,
         min_std: float = 1e-4,
+        embed_bf16: bool = False,
     ) -> None:
         super().__init__()
-        if not isinstance(embed_dim, int) or embed_dim < 1:
-            raise ValueError(f"embed_dim must be a positive int, got {embed_dim!r}")
+        if not isinstance(embed_dim, int) or embed_dim < 0 or (embed_dim == 0 and encoder is not None):
+            raise ValueError(f"embed_dim must be a positive int (0: no image, no encoder), got {embed_dim!r}")
+        if embed_dim + proprio_dim < 1:
+            raise ValueError("a policy needs an embedding or proprioception (embed_dim + proprio_dim >= 1)")
         if not isinstance(proprio_dim, int) or proprio_dim < 0:
             raise ValueError(f"proprio_dim must be an int >= 0, got {proprio_dim!r}")
         if not 0 <= dropout < 1:
@@ -150,6 +169,8 @@ class BCPolicy(nn.Module):
         self.proprio_dim = proprio_dim
         self.action_dim = action_dim
         self.finetune_encoder = bool(finetune_encoder)
+        self.embed_bf16 = bool(embed_bf16) and not self.finetune_encoder
+        self._bf16_copy: list[VisionTransformer] = []  # a list: not a submodule, not in state_dict
         if augment is True:
             augment = AugmentConfig()
         self.augment_config: AugmentConfig | None = augment or None
@@ -179,6 +200,11 @@ class BCPolicy(nn.Module):
         self._act_generator: torch.Generator | None = None
 
     # -- modes and parameters ----------------------------------------------------------------
+    @property
+    def needs_image(self) -> bool:
+        """Whether :meth:`act` reads ``obs["image"]`` (not for a proprio-only policy)."""
+        return self.encoder is not None
+
     @property
     def encoder_mode(self) -> str:
         return "finetune" if self.finetune_encoder else "frozen"
@@ -250,9 +276,47 @@ class BCPolicy(nn.Module):
         with torch.no_grad():
             return self.encoder(self.encoder.normalise(x))
 
+    @torch.no_grad()
+    def embed_frozen(self, images: torch.Tensor) -> torch.Tensor:
+        """``(B, 3, H, W)`` uint8 / [0, 1] images -> ``(B, D)`` float32 embeddings for acting, no
+        augmentation; the encoder runs on chunks of :data:`EMBED_CHUNK`, so a row's embedding does
+        not depend on ``B`` or on the other rows (bfloat16 weights with ``embed_bf16``)."""
+        if self.encoder is None:
+            raise RuntimeError("this policy has no encoder: pass embeddings, not images")
+        if images.ndim != 4 or images.shape[1] != 3:
+            raise ValueError(f"expected (B, 3, H, W) images, got {tuple(images.shape)}")
+        encoder = self.encoder
+        if self.embed_bf16:
+            if not self._bf16_copy:
+                import copy
+
+                self._bf16_copy.append(copy.deepcopy(self.encoder).to(torch.bfloat16).eval())
+            encoder = self._bf16_copy[0]
+        was_training = encoder.training
+        if was_training:  # (a module-tree walk: only when needed, this runs every step)
+            encoder.eval()
+        out = []
+        try:
+            for start in range(0, images.shape[0], EMBED_CHUNK):
+                x = resize_square(images_to_float(images[start : start + EMBED_CHUNK]), self.image_size)
+                n = x.shape[0]
+                if n < EMBED_CHUNK:
+                    x = torch.cat([x, x[-1:].expand(EMBED_CHUNK - n, -1, -1, -1)])
+                x = self.encoder.normalise(x)  # float32, the encoder's mean/std buffers
+                if self.embed_bf16:
+                    x = x.to(torch.bfloat16)
+                out.append(encoder(x)[:n].float())
+        finally:
+            if was_training:
+                encoder.train()
+        return torch.cat(out) if out else torch.zeros(0, self.embed_dim)
+
     def features(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
         """The MLP's output ``(B, hidden[-1])`` for a batch (embedding or image, plus proprio)."""
-        if self.finetune_encoder or EMBEDDING not in batch:
+        if self.embed_dim == 0:
+            rows = batch[PROPRIO].shape[0]
+            embedding = torch.zeros(rows, 0, device=self.action_low.device)
+        elif self.finetune_encoder or EMBEDDING not in batch:
             if IMAGE not in batch:
                 wanted = "image" if self.finetune_encoder else "embedding or image"
                 raise KeyError(f"the batch needs {wanted!r} ({self.encoder_mode} encoder); it has {sorted(batch)}")
@@ -289,35 +353,72 @@ class BCPolicy(nn.Module):
 
     def act(self, obs: Mapping[str, np.ndarray], generator: torch.Generator | None = None,
             mode: str = "sample") -> np.ndarray:
-        """One action for one observation: eval mode, no grad, a low-noise GMM sample.
+        """One action for one observation: :meth:`act_batch` of one row (same action as in any batch).
 
         ``obs`` holds ``image`` ``(S, S, 3)`` uint8 (or ``embedding`` ``(D,)`` in frozen mode)
         and ``proprio`` ``(proprio_dim,)``. The mode is drawn from the mixing distribution
         (``mode="sample"``) or is the most likely one (``"most_likely"``), with ``generator``
         (else the one :meth:`reset` seeded, else torch's global one). Returns the action in the
-        env's units, clipped to :data:`ACTION_BOUNDS`, as ``(action_dim,)`` float32. The module's
-        train/eval mode is restored afterwards.
+        env's units, clipped to :data:`ACTION_BOUNDS`, as ``(action_dim,)`` float32.
         """
+        return self.act_batch([obs], [generator if generator is not None else self._act_generator], mode)[0]
+
+    def act_batch(self, observations: Sequence[Mapping[str, np.ndarray]],
+                  generators: Sequence[torch.Generator | None], mode: str = "sample") -> np.ndarray:
+        """``(n, action_dim)`` float32 actions for ``n`` observations, row ``i`` drawn with
+        ``generators[i]`` (``None``: torch's global generator): eval mode, no grad, a low-noise
+        GMM sample per row. A row's action depends on its observation and generator only, not on
+        the batch (module docstring). The module's train/eval mode is restored afterwards."""
         self._require_fitted()
+        if len(generators) != len(observations):
+            raise ValueError(f"{len(observations)} observations but {len(generators)} generators")
+        if not observations:
+            return np.zeros((0, self.action_dim), np.float32)
         device = self.action_low.device
-        batch: dict[str, torch.Tensor] = {}
-        if EMBEDDING in obs and not self.finetune_encoder:
-            batch[EMBEDDING] = torch.as_tensor(np.asarray(obs[EMBEDDING]), dtype=torch.float32, device=device)[None]
-        else:
-            image = np.asarray(obs[IMAGE])
-            if image.ndim != 3 or image.shape[2] != 3:
-                raise ValueError(f"obs['image'] must be (S, S, 3), got {image.shape}")
-            batch[IMAGE] = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].to(device)
-        if self.proprio_dim:
-            batch[PROPRIO] = torch.as_tensor(np.asarray(obs[PROPRIO]), dtype=torch.float32, device=device)[None]
         was_training = self.training
-        self.eval()
+        if was_training:
+            self.eval()
         try:
             with torch.no_grad():
-                if generator is None:
-                    generator = self._act_generator
-                sample = self.head.sample(self.features(batch), low_noise=True, generator=generator, mode=mode)
-                action = self.unnormalise_action(sample)[0].clamp(*ACTION_BOUNDS)
+                rows: dict[str, torch.Tensor] = {}
+                if self.embed_dim == 0:
+                    pass
+                elif all(EMBEDDING in o for o in observations) and not self.finetune_encoder:
+                    rows[EMBEDDING] = torch.as_tensor(np.stack([np.asarray(o[EMBEDDING]) for o in observations]),
+                                                      dtype=torch.float32, device=device)
+                else:
+                    images = [np.asarray(o[IMAGE]) for o in observations]
+                    for image in images:
+                        if image.ndim != 3 or image.shape[2] != 3:
+                            raise ValueError(f"obs['image'] must be (S, S, 3), got {image.shape}")
+                    x = torch.from_numpy(np.ascontiguousarray(np.stack(images))).permute(0, 3, 1, 2).to(device)
+                    rows[EMBEDDING] = self.embed_frozen(x)
+                if self.proprio_dim:
+                    rows[PROPRIO] = torch.as_tensor(np.stack([np.asarray(o[PROPRIO]) for o in observations]),
+                                                    dtype=torch.float32, device=device)
+                params = self._chunked_params(rows, len(observations))
+                actions = []
+                for i, generator in enumerate(generators):  # each row's own draws
+                    sample = self.head.draw(GMMParams(*(p[i : i + 1] for p in params)), generator, mode)
+                    actions.append(self.unnormalise_action(sample)[0].clamp(*ACTION_BOUNDS))
         finally:
-            self.train(was_training)
-        return action.cpu().numpy().astype(np.float32)
+            if was_training:
+                self.train()
+        return torch.stack(actions).cpu().numpy().astype(np.float32)
+
+    def _chunked_params(self, rows: Mapping[str, torch.Tensor], n: int) -> GMMParams:
+        """The GMM's low-noise params for ``n`` rows, computed on chunks of :data:`EMBED_CHUNK`
+        rows (the last padded), so each row's values do not depend on ``n``."""
+        out = []
+        for start in range(0, n, EMBED_CHUNK):
+            chunk = {k: v[start : start + EMBED_CHUNK] for k, v in rows.items()}
+            m = min(EMBED_CHUNK, n - start)
+            chunk = {k: torch.cat([v, v[-1:].expand(EMBED_CHUNK - m, *v.shape[1:])]) if m < EMBED_CHUNK else v
+                     for k, v in chunk.items()}
+            x = chunk[EMBEDDING].float() if self.embed_dim else torch.zeros(EMBED_CHUNK, 0,
+                                                                             device=self.action_low.device)
+            if self.proprio_dim:
+                x = torch.cat([x, self.normalise_proprio(chunk[PROPRIO]).to(x.device)], dim=1)
+            params = self.head.params(self.mlp(self.input_norm(x)), low_noise=True)
+            out.append(GMMParams(*(p[:m] for p in params)))
+        return GMMParams(*(torch.cat([o[j] for o in out]) for j in range(3)))

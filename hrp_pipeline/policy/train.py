@@ -1,15 +1,20 @@
 """The ``train_policy`` stage: a GMM behaviour-cloning policy on one encoder for one task.
 
-``frozen`` (the CPU default, as in CortexBench): the encoder embeds every demo frame once (bf16
-autocast where enabled), and the policy trains on the cached embeddings. ``finetune`` (the
+``frozen`` (the CPU default, as in CortexBench): the encoder embeds every demo frame once, through
+the same :meth:`BCPolicy.embed_frozen` that embeds the live frames at evaluation (bfloat16 weights
+with ``embed_bf16``), and the policy trains on the cached embeddings. ``finetune`` (the
 paper's protocol): the encoder trains end to end on augmented images. Either way the one
 training loop of :mod:`hrp_pipeline.training` runs it, seeded and resumable.
+
+Reference policies (the evaluation's rows that show what any encoder adds), one registered name
+each in :data:`REFERENCES`: ``proprio``, the same policy with no image at all (proprioception
+only); ``random``, the same policy on a frozen encoder of the base's architecture with random
+weights (seeded by the policy seed), saved inside the policy directory.
 """
 
 from __future__ import annotations
 
 import json
-from contextlib import nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -20,14 +25,16 @@ import torch
 
 from hrp_pipeline import contract
 from hrp_pipeline.config import from_mapping
-from hrp_pipeline.encoders.checkpoints import load_encoder
+from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer
-from hrp_pipeline.images import resize_square
 from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, IMAGE, PROPRIO, BCPolicy, augment_seeds, bc_loss
 from hrp_pipeline.training import LoopConfig, train_loop
 
 ENCODER_MODES = ("frozen", "finetune")
+REFERENCES = ("proprio", "random")
 POLICY_WEIGHTS, POLICY_METADATA = "policy.safetensors", "policy.json"
+RANDOM_ENCODER_DIR = "encoder"  # inside a ``random`` reference policy's directory
+RANDOM_ENCODER_SEED_OFFSET = 7_919  # its weights' seed: policy seed + this
 
 
 @dataclass(frozen=True)
@@ -42,6 +49,7 @@ class PolicyConfig:
     modes: int = 5
     augment: bool = True  # random resized crop + blur (finetune mode; frozen embeddings are fixed)
     bf16: bool = True
+    embed_bf16: bool = True  # frozen mode: the encoder embeds demos and live frames in bfloat16
     log_every: int = 100
     checkpoint_every: int = 1000
 
@@ -59,41 +67,51 @@ class PolicyConfig:
         return from_mapping(cls, params.get("policy"), "policy")
 
 
-def _as_float_images(images: np.ndarray, size: int) -> torch.Tensor:
-    x = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(255)
-    return resize_square(x, size)  # the same resize as BCPolicy.act, so embeddings agree
+def random_encoder_like(encoder: VisionTransformer, seed: int) -> VisionTransformer:
+    """A fresh encoder of ``encoder``'s architecture and normalisation, weights drawn from ``seed``."""
+    state = torch.get_rng_state()
+    torch.manual_seed(seed)
+    try:
+        fresh = VisionTransformer(**encoder.arch)
+    finally:
+        torch.set_rng_state(state)
+    fresh.set_normalisation(**encoder.normalisation)
+    return fresh
 
 
-@torch.no_grad()
-def embed_frames(encoder: VisionTransformer, images: np.ndarray, bf16: bool = True, batch: int = 64) -> torch.Tensor:
-    """(N, S, S, 3) uint8 -> (N, D) float32 embeddings (resized to the encoder's size, normalised)."""
-    encoder.eval()
-    out = []
-    for start in range(0, len(images), batch):
-        x = encoder.normalise(_as_float_images(images[start : start + batch], encoder.image_size))
-        with torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext():
-            out.append(encoder(x).float())
+def _embed_demos(policy: BCPolicy, images: np.ndarray, batch: int = 64) -> torch.Tensor:
+    """(N, S, S, 3) uint8 -> (N, D) float32: the evaluation's own embedding of each frame."""
+    out = [policy.embed_frozen(torch.from_numpy(np.ascontiguousarray(images[i : i + batch])).permute(0, 3, 1, 2))
+           for i in range(0, len(images), batch)]
     return torch.cat(out)
 
 
 def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, task: str, out_dir: Path,
-                     seed: int = 0, log=None, stop_at: int | None = None) -> dict:
+                     seed: int = 0, log=None, stop_at: int | None = None, reference: str | None = None) -> dict:
     """Train the policy of (encoder, task) with ``seed`` (initialisation, batches, augmentation) and
-    write ``out_dir`` (weights + metadata)."""
+    write ``out_dir`` (weights + metadata). ``reference`` (one of :data:`REFERENCES`): the
+    proprio-only policy, or one on a random encoder of ``encoder_dir``'s architecture."""
+    if reference is not None and reference not in REFERENCES:
+        raise ValueError(f"reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
     torch.manual_seed(seed)
     demos = contract.open_demos(contract.demos_path(demos_dir, task))
     images, proprio, actions = demos["images"][:], demos["proprio"][:], demos["actions"][:]
-    encoder = load_encoder(encoder_dir, "native")
-    finetune = config.encoder_mode == "finetune"
-    policy = BCPolicy(encoder.embed_dim, proprio.shape[1], actions.shape[1], config.hidden, config.dropout,
-                      config.modes, encoder=encoder, finetune_encoder=finetune, augment=config.augment and finetune)
+    encoder: VisionTransformer | None = load_encoder(encoder_dir, "native")
+    if reference == "proprio":
+        encoder = None
+    elif reference == "random":
+        encoder = random_encoder_like(encoder, seed + RANDOM_ENCODER_SEED_OFFSET)
+    finetune = config.encoder_mode == "finetune" and encoder is not None
+    policy = BCPolicy(encoder.embed_dim if encoder else 0, proprio.shape[1], actions.shape[1], config.hidden,
+                      config.dropout, config.modes, encoder=encoder, finetune_encoder=finetune,
+                      augment=config.augment and finetune, embed_bf16=config.embed_bf16)
     policy.fit_normaliser(proprio, actions)
     data = {PROPRIO: torch.from_numpy(proprio), ACTION: torch.from_numpy(actions)}
     if finetune:
         data[IMAGE] = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)
-    else:
-        # Once per frame, cached for all steps; fp32 like act(), so train and test embeddings agree.
-        data[EMBEDDING] = embed_frames(encoder, images, bf16=False)
+    elif encoder is not None:
+        # Once per frame, cached for all steps; computed as act_batch() computes it at evaluation.
+        data[EMBEDDING] = _embed_demos(policy, images)
     n = len(actions)
 
     def make_batch(step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
@@ -109,25 +127,37 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
                log=log, stop_at=stop_at)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    # A frozen encoder is not copied into every policy: the metadata names it instead.
+    # A frozen encoder is not copied into every policy: the metadata names it instead (a random
+    # reference encoder exists nowhere else: it is saved next to the policy).
     state = {k: v.contiguous() for k, v in policy.state_dict().items() if finetune or not k.startswith("encoder.")}
     safetensors.torch.save_file(state, out / POLICY_WEIGHTS)
-    meta = {"task": task, "seed": seed, "encoder_dir": str(encoder_dir), "config": asdict(config), "n_frames": n,
-            "n_episodes": int(demos["episode_ends"].shape[0]), "embed_dim": encoder.embed_dim,
-            "proprio_dim": int(proprio.shape[1]), "action_dim": int(actions.shape[1])}
+    if reference == "random":
+        save_native(encoder, out / RANDOM_ENCODER_DIR, source={"init": "random", "like": str(encoder_dir),
+                                                                "seed": seed + RANDOM_ENCODER_SEED_OFFSET})
+    meta = {"task": task, "seed": seed, "encoder_dir": str(encoder_dir), "reference": reference,
+            "config": asdict(config), "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
+            "embed_dim": encoder.embed_dim if encoder else 0, "proprio_dim": int(proprio.shape[1]),
+            "action_dim": int(actions.shape[1])}
     (out / POLICY_METADATA).write_text(json.dumps(meta, indent=2) + "\n")
     return meta
 
 
 def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy:
-    """A trained policy with its encoder, ready to ``act``."""
+    """A trained policy with its encoder, ready to ``act`` (a reference policy brings its own, or none)."""
     policy_dir = Path(policy_dir)
     meta = json.loads((policy_dir / POLICY_METADATA).read_text())
-    config = PolicyConfig(**{**meta["config"], "hidden": tuple(meta["config"]["hidden"])})
-    encoder = load_encoder(encoder_dir or meta["encoder_dir"], "native")
-    finetune = config.encoder_mode == "finetune"
+    config = PolicyConfig(**{"embed_bf16": False, **meta["config"], "hidden": tuple(meta["config"]["hidden"])})
+    reference = meta.get("reference")
+    if reference == "proprio":
+        encoder = None
+    elif reference == "random":
+        encoder = load_encoder(policy_dir / RANDOM_ENCODER_DIR, "native")
+    else:
+        encoder = load_encoder(encoder_dir or meta["encoder_dir"], "native")
+    finetune = config.encoder_mode == "finetune" and encoder is not None
     policy = BCPolicy(meta["embed_dim"], meta["proprio_dim"], meta["action_dim"], config.hidden, config.dropout,
-                      config.modes, encoder=encoder, finetune_encoder=finetune, augment=False)
+                      config.modes, encoder=encoder, finetune_encoder=finetune, augment=False,
+                      embed_bf16=config.embed_bf16)
     state = safetensors.torch.load_file(policy_dir / POLICY_WEIGHTS)
     missing, unexpected = policy.load_state_dict(state, strict=False)
     assert not unexpected, unexpected

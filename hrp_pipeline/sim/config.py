@@ -15,7 +15,9 @@ class SimConfig:
     camera: str = "top_cap2"
     image_size: int = 128  # rendered frames (square)
     demos_per_task: int = 10
-    eval_episodes: int = 3
+    eval_episodes: int = 10
+    eval_batch: int = 8  # envs stepping together in each evaluation worker (outcomes do not depend on it)
+    references: tuple[str, ...] = ("proprio",)  # reference policies evaluated beside base and HRP
     seed: int = 0
     workers: int = 2
 
@@ -23,13 +25,20 @@ class SimConfig:
     DEMOS_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.demos_per_task",
                                                "sim.seed")
     EVAL_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.eval_episodes",
-                                              "sim.seed", "sim.workers", "seeds")
+                                              "sim.eval_batch", "sim.references", "sim.seed", "sim.workers",
+                                              "seeds")
+    #: Reference policies (hrp_pipeline.policy.train.REFERENCES; not imported: no torch here).
+    REFERENCES: ClassVar[tuple[str, ...]] = ("proprio", "random")
 
     def __post_init__(self) -> None:
         unknown = [t for t in self.tasks if t not in TASKS]
         if unknown or not self.tasks:
             raise ValueError(f"tasks must be a non-empty list of {', '.join(TASKS)}; unknown: {unknown}")
-        for name in ("image_size", "demos_per_task", "eval_episodes", "workers"):
+        unknown = [r for r in self.references if r not in self.REFERENCES]
+        if unknown or len(set(self.references)) != len(self.references):
+            raise ValueError(f"references must be distinct names of {', '.join(self.REFERENCES)}, got "
+                             f"{list(self.references)}")
+        for name in ("image_size", "demos_per_task", "eval_episodes", "eval_batch", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 

@@ -25,6 +25,8 @@ How the pieces fit (REFERENCE.md sections 7 and 8):
   cameras have their +y pointing down in the world and come out rotated by 180 degrees, so their
   frames are rotated back (both axes flipped). The rule: rotate iff the camera's up axis has a
   negative world-z component (:func:`needs_rotation`).
+- **No image.** ``make_env(..., render=False)`` builds no renderer and its observations have no
+  ``"image"`` (for agents that read only proprio or state: 10-30x faster steps).
 - **Episodes.** Horizon 500 steps. MetaWorld never stops at success; ``step`` reports the
   ``success`` flag and the caller decides when to stop.
 """
@@ -169,13 +171,15 @@ class SimEnv:
     Build it with :func:`make_env`. Use it as a context manager, or call :meth:`close`.
     """
 
-    def __init__(self, task: str, seed: int, image_size: int, camera: str, fast_render: bool = True):
+    def __init__(self, task: str, seed: int, image_size: int, camera: str, fast_render: bool = True,
+                 render: bool = True):
         if not 8 <= image_size <= MAX_IMAGE_SIZE:
             raise ValueError(f"image_size must be in [8, {MAX_IMAGE_SIZE}], got {image_size}")
         self.task = task
         self.image_size = image_size
         self.camera = camera
         self.fast_render = fast_render
+        self.renders = bool(render)
         self.max_episode_steps = HORIZON
         self._env: Any = _env_class(task)(render_mode=None, width=image_size, height=image_size)
         names = camera_names(self._env.model)
@@ -188,7 +192,8 @@ class SimEnv:
         self._steps = 0
         try:
             self._make_goal_observable(seed)
-            self._make_renderer()
+            if self.renders:
+                self._make_renderer()
         except Exception:
             self._env.close()
             raise
@@ -260,7 +265,7 @@ class SimEnv:
     def render(self) -> np.ndarray:
         """The current frame from the env's camera: (S, S, 3) uint8 RGB, upright, never blank."""
         if self._renderer is None:
-            raise RuntimeError("render() after close()")
+            raise RuntimeError("render() after close()" if self.renders else "this env was made with render=False")
         self._renderer.update_scene(self._env.data, camera=self.camera_id)
         frame = self._renderer.render()
         if self._rotate:
@@ -269,11 +274,8 @@ class SimEnv:
 
     def _observation(self, state: np.ndarray) -> dict[str, np.ndarray]:
         state = np.array(state, dtype=np.float64)
-        return {
-            "image": self.render(),
-            "proprio": state[:PROPRIO_DIM].astype(np.float32),
-            "state": state,
-        }
+        obs = {"image": self.render()} if self.renders else {}
+        return {**obs, "proprio": state[:PROPRIO_DIM].astype(np.float32), "state": state}
 
     # -- clean-up ----------------------------------------------------------------------------
     def _close_renderer(self) -> None:
@@ -300,11 +302,12 @@ class SimEnv:
 
 
 def make_env(
-    task: str, seed: int, image_size: int = 128, camera: str = "top_cap2", *, fast_render: bool = True
+    task: str, seed: int, image_size: int = 128, camera: str = "top_cap2", *, fast_render: bool = True,
+    render: bool = True,
 ) -> SimEnv:
     """One rendering env for ``task``. ``fast_render=False`` keeps MetaWorld's slow default visuals
-    (4x MSAA, shadows, reflections); it exists for benchmarks."""
-    return SimEnv(task, seed, image_size, camera, fast_render=fast_render)
+    (4x MSAA, shadows, reflections); it exists for benchmarks. ``render=False``: no images."""
+    return SimEnv(task, seed, image_size, camera, fast_render=fast_render, render=render)
 
 
 def write_camera_views(out_dir: str | Path, camera: str = "top_cap2", image_size: int = 256) -> list[Path]:

@@ -1,0 +1,95 @@
+"""Paired comparison of two policies evaluated from the same starts: is one better than the other?
+
+Each pair is one (policy seed, episode start) evaluated with both policies; each outcome is 0/1.
+Of ``n`` pairs, ``a`` both succeed, ``b`` only the first (``"hrp"``) succeeds, ``c`` only the
+second (``"base"``) and ``d`` neither. The difference of the success rates is ``(b - c) / n``.
+
+- **Test: exact McNemar** (a two-sided binomial test of ``b`` out of ``b + c`` discordant pairs at
+  1/2, :func:`scipy.stats.binomtest`). The outcomes are binary and ``n`` is small (tens), so a
+  paired t-test's normal approximation does not hold; the exact test does at any ``n``, and it
+  uses only the pairs where the policies disagree, which is where the pairing pays.
+- **95% interval of the difference: Newcombe's hybrid score interval for paired proportions**
+  (Newcombe 1998, method 10): Wilson score intervals of both rates, combined with the pairs'
+  correlation. Unlike the Wald interval it stays inside [-1, 1] and keeps its coverage near
+  95% for small ``n`` and rates near 0 or 1. scipy has no paired-proportion interval, so the
+  few lines are written here (tested against the Wilson intervals they are built from, by hand).
+- **Verdict**: ``better`` / ``worse`` when the exact test rejects at 5% (in the direction of the
+  difference), else ``not distinguishable`` at that ``n``. The verdict follows the test; the
+  interval shows the size. Pairs within one policy seed share that policy, so the test treats
+  (seed, start) pairs as independent draws, as the evaluation's design intends; per-task tests
+  are not corrected for multiplicity (the pooled "average" is the primary comparison).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from scipy.stats import binomtest, norm
+
+ALPHA = 0.05
+
+
+def wilson(successes: int, n: int, z: float) -> tuple[float, float]:
+    """Wilson score interval of a proportion."""
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def newcombe_paired(a: int, b: int, c: int, d: int, level: float = 0.95) -> tuple[float, float]:
+    """Newcombe's method-10 interval of ``p1 - p2`` for paired binary outcomes (p1 = (a+b)/n)."""
+    n = a + b + c + d
+    if n == 0:
+        return -1.0, 1.0
+    z = float(norm.ppf(0.5 + level / 2))
+    p1, p2 = (a + b) / n, (a + c) / n
+    l1, u1 = wilson(a + b, n, z)
+    l2, u2 = wilson(a + c, n, z)
+    denominator = (a + b) * (c + d) * (a + c) * (b + d)
+    phi = (a * d - b * c) / math.sqrt(denominator) if denominator else 0.0
+    delta = p1 - p2
+    lower = delta - math.sqrt(max(0.0, (p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2))
+    upper = delta + math.sqrt(max(0.0, (u1 - p1) ** 2 - 2 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2) ** 2))
+    return max(-1.0, lower), min(1.0, upper)
+
+
+def mcnemar_exact(b: int, c: int) -> float:
+    """Two-sided exact McNemar p-value from the discordant counts (1.0 when there are none)."""
+    return float(binomtest(b, b + c, 0.5).pvalue) if b + c else 1.0
+
+
+def verdict(delta: float, p_value: float, alpha: float = ALPHA) -> str:
+    if p_value < alpha:
+        return "better" if delta > 0 else "worse"
+    return "not distinguishable"
+
+
+def paired_difference(first: Sequence[bool], second: Sequence[bool]) -> dict:
+    """``first`` minus ``second`` over aligned pairs: the difference, its 95% interval, the exact
+    McNemar p-value, the counts and the verdict (module docstring)."""
+    if len(first) != len(second):
+        raise ValueError(f"paired outcomes must align: {len(first)} vs {len(second)}")
+    a = sum(1 for x, y in zip(first, second) if x and y)
+    b = sum(1 for x, y in zip(first, second) if x and not y)
+    c = sum(1 for x, y in zip(first, second) if not x and y)
+    n = len(first)
+    d = n - a - b - c
+    delta = (b - c) / n if n else 0.0
+    low, high = newcombe_paired(a, b, c, d)
+    p_value = mcnemar_exact(b, c)
+    return {"delta": delta, "ci_low": low, "ci_high": high, "p_value": p_value, "n": n,
+            "only_first": b, "only_second": c, "both": a, "neither": d, "verdict": verdict(delta, p_value)}
+
+
+def describe(stats: dict, first: str = "HRP", second: str = "base") -> str:
+    """One sentence: the difference, its interval, the p-value and what they say."""
+    head = (f"{first} − {second} = {stats['delta']:+.2f} (95% CI {stats['ci_low']:+.2f} to {stats['ci_high']:+.2f}; "
+            f"exact McNemar p = {stats['p_value']:.3g}; {stats['only_first']} pairs only {first} succeeds, "
+            f"{stats['only_second']} only {second}, n = {stats['n']} pairs)")
+    if stats["verdict"] == "not distinguishable":
+        return f"{head}: not distinguishable at this sample size."
+    return f"{head}: {first} is {stats['verdict']} than {second} (p < {ALPHA:g})."
