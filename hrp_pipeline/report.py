@@ -9,7 +9,9 @@ is dropped when another row has the same params and results (``make run`` on an 
 checkout reproduces the baseline).
 
 Tables: one per experiment (initial representation x method, success per task and average,
-± standard error, like the paper's sim table), then the paper's two ablation tables wherever
+± standard error, like the paper's sim table, with the reference rows first: no image and a
+random-init encoder, from the same starts), the paired difference HRP minus base per task with
+its 95% interval, exact McNemar p-value and verdict (``metrics/eval_paired.json``), then the paper's two ablation tables wherever
 experiments differ only in the loss weights (the loss ablation) or only in the fine-tuning scheme
 (LayerNorm vs all weights), the label QA of every revision, and how to rerun each row.
 """
@@ -25,6 +27,8 @@ from typing import Any
 
 import yaml
 
+from hrp_pipeline.sim.paired import describe
+
 #: The report prints every param of every row: dvc.yaml lists all of params.yaml for it.
 PARAMS = ("future_offset", "lambda_ct", "lambda_hand", "lambda_obj", "finetune_scheme", "seeds", "ingest", "detect",
           "extract", "encoder", "pretrain", "sim", "policy")
@@ -33,7 +37,16 @@ PAPER_LAMBDAS = {"lambda_ct": 0.005, "lambda_hand": 0.5, "lambda_obj": 0.05}
 DROPPED = {"lambda_ct": "No Contact", "lambda_hand": "No Hand", "lambda_obj": "No Object"}
 FORMAT_NAMES = {"mae": "MAE", "vc1": "VC-1", "mvp": "MVP", "dino": "DINO", "clip": "CLIP", "hrp": "HRP (released)",
                 "timm": "timm ViT", "native": "native"}
-METHODS = {"base": "Baseline", "hrp": "+ HRP (Ours)"}
+METHODS = {"proprio": "Reference: no image (proprio only)", "random": "Reference: random-init encoder",
+           "base": "Baseline", "hrp": "+ HRP (Ours)"}
+PAIRED_NOTE = ("The paired difference: every (policy seed, episode start) is evaluated with both the base and the "
+               "HRP policy, so each start is a pair of 0/1 outcomes. The p-value is the exact McNemar test "
+               "(two-sided binomial test of the pairs where only HRP succeeds against those where only base "
+               "succeeds): valid for binary outcomes at any sample size, where a paired t-test's normal "
+               "approximation is not. The 95% interval of HRP − base is Newcombe's hybrid score interval for "
+               "paired proportions (good coverage at small n and rates near 0 or 1). Verdict: better or worse "
+               "when p < 0.05, else not distinguishable at that sample size; tasks are not corrected for "
+               "multiplicity, the pooled row (all tasks) is the primary comparison.")
 SCHEMES = {"layernorm": "LayerNorm (Ours)", "all": "All Weights"}
 QA_KEYS = ("wrist_error_frac_median", "object_iou_median", "contact_error_frac_median",
            "homography_error_px_median", "n_samples")
@@ -54,6 +67,7 @@ class Revision:
     labels_qa: dict[str, Any] = field(default_factory=dict)
     lock: dict[str, Any] = field(default_factory=dict)
     also: list[str] = field(default_factory=list)  # other names of the same results
+    paired: dict[str, Any] = field(default_factory=dict)  # metrics/eval_paired.json ({} for older revisions)
 
     @property
     def tasks(self) -> list[str]:
@@ -80,7 +94,8 @@ def _read_revision(root: Path, rev: str, name: str) -> Revision | None:
     if evaluation is None or params is None:
         return None
     return Revision(name, rev, yaml.safe_load(params) or {}, json.loads(evaluation),
-                    json.loads(read("metrics/labels_qa.json") or "{}"), yaml.safe_load(read("dvc.lock") or "{}") or {})
+                    json.loads(read("metrics/labels_qa.json") or "{}"), yaml.safe_load(read("dvc.lock") or "{}") or {},
+                    paired=json.loads(read("metrics/eval_paired.json") or "{}"))
 
 
 def collect_revisions(root: str | Path = ".") -> list[Revision]:
@@ -174,6 +189,12 @@ def data_hashes(lock: dict) -> dict[str, str]:
 # Markdown
 
 
+def _paired_cells(stats: dict) -> list[str]:
+    """Δ, its 95% interval, the p-value and the verdict of one paired comparison."""
+    return [f"{stats['delta']:+.2f}", f"[{stats['ci_low']:+.2f}, {stats['ci_high']:+.2f}]", f"{stats['p_value']:.3g}",
+            stats["verdict"]]
+
+
 def _cell(stats: dict) -> str:
     return f"{stats['mean']:.2f} ± {stats['stderr']:.2f}"
 
@@ -248,10 +269,15 @@ def render(revisions: list[Revision], figures: dict[str, str]) -> str:
                                                                             else "(none)")
         seeds, episodes = r.params.get("seeds", [0]), r.params.get("sim", {}).get("eval_episodes", "?")
         base, hrp = r.eval["base"]["average"], r.eval["hrp"]["average"]
-        rows.append([names, shown, f"{len(seeds)} x {episodes}", _cell(base), _cell(hrp),
-                     f"{hrp['mean'] - base['mean']:+.2f}"])
-    lines += _table(["Experiment", "Params changed vs the baseline", "Seeds x episodes", "Baseline avg.",
-                     "+ HRP avg.", "Δ"], rows)
+        pooled = r.paired.get("hrp-base", {}).get("average")
+        rows.append([names, shown, f"{len(seeds)} x {episodes}", *(_cell(r.eval[k]["average"]) if k in r.eval
+                                                                   else "—" for k in ("proprio", "random")),
+                     _cell(base), _cell(hrp), *(_paired_cells(pooled) if pooled else
+                                                 [f"{hrp['mean'] - base['mean']:+.2f}", "—", "—", "—"])])
+    lines += _table(["Experiment", "Params changed vs the baseline", "Seeds x episodes", "No image avg.",
+                     "Random enc. avg.", "Baseline avg.", "+ HRP avg.", "Δ (HRP − base)", "95% CI", "p",
+                     "HRP vs base"], rows)
+    lines += ["", PAIRED_NOTE]
     if "experiments" in figures:
         lines += ["", f"![average success per experiment]({figures['experiments']})"]
     lines.append("")
@@ -263,9 +289,19 @@ def render(revisions: list[Revision], figures: dict[str, str]) -> str:
     for r in revisions:
         lines += [f"## {', '.join([r.name, *r.also])}", ""]
         rep = initial_representation(r.params)
+        order = sorted(r.eval, key=lambda e: list(METHODS).index(e) if e in METHODS else len(METHODS))
         lines += _table(["Initial representation", "Method", *_task_header(r.tasks)],
                         [[rep if i == 0 else "", METHODS.get(enc, enc), *_success_cells(r.eval[enc], r.tasks)]
-                         for i, enc in enumerate(r.eval)])
+                         for i, enc in enumerate(order)])
+        if "hrp-base" in r.paired:
+            paired = r.paired["hrp-base"]
+            lines += ["", "Paired over (seed, start), HRP − base:", "",
+                      *_table(["Task", "Δ (HRP − base)", "95% CI", "p (exact McNemar)", "Verdict", "only HRP / only base",
+                               "pairs"],
+                              [[t.removesuffix("-v3") if t != "average" else "all tasks", *_paired_cells(paired[t]),
+                                f"{paired[t]['only_first']} / {paired[t]['only_second']}", str(paired[t]["n"])]
+                               for t in [*r.tasks, "average"]]),
+                      "", f"In words: {describe(paired['average'])}"]
         lines += ["", f"HRP: {condition(r.params)} ({', '.join(f'{k}={r.params.get(k)}' for k in PAPER_LAMBDAS)}), "
                       f"{SCHEMES.get(r.params.get('finetune_scheme'), '?')}; seeds {r.params.get('seeds', [0])}.",
                   "", f"Rerun: `{_rerun(r, baseline)}`", ""]

@@ -1,0 +1,98 @@
+"""Batched evaluation gives the same episodes as one env at a time, and as any worker count.
+
+A tiny policy acts on real rendered frames; the test compares every episode's actions step by
+step (bit for bit) between batch sizes 1 and 3, and the stage's per-episode rows between
+(1 worker, batch 1) and (2 workers, batch 3)."""
+
+import json
+from dataclasses import asdict
+
+import numpy as np
+import pytest
+import safetensors.torch
+import torch
+
+from hrp_pipeline.encoders.checkpoints import save_native
+from hrp_pipeline.encoders.vit import VisionTransformer
+from hrp_pipeline.policy.policy import BCPolicy
+from hrp_pipeline.policy.train import POLICY_METADATA, POLICY_WEIGHTS, PolicyConfig
+from hrp_pipeline.sim.config import SimConfig
+from hrp_pipeline.sim.evaluate import close_envs, eval_starts, run_episodes
+from hrp_pipeline.sim.metaworld_env import make_env
+
+pytestmark = pytest.mark.render
+TASK = "drawer-open-v3"
+
+
+def tiny_policy(seed: int, proprio_only: bool = False) -> BCPolicy:
+    torch.manual_seed(seed)
+    encoder = None if proprio_only else VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32)
+    policy = BCPolicy(0 if proprio_only else 32, 4, 4, hidden=(16, 16), encoder=encoder, embed_bf16=True)
+    rng = np.random.default_rng(seed)
+    policy.fit_normaliser(rng.normal(size=(16, 4)), rng.uniform(-1, 1, (16, 4)))
+    return policy.eval()
+
+
+class Recorder:
+    """Delegates to a policy; keeps each episode's (first state, actions) (episodes by generator)."""
+
+    def __init__(self, policy):
+        self.policy, self.episodes = policy, {}
+
+    def act_batch(self, observations, generators):
+        actions = self.policy.act_batch(observations, generators)
+        for obs, g, a in zip(observations, generators, actions):
+            self.episodes.setdefault(id(g), (g, obs["state"].tobytes(), []))[2].append(a.tobytes())
+        return actions
+
+    def trajectories(self):
+        return {first: actions for _, first, actions in self.episodes.values()}
+
+
+def test_every_episode_acts_the_same_for_batch_1_and_batch_3():
+    policy, starts = tiny_policy(0), eval_starts(0, 4)
+    runs = {}
+    for batch in (1, 3):
+        envs = [make_env(TASK, seed=0, image_size=32) for _ in range(batch)]
+        try:
+            recorder = Recorder(policy)
+            results = run_episodes(envs, recorder, starts, horizon=40, record_first=True)
+        finally:
+            close_envs(envs)
+        runs[batch] = (recorder.trajectories(), results)
+    (t1, r1), (t3, r3) = runs[1], runs[3]
+    assert len(t1) == 4 and t1 == t3  # the same 40 actions, bit for bit, in every episode
+    assert [(r.seed, r.success, r.steps) for r in r1] == [(r.seed, r.success, r.steps) for r in r3]
+    assert [r.seed for r in r1] == starts
+    assert all(np.array_equal(a, b) for a, b in zip(r1[0].frames, r3[0].frames, strict=True))
+    assert len({a for actions in t1.values() for a in actions}) > 100  # the actions do vary
+
+
+def save_policy(policy: BCPolicy, out, encoder_dir, reference=None) -> None:
+    out.mkdir(parents=True)
+    state = {k: v.contiguous() for k, v in policy.state_dict().items() if not k.startswith("encoder.")}
+    safetensors.torch.save_file(state, out / POLICY_WEIGHTS)
+    config = asdict(PolicyConfig(hidden=(16, 16)))
+    (out / POLICY_METADATA).write_text(json.dumps({"config": config, "embed_dim": policy.embed_dim,
+                                                   "proprio_dim": 4, "action_dim": 4, "reference": reference,
+                                                   "encoder_dir": str(encoder_dir)}))
+
+
+@pytest.mark.slow
+def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
+    from hrp_pipeline.evaluation import evaluate_rows, policy_dir
+
+    seeds = (0, 1)
+    for seed in seeds:
+        policy = tiny_policy(seed)
+        save_native(policy.encoder, tmp_path / "enc")
+        save_policy(policy, policy_dir(tmp_path / "policies", "base", TASK, seed), tmp_path / "enc")
+        save_policy(tiny_policy(seed, proprio_only=True), policy_dir(tmp_path / "policies", "proprio", TASK, seed),
+                    tmp_path / "enc", reference="proprio")
+    rows = {}
+    for workers, batch in ((1, 1), (2, 3)):
+        config = SimConfig(tasks=(TASK,), image_size=32, eval_episodes=2, eval_batch=batch, workers=workers)
+        found = evaluate_rows(config, seeds, {"base": tmp_path / "enc", "proprio": None}, tmp_path / "policies")
+        rows[workers] = [(r["encoder"], r["seed"], r["seeds"], r["successes"], r["steps"]) for r in found]
+    assert rows[1] == rows[2] and len(rows[1]) == 4
+    assert rows[1][0][2] == eval_starts(0, 2, 0) and rows[1][2][2] == eval_starts(0, 2, 1)

@@ -1,0 +1,45 @@
+"""The paired test of HRP vs base: counts, exact p-values and interval values derived by hand."""
+
+import numpy as np
+import pytest
+
+from hrp_pipeline.sim.paired import newcombe_paired, paired_difference, wilson
+
+
+def test_counts_difference_and_exact_mcnemar_by_hand():
+    first = [1, 1, 1, 1, 0, 0, 1, 0]
+    second = [1, 0, 0, 0, 0, 1, 1, 0]
+    s = paired_difference(first, second)
+    assert (s["both"], s["only_first"], s["only_second"], s["neither"], s["n"]) == (2, 3, 1, 2, 8)
+    assert s["delta"] == pytest.approx(2 / 8)
+    # two-sided binomial(4, 1/2) at 3: P(X >= 3) + P(X <= 1) = 2 * 5/16
+    assert s["p_value"] == pytest.approx(10 / 16) and s["verdict"] == "not distinguishable"
+    assert s["ci_low"] < s["delta"] < s["ci_high"]
+
+
+def test_verdict_follows_the_exact_test_in_both_directions():
+    better = paired_difference([1] * 7 + [0] * 3, [0] * 10)
+    assert better["p_value"] == pytest.approx(2 * 0.5**7) and better["verdict"] == "better"
+    worse = paired_difference([0] * 10, [1] * 7 + [0] * 3)
+    assert worse["verdict"] == "worse"
+    assert (worse["ci_low"], worse["ci_high"]) == pytest.approx((-better["ci_high"], -better["ci_low"]))
+    assert paired_difference([1, 0], [1, 0])["p_value"] == 1.0  # no discordant pair
+
+
+def test_newcombe_interval_when_every_pair_agrees_is_the_wilson_half_width():
+    # p1 = p2 = 1, no correlation term: the interval is +-(1 - Wilson lower bound of n/n) = +-z^2/(n + z^2).
+    n, z = 20, 1.959963984540054
+    low, high = newcombe_paired(n, 0, 0, 0)
+    assert low == pytest.approx(-z * z / (n + z * z)) and high == pytest.approx(z * z / (n + z * z))
+    assert wilson(n, n, z)[0] == pytest.approx(n / (n + z * z))
+
+
+def test_the_interval_covers_the_true_difference_about_95_percent_of_the_time_at_small_n():
+    rng = np.random.default_rng(0)
+    n, reps, covered = 20, 1500, 0
+    probs = np.array([0.35, 0.25, 0.1, 0.3])  # both, only first, only second, neither: true delta 0.15
+    for _ in range(reps):
+        a, b, c, d = rng.multinomial(n, probs)
+        low, high = newcombe_paired(int(a), int(b), int(c), int(d))
+        covered += low <= 0.15 <= high
+    assert 0.92 <= covered / reps <= 0.99
