@@ -61,6 +61,7 @@ detect:
     object_threshold: 0.5
     scale: 600             # shorter side the model sees (the demo's); longer side at most max_size
     max_size: 1000
+    rois: 300              # proposals per frame (the demo's); the RoI head's cost grows with it
     save_arrays: ""        # folder: also write <clip_id>.npz for detector doh_arrays ("" = no)
     wrists: ""             # folder of <clip_id>.wrist.npz hand keypoints ("" = hand-box centres)
   doh_arrays:              # outputs of the public 100DOH detector, one <clip_id>.npz per clip

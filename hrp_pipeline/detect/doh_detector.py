@@ -47,6 +47,7 @@ class DohConfig:
     object_threshold: float = 0.5  # objects kept when score >= this (the demo's thresh_obj)
     scale: int = 600  # shorter image side the model sees (the demo's TEST.SCALES)
     max_size: int = 1000  # longer side at most (the demo's TEST.MAX_SIZE)
+    rois: int = 300  # proposals per frame after the RPN's NMS (the demo's TEST.RPN_POST_NMS_TOP_N)
     save_arrays: str = ""  # folder: also write <clip_id>.npz in the doh_arrays layout ("" = no)
     wrists: str = ""  # folder of <clip_id>.wrist.npz hand keypoints ("" = hand-box centres)
 
@@ -60,7 +61,7 @@ class DohConfig:
             raise ValueError(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
         if self.autocast not in AUTOCAST:
             raise ValueError(f"autocast must be one of {', '.join(AUTOCAST)}, got {self.autocast!r}")
-        for name in ("batch_size", "scale", "max_size"):
+        for name in ("batch_size", "scale", "max_size", "rois"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -90,10 +91,10 @@ class DohDetector(Detector):
         self.checkpoint = path if path.is_absolute() else Path(base_dir) / path
         self.save_dir = _folder(config.save_arrays, base_dir)
         self.wrist_dir = _folder(config.wrists, base_dir)
-        from hrp_pipeline.detect.doh_net import checkpoint_sha256, missing_checkpoint_error
+        from hrp_pipeline.detect.doh_net.checkpoint import checkpoint_sha256, where_to_get
 
-        if not self.checkpoint.is_file():
-            raise missing_checkpoint_error(self.checkpoint)
+        if not self.checkpoint.is_file():  # before any worker starts
+            raise FileNotFoundError(where_to_get(self.checkpoint))
         self.checkpoint_sha256 = checkpoint_sha256(self.checkpoint)
         self._runner = None
 
@@ -103,7 +104,7 @@ class DohDetector(Detector):
     def cache_config(self) -> dict:
         # The device and batch size do not change the detections beyond float rounding; the
         # precision does, measurably (benchmarks/bench_doh.py), so it enters the key.
-        keep = ("autocast", "hand_threshold", "object_threshold", "scale", "max_size")
+        keep = ("autocast", "hand_threshold", "object_threshold", "scale", "max_size", "rois")
         return {**{k: getattr(self.config, k) for k in keep}, "checkpoint_sha256": self.checkpoint_sha256}
 
     def input_fingerprint(self, clip: ClipInfo) -> dict:
@@ -117,7 +118,7 @@ class DohDetector(Detector):
             from hrp_pipeline.detect.doh_net import DohRunner, RunnerConfig, load_checkpoint
 
             config = self.config
-            net = load_checkpoint(self.checkpoint, device=_device(config.device))
+            net = load_checkpoint(self.checkpoint, device=_device(config.device), post_nms_top_n=config.rois)
             self._runner = DohRunner(net, RunnerConfig(
                 device=config.device, batch_size=config.batch_size, autocast=config.autocast,
                 scale=config.scale, max_size=config.max_size,

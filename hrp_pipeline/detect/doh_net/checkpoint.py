@@ -32,7 +32,7 @@ class CheckpointError(ValueError):
     """A checkpoint file does not hold the public detector's weights as expected."""
 
 
-def _where_to_get(path: Path) -> str:
+def where_to_get(path: Path) -> str:
     return (
         f"100DOH checkpoint not found at {path}. Download {PUBLIC_FILE} (the 'handobj_100K+ego' model, "
         "stored by the demo as models/res101_handobj_100K/pascal_voc/) from the link in the README of "
@@ -87,7 +87,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", **net_
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(_where_to_get(path))
+        raise FileNotFoundError(where_to_get(path))
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
