@@ -15,13 +15,13 @@ shape mismatch, raises :class:`CheckpointError` naming the first few with counts
 
 from __future__ import annotations
 
-import hashlib
 import pickle
 from pathlib import Path
 
 import torch
 
 from hrp_pipeline.detect.doh_net.model import POOLING_MODES, HandObjectNet
+from hrp_pipeline.hashing import file_sha256
 
 PUBLIC_FILE = "faster_rcnn_1_8_132028.pth"
 _OPTIONAL_SUFFIX = ".num_batches_tracked"
@@ -43,11 +43,7 @@ def where_to_get(path: Path) -> str:
 
 def checkpoint_sha256(path: str | Path) -> str:
     """Hex SHA-256 of the file's bytes (to record which weights produced a run)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
+    return file_sha256(path)
 
 
 def _listing(keys: list[str]) -> str:
