@@ -44,9 +44,10 @@ def report_rows(root: Path, name: str = "results.md") -> dict[str, tuple[float, 
     rows = {}
     for line in summary.splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
-        if len(cells) == 6 and re.fullmatch(r"[\d.]+ ± [\d.]+", cells[3]):
+        # name, params, seeds x episodes, no image, random encoder, base, HRP, Δ, CI, p, verdict
+        if len(cells) == 11 and re.fullmatch(r"[\d.]+ ± [\d.]+", cells[5]):
             for name in cells[0].split(", "):
-                rows[name] = (float(cells[3].split(" ± ")[0]), float(cells[4].split(" ± ")[0]))
+                rows[name] = (float(cells[5].split(" ± ")[0]), float(cells[6].split(" ± ")[0]))
     return rows
 
 
@@ -113,7 +114,8 @@ def test_ablations_rerun_only_what_they_change_and_the_report_agrees_with_exp_sh
         out = dvc(run, "repro", "--dry")
     finally:
         params.write_text(saved)
-    assert ran(out) == {f"train_policy@base-{TASK}-1", f"train_policy@hrp-{TASK}-1", "evaluate", "report"}, out
+    assert ran(out) == {f"train_policy@base-{TASK}-1", f"train_policy@hrp-{TASK}-1", f"train_reference@proprio-{TASK}-1",
+                        f"train_reference@random-{TASK}-1", "evaluate", "report"}, out
 
 
 def test_a_queued_experiment_runs_and_the_combined_report_lists_every_experiment(project):
