@@ -75,8 +75,15 @@ def detection_metrics(detections: pd.DataFrame, truth: pd.DataFrame) -> dict:
     }
 
 
-#: Ground-truth columns (one value per clip) that the metrics are broken down by.
-GROUP_COLUMNS = ("skin_band", "background_kind")
+#: Ground-truth columns (one value per clip) that the metrics are broken down by; ``source`` comes
+#: from the manifest (:func:`with_source`).
+GROUP_COLUMNS = ("source", "skin_band", "background_kind")
+
+
+def with_source(truth: pd.DataFrame, manifest: pd.DataFrame) -> pd.DataFrame:
+    """``truth`` with each clip's ``source`` from the manifest (for the ``by_source`` breakdown)."""
+    sources = manifest.set_index("clip_id").source
+    return truth.assign(source=truth.clip_id.map(sources).fillna("unknown"))
 
 
 def by_group(truth: pd.DataFrame, metric, columns: tuple[str, ...] = GROUP_COLUMNS) -> dict:

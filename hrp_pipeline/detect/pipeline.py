@@ -13,7 +13,7 @@ from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.detect.base import ClipInfo, Detector, to_columns
 from hrp_pipeline.detect.cache import DetectionCache, cache_key
-from hrp_pipeline.detect.metrics import by_group, detection_metrics
+from hrp_pipeline.detect.metrics import by_group, detection_metrics, with_source
 from hrp_pipeline.detect.types import ClipDetections
 from hrp_pipeline.parallel import map_in_workers
 
@@ -207,7 +207,7 @@ def write_detect_metrics(detections_dir: Path, clips_dir: Path, path: Path) -> d
         contract.write_json(path, {"ground_truth": False, "note": "the clips have no ground truth (not synthetic)",
                                    **plausibility})
         return None
-    detections, truth = read_detections(detections_dir, clips_dir), store.ground_truth()
+    detections, truth = read_detections(detections_dir, clips_dir), with_source(store.ground_truth(), store.manifest)
     result = detection_metrics(detections, truth)
     groups = by_group(truth, lambda ids: detection_metrics(detections[detections.clip_id.isin(ids)],
                                                            truth[truth.clip_id.isin(ids)]))

@@ -11,7 +11,7 @@ import pandas as pd
 
 from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
-from hrp_pipeline.detect.metrics import by_group
+from hrp_pipeline.detect.metrics import by_group, with_source
 from hrp_pipeline.detect.pipeline import read_detections
 from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.coverage import CoverageReport, assess_coverage, pooled_homography_share
@@ -95,7 +95,7 @@ def run_extract(
     detections = read_detections(detections_dir)
     by_clip = {clip_id: rows.reset_index(drop=True) for clip_id, rows in detections.groupby("clip_id")}
     empty = detections.iloc[0:0]
-    truth = store.ground_truth() if store.layout.ground_truth.exists() else None
+    truth = with_source(store.ground_truth(), store.manifest) if store.layout.ground_truth.exists() else None
     planes = {}
     if truth is not None:
         for clip_id, rows in truth.groupby("clip_id"):

@@ -1,4 +1,11 @@
-"""Typed params of the ``ingest`` stage (the ``ingest`` section and ``future_offset``)."""
+"""Typed params of the ``ingest`` stage (the ``ingest`` section and ``future_offset``).
+
+One source (``ingest.source``) or a mix (``ingest.sources``: a list of ``{source, share}``):
+a mix takes ``mix_clips`` clips in all, ``share * mix_clips`` from each source (largest
+remainder rounding, so the counts add up to ``mix_clips``). A generated source (synthetic,
+sim_play) generates that many clips (its own ``n_clips`` is then not used); a listed source
+(video_dir, ego4d) keeps the first that many of its listing (all of them when it has fewer).
+"""
 
 from __future__ import annotations
 
@@ -8,7 +15,41 @@ from typing import Any, ClassVar
 from hrp_pipeline.config import ConfigError, from_mapping
 from hrp_pipeline.ingest.synthetic import SyntheticConfig
 
-SOURCES = ("synthetic", "video_dir", "ego4d")
+SOURCES = ("synthetic", "sim_play", "video_dir", "ego4d")
+#: Sources that generate their clips, with exact ground truth.
+GENERATED_SOURCES = ("synthetic", "sim_play")
+_SHARE_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class SimPlayParams:
+    """``ingest.sim_play`` (see :mod:`hrp_pipeline.ingest.sim_play`; imported lazily: MuJoCo)."""
+
+    n_clips: int = 10
+    frames_per_clip: int = 64
+    seed: int = 0
+    tasks: tuple[str, ...] = ("assembly-v3", "bin-picking-v3", "button-press-topdown-v3", "drawer-open-v3",
+                              "hammer-v3")
+    p_no_contact: float = 0.1
+    camera_motion: float = 1.0
+    codec: str = "mp4v"
+    codec_quality: int = 30
+
+
+@dataclass(frozen=True)
+class SourceShare:
+    source: str
+    share: float
+
+
+def split_counts(shares: tuple[float, ...], total: int) -> list[int]:
+    """Clip counts per share that add up to ``total`` (largest remainder; ties to the earlier)."""
+    exact = [share * total for share in shares]
+    counts = [int(x) for x in exact]
+    order = sorted(range(len(shares)), key=lambda i: (-(exact[i] - counts[i]), i))
+    for i in order[: total - sum(counts)]:
+        counts[i] += 1
+    return counts
 
 
 @dataclass(frozen=True)
@@ -34,6 +75,9 @@ class IngestConfig:
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
     video_dir: VideoDirConfig = field(default_factory=VideoDirConfig)
     ego4d: Ego4DConfig = field(default_factory=Ego4DConfig)
+    sim_play: SimPlayParams = field(default_factory=SimPlayParams)
+    sources: tuple[SourceShare, ...] = ()  # a mix; empty: the one ``source``
+    mix_clips: int = 32  # clips in all when mixing ``sources``
 
     #: The params.yaml keys this stage reads (dvc.yaml lists exactly these).
     PARAMS: ClassVar[tuple[str, ...]] = ("ingest", "future_offset")
@@ -41,6 +85,22 @@ class IngestConfig:
     def __post_init__(self) -> None:
         if self.source not in SOURCES:
             raise ValueError(f"source must be one of {', '.join(SOURCES)}, got {self.source!r}")
+        for entry in self.sources:
+            if entry.source not in SOURCES:
+                raise ValueError(f"sources: unknown source {entry.source!r}; known: {', '.join(SOURCES)}")
+            if not (entry.share > 0 and entry.share <= 1):
+                raise ValueError(f"sources: the share of {entry.source!r} must be in (0, 1], got {entry.share!r}")
+        names = [entry.source for entry in self.sources]
+        if len(set(names)) != len(names):
+            raise ValueError(f"sources: each source may appear once, got {names}")
+        if self.sources and abs(sum(e.share for e in self.sources) - 1.0) > _SHARE_TOLERANCE:
+            raise ValueError(f"sources: the shares must add up to 1, got {sum(e.share for e in self.sources):g} "
+                             f"({', '.join(f'{e.source} {e.share:g}' for e in self.sources)})")
+        if not isinstance(self.mix_clips, int) or self.mix_clips < 1:
+            raise ValueError(f"mix_clips must be a positive integer, got {self.mix_clips!r}")
+        if self.sources and 0 in split_counts(tuple(e.share for e in self.sources), self.mix_clips):
+            raise ValueError(f"sources: with mix_clips {self.mix_clips} some source would get no clip; "
+                             "raise mix_clips or its share")
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         if not self.fps > 0:
@@ -51,10 +111,21 @@ class IngestConfig:
             raise ValueError(f"future_offset must be at least 1, got {self.future_offset}")
         if self.synthetic.frame_size != self.frame_size:
             raise ValueError("synthetic.frame_size is derived from ingest.frame_size; do not set it")
-        if self.source == "video_dir" and not self.video_dir.path:
+        if "video_dir" in self.source_names and not self.video_dir.path:
             raise ValueError("source 'video_dir' needs ingest.video_dir.path")
-        if self.source == "ego4d" and not self.ego4d.root:
+        if "ego4d" in self.source_names and not self.ego4d.root:
             raise ValueError("source 'ego4d' needs ingest.ego4d.root")
+
+    @property
+    def source_names(self) -> tuple[str, ...]:
+        return tuple(e.source for e in self.sources) if self.sources else (self.source,)
+
+    def plan(self) -> list[tuple[str, int | None]]:
+        """(source, number of clips) in order; None: all the source has (or its own n_clips)."""
+        if not self.sources:
+            return [(self.source, None)]
+        counts = split_counts(tuple(e.share for e in self.sources), self.mix_clips)
+        return [(e.source, n) for e, n in zip(self.sources, counts)]
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> IngestConfig:

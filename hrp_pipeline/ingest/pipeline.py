@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from collections import Counter
 from collections.abc import Iterator
@@ -37,6 +38,7 @@ class IngestSummary:
     n_frames: int = 0
     rejected: Counter = field(default_factory=Counter)
     ego4d_filtered: int = 0
+    clips_by_source: Counter = field(default_factory=Counter)
 
     def as_dict(self) -> dict:
         return {
@@ -46,10 +48,13 @@ class IngestSummary:
             "n_rejected": sum(self.rejected.values()),
             "rejected_by_reason": dict(sorted(self.rejected.items())),
             "ego4d_filtered_actions": self.ego4d_filtered,
+            "clips_by_source": dict(self.clips_by_source),
         }
 
     def lines(self) -> list[str]:
         lines = [f"ingest ({self.source}): kept {self.n_clips} clips, {self.n_frames} frames"]
+        if len(self.clips_by_source) > 1:
+            lines.append("clips by source: " + ", ".join(f"{s} {n}" for s, n in self.clips_by_source.items()))
         if self.rejected:
             reasons = ", ".join(f"{reason} {count}" for reason, count in sorted(self.rejected.items()))
             lines.append(f"rejected {sum(self.rejected.values())} clips: {reasons}")
@@ -74,8 +79,8 @@ def _resolve(path: str, base_dir: Path) -> Path:
     return p if p.is_absolute() else base_dir / p
 
 
-def _list_specs(config: IngestConfig, base_dir: Path) -> tuple[list[ClipSpec], list[ListingReject], int]:
-    if config.source == "video_dir":
+def _list_specs(config: IngestConfig, source: str, base_dir: Path) -> tuple[list[ClipSpec], list[ListingReject], int]:
+    if source == "video_dir":
         csv_path = _resolve(config.video_dir.clips_csv, base_dir) if config.video_dir.clips_csv else None
         specs, rejects = list_video_dir(_resolve(config.video_dir.path, base_dir), csv_path)
         return specs, rejects, 0
@@ -87,30 +92,63 @@ def _list_specs(config: IngestConfig, base_dir: Path) -> tuple[list[ClipSpec], l
 
 
 def _iter_clips(config: IngestConfig, base_dir: Path, summary: IngestSummary, rejects: list[dict]) -> Iterator[_Clip]:
-    """Every clip of the configured source, decoded; rejects are appended as they happen."""
-    if config.source == "synthetic":
+    """Every clip of the configured source(s), in plan order; rejects are appended as they happen."""
+    for source, count in config.plan():
+        yield from _iter_source(config, source, count, base_dir, summary, rejects)
+
+
+def _iter_source(config: IngestConfig, source: str, count: int | None, base_dir: Path, summary: IngestSummary,
+                 rejects: list[dict]) -> Iterator[_Clip]:
+    """The clips of one source: ``count`` of them (None: its own n_clips, or all it lists)."""
+    if source == "synthetic":
         synthetic = config.synthetic
         if synthetic.backgrounds:  # a relative folder is relative to the repository root
             synthetic = replace(synthetic, backgrounds=str(_resolve(synthetic.backgrounds, base_dir)))
-        n = synthetic.n_clips
+        n = synthetic.n_clips if count is None else count
         for index in tqdm(range(n), desc="ingest: generating synthetic clips", unit="clip"):
             clip = generate_clip(synthetic, index)
             duration = len(clip.frames) / config.fps
             yield _Clip(clip.clip_id, "synthetic", None, 0.0, duration, clip.frames, clip.truth)
         return
-    specs, listing_rejects, summary.ego4d_filtered = _list_specs(config, base_dir)
+    if source == "sim_play":
+        play = sim_play_config(config)
+        n = play.n_clips if count is None else count
+        jobs = [(play, index) for index in range(n)]
+        for clip_id, frames, truth in map_in_workers(_generate_sim_play, jobs, config.workers,
+                                                     "ingest: rendering sim_play clips"):
+            yield _Clip(clip_id, "sim_play", None, 0.0, len(frames) / config.fps, frames, truth)
+        return
+    specs, listing_rejects, filtered = _list_specs(config, source, base_dir)
+    summary.ego4d_filtered += filtered
+    if count is not None:
+        specs = specs[:count]
     for reject in listing_rejects:
         rejects.append(_reject_row(reject.clip_id, reject.source, reject.video_path, reject.start_sec,
                                    reject.end_sec, reject.reason, reject.detail))
     jobs = [(spec, config.fps, config.frame_size) for spec in specs]
     for spec, decoded, reject in map_in_workers(_decode, jobs, config.workers,
-                                                f"ingest: decoding {config.source} clips"):
+                                                f"ingest: decoding {source} clips"):
         if reject is not None:
             rejects.append(_reject_row(spec.clip_id, spec.source, spec.video_path, spec.start_sec, spec.end_sec,
                                        *reject))
             continue
         frames, start, end = decoded
         yield _Clip(spec.clip_id, spec.source, str(spec.video_path), start, end, frames)
+
+
+def sim_play_config(config: IngestConfig):
+    """The :class:`~hrp_pipeline.ingest.sim_play.SimPlayConfig` of ``config`` (imports MuJoCo)."""
+    from hrp_pipeline.ingest.sim_play import SimPlayConfig
+
+    return SimPlayConfig(frame_size=config.frame_size, **dataclasses.asdict(config.sim_play))
+
+
+def _generate_sim_play(job):
+    """One sim_play clip (in a worker process when ``ingest.workers`` > 1)."""
+    from hrp_pipeline.ingest.sim_play import generate_clip as generate_sim_play
+
+    clip = generate_sim_play(*job)
+    return clip.clip_id, clip.frames, clip.truth
 
 
 def _decode(job: tuple[ClipSpec, float, tuple[int, int]]):
@@ -154,12 +192,13 @@ def append_truth_rows(clip_id: str, truth: ClipTruth, columns: dict[str, list]) 
 
 
 def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path(".")) -> IngestSummary:
-    """Ingest every clip of ``config.source`` into ``out_dir`` (replaced atomically).
+    """Ingest every clip of ``config.source`` (or of the ``config.sources`` mix) into ``out_dir``, atomically.
 
     Relative paths in ``config`` are taken relative to ``base_dir`` (the repository root).
     Raises :class:`IngestError` when no clip is usable.
     """
-    summary = IngestSummary(config.source)
+    summary = IngestSummary("+".join(config.source_names))
+    seen: set[str] = set()
     rejects: list[dict] = []
     manifest = {name: [] for name in contract.MANIFEST_SCHEMA.names}
     truth = {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}
@@ -168,6 +207,11 @@ def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path(".")) 
         layout = contract.ClipsLayout(tmp)
         writer = contract.FrameStoreWriter(layout.frames, height, width)
         for clip in _iter_clips(config, Path(base_dir), summary, rejects):
+            if clip.clip_id in seen:  # two sources listing the same id: keep the first
+                rejects.append(_reject_row(clip.clip_id, clip.source, clip.video_path, clip.start_sec, clip.end_sec,
+                                           "bad_annotation", f"clip_id {clip.clip_id!r} already came from another source"))
+                continue
+            seen.add(clip.clip_id)
             if len(clip.frames) <= config.future_offset:
                 rejects.append(_reject_row(
                     clip.clip_id, clip.source, clip.video_path, clip.start_sec, clip.end_sec, "too_short",
@@ -195,17 +239,18 @@ def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path(".")) 
                 append_truth_rows(clip.clip_id, clip.truth, truth)
             summary.n_clips += 1
             summary.n_frames += len(clip.frames)
+            summary.clips_by_source[clip.source] += 1
         summary.rejected = Counter(r["reason"] for r in rejects)
         if summary.n_clips == 0:
             examples = "; ".join(f"{r['clip_id'] or r['video_path']}: {r['detail']}" for r in rejects[:5])
             raise IngestError(
-                f"ingest ({config.source}) found no usable clip ({len(rejects)} rejected). "
+                f"ingest ({summary.source}) found no usable clip ({len(rejects)} rejected). "
                 f"First reasons: {examples or 'the source lists no clips'}"
             )
         writer.close()
         contract.write_table(layout.manifest, "manifest", manifest)
         contract.write_table(layout.rejects, "rejects", {n: [r[n] for r in rejects] for n in contract.REJECTS_SCHEMA.names})
-        if config.source == "synthetic":
+        if truth["clip_id"]:  # the generated sources' clips (a mix with real video: only theirs)
             contract.write_table(layout.ground_truth, "ground_truth", truth)
         contract.write_json(layout.summary, summary.as_dict())
     return summary
