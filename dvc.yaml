@@ -6,6 +6,8 @@ stages:
     deps:
       - stages/ingest.py
       - hrp_pipeline/ingest
+      - hrp_pipeline/sim/metaworld_env.py
+      - hrp_pipeline/rendering.py
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/parallel.py

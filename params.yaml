@@ -6,10 +6,15 @@
 future_offset: 30
 
 ingest:
-  source: synthetic        # synthetic | video_dir | ego4d
+  source: synthetic        # synthetic | sim_play | video_dir | ego4d (one source; see sources for a mix)
+  sources: []              # a mix instead, e.g. [{source: synthetic, share: 0.5}, {source: sim_play, share: 0.5}]:
+                           #   shares add up to 1; mix_clips clips in all, share * mix_clips from each (a
+                           #   generated source makes that many, ignoring its n_clips; a listed one keeps
+                           #   the first that many). [] = the one `source` above
+  mix_clips: 32            # clips in all when mixing sources
   fps: 10                  # frames kept per second of video
   frame_size: [128, 128]   # [height, width] of stored frames (videos are resized, not cropped)
-  workers: 2               # decoding processes for video_dir / ego4d (same output for any number)
+  workers: 2               # processes for video_dir / ego4d decoding and sim_play rendering (same output for any number)
   synthetic:               # the embedded default: generated clips with exact ground truth
     style: realistic       # realistic (real photos as tables, any skin tone, lighting, blur, codec) | procedural
     backgrounds: ""        # realistic: a folder of your own images as tables ("" = photos bundled with scikit-image/-learn)
@@ -24,6 +29,16 @@ ingest:
     p_fixed_contact: 0.25  # share of contact clips where the object is fixed (100DOH state 4)
     camera_motion: 1.0     # scale of the random per-frame camera motion (0: static camera)
     noise_std: 2.0         # sensor noise, grey levels
+  sim_play:                # human play in MetaWorld's scenes (MuJoCo hand + forearm; exact ground truth):
+                           #   a small controlled stand-in for human video, not Ego4D (docs/data.md)
+    n_clips: 10
+    frames_per_clip: 64
+    seed: 0
+    tasks: [assembly-v3, bin-picking-v3, button-press-topdown-v3, drawer-open-v3, hammer-v3]  # the scenes
+    p_no_contact: 0.1      # share of clips where the hand stops short of the object
+    camera_motion: 1.0     # scale of the head-like camera motion (0: still camera)
+    codec: mp4v            # mp4v | jpeg | none, a real encode/decode round trip
+    codec_quality: 30      # codec jpeg: JPEG quality 1..100
   video_dir:               # any folder of videos OpenCV decodes
     path: ""
     clips_csv: ""          # optional CSV: video,start_sec,end_sec[,clip_id]; "" = one clip per video
