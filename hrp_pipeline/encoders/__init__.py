@@ -4,7 +4,7 @@
     model = load_encoder("mae_pretrain_vit_base.pth", "mae")       # -> VisionTransformer
     embedding = model(model.normalise(batch01))                    # (B, 3, 224, 224) -> (B, 768)
 
-Formats: mae, vc1, mvp, dino, hrp, timm, clip, native (see :mod:`.checkpoints`).
+Formats: mae, vc1, mvp, dino, hrp, timm, clip, hf, native (see :mod:`.checkpoints`).
 """
 
 from hrp_pipeline.encoders.checkpoints import (
@@ -18,6 +18,7 @@ from hrp_pipeline.encoders.checkpoints import (
     read_native_metadata,
     save_native,
 )
+from hrp_pipeline.encoders.files import TorchScriptState, read_torchscript
 from hrp_pipeline.encoders.vit import (
     IMAGENET_MEAN,
     IMAGENET_STD,
@@ -31,7 +32,7 @@ from hrp_pipeline.encoders.vit import (
 
 __all__ = [
     "CLIP_MEAN", "CLIP_STD", "FORMATS", "IMAGENET_MEAN", "IMAGENET_STD", "VIT_SIZES",
-    "CheckpointError", "LoadReport", "VisionTransformer", "expected_layernorm_parameters",
+    "CheckpointError", "LoadReport", "TorchScriptState", "VisionTransformer", "expected_layernorm_parameters",
     "layernorm_parameters", "load_encoder", "read_checkpoint", "read_native_metadata",
-    "resize_pos_embed", "save_native", "vit",
+    "read_torchscript", "resize_pos_embed", "save_native", "vit",
 ]

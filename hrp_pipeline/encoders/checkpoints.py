@@ -14,12 +14,19 @@ mae       ImageNet or Ego4D MAE: timm keys under ``model``; may hold ``decoder_*
 vc1, mvp  as mae; may also hold a ``head`` (dropped)                                   ImageNet
 dino/hrp  raw timm-layout state dict, nothing extra                                   ImageNet
 timm      raw timm ViT state dict; ``head.*`` dropped                                  ImageNet
-clip      OpenAI CLIP: the visual tower, with or without the ``visual.`` prefix (with  CLIP's own
-          it, every text key of a full CLIP state dict is dropped); converted to the
-          timm layout (``in_proj`` -> ``qkv``, ``ln_pre`` -> ``norm_pre``, ``ln_post`` ->
-          ``norm``), QuickGELU, LayerNorm eps 1e-5. ``proj`` is dropped: the output is
-          the 768-d CLS token after ``ln_post``, *before* the projection to the joint
-          image-text space, because the paper's policy reads the 768-d embedding.
+clip      OpenAI CLIP: the TorchScript archive ``clip.load`` downloads (``ViT-B-16.pt``)  CLIP's own
+          or a state dict; the visual tower, with or without the ``visual.`` prefix
+          (with it, every text key of a full CLIP state dict is dropped, and an
+          archive's attributes such as ``input_resolution`` are ignored); converted to
+          the timm layout (``in_proj`` -> ``qkv``, ``ln_pre`` -> ``norm_pre``,
+          ``ln_post`` -> ``norm``), QuickGELU, LayerNorm eps 1e-5. ``proj`` is dropped:
+          the output is the 768-d CLS token after ``ln_post``, *before* the projection
+          to the joint image-text space, because the paper's policy reads the 768-d
+          embedding.
+hf        a ``transformers`` ViT folder (``config.json`` + ``model.safetensors`` or     preprocessor
+          ``pytorch_model.bin``), or its weights file: ViTModel / ViTMAEModel keys,      config, else
+          with or without the ``vit.`` prefix of the task models; the architecture,      ImageNet
+          ``layer_norm_eps`` and ``qkv_bias`` from ``config.json`` (:mod:`.hf`).
 native    this project's own: ``encoder.safetensors`` + ``encoder.json``              from json
           (:func:`save_native`)
 ========  ==========================================================================  ===========
@@ -31,10 +38,13 @@ given. Loading asserts the exact key set: a key that is neither used nor one of 
 known extras, or a key the model needs that the file lacks, raises :class:`CheckpointError`
 naming it. ``model.load_report`` records the keys that were dropped.
 
-Files are read without running code stored in them: ``.pth``/``.pt``/``.bin``/``.ckpt`` with
-``torch.load(..., weights_only=True)`` (a pickle holding anything but tensors and plain
-containers is refused), ``.safetensors`` with safetensors. A safetensors file is flat, so the
-``model`` wrapping of mae/vc1/mvp applies to pickled files only. Weights are cast to float32
+Files are read without running code stored in them (:mod:`.files`): ``.safetensors`` with
+safetensors; ``.pth``/``.pt``/``.bin``/``.ckpt`` pickles with ``torch.load(...,
+weights_only=True)`` plus ``argparse.Namespace`` and numpy scalars/dtypes allowed (what training
+checkpoints carry: their ``optimizer``, ``epoch``, ``scaler`` and ``args`` are ignored and named
+in ``load_report.ignored``), anything else refused; TorchScript archives by a restricted
+unpickler that rebuilds tensors only (never ``torch.jit.load``). A safetensors file is flat, so
+the ``model`` wrapping of mae/vc1/mvp applies to pickled files only. Weights are cast to float32
 (CLIP files are often float16).
 """
 
@@ -44,16 +54,16 @@ import fnmatch
 import json
 import math
 import os
-import pickle
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import safetensors
 import safetensors.torch
 import torch
 
+from hrp_pipeline.encoders.files import CheckpointError, TorchScriptState, read_checkpoint
+from hrp_pipeline.encoders.hf import read_hf
 from hrp_pipeline.encoders.vit import IMAGENET_MEAN, IMAGENET_STD, VisionTransformer, resize_pos_embed
 
 __all__ = [
@@ -75,15 +85,10 @@ NATIVE_ARCH_KEYS = (
     "patch_bias", "pre_norm", "act", "eps",
 )
 
-_PICKLE_SUFFIXES = (".pth", ".pt", ".bin", ".ckpt")
 #: Keys that must be present before the architecture can be read from the tensors.
 _ANCHORS = ("cls_token", "pos_embed", "patch_embed.proj.weight", "blocks.0.mlp.fc1.weight")
 #: At most this many keys are named in one error message.
 _MAX_NAMED = 25
-
-
-class CheckpointError(ValueError):
-    """A checkpoint file does not have the layout its format promises (keys, shapes, content)."""
 
 
 @dataclass(frozen=True)
@@ -138,7 +143,7 @@ _CLIP_BLOCK = {
 _CLIP_BLOCK_RE = re.compile(r"transformer\.resblocks\.(\d+)\.(.+)")
 _TIMM_BLOCK_RE = re.compile(r"blocks\.(\d+)\.(.+)")
 
-FORMATS = (*_TIMM_LAYOUTS, "clip", "native")
+FORMATS = (*_TIMM_LAYOUTS, "clip", "hf", "native")
 
 
 @dataclass(frozen=True)
@@ -150,46 +155,14 @@ class LoadReport:
     dropped: tuple[str, ...]  # keys of the file that were known extras, as named in the file
     arch: dict
     checkpoint_image_size: int  # the image size the file's position table was made for
+    #: entries that hold no weights and were not read: a training checkpoint's top-level keys
+    #: beside ``model`` (optimizer, epoch, scaler, args), a TorchScript archive's attributes
+    ignored: tuple[str, ...] = ()
 
 
 # ---------------------------------------------------------------------------------------------
-# Reading files.
+# Key helpers.
 # ---------------------------------------------------------------------------------------------
-def read_checkpoint(path: str | os.PathLike) -> object:
-    """The object stored in a checkpoint file, read without executing code from the file.
-
-    ``.safetensors`` -> a flat ``dict[str, Tensor]``; ``.pth``/``.pt``/``.bin``/``.ckpt`` ->
-    whatever ``torch.load(path, map_location="cpu", weights_only=True)`` accepts (tensors,
-    numbers, strings and containers of them). Anything else in a pickle is refused with a
-    :class:`CheckpointError`.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
-    suffix = path.suffix.lower()
-    if suffix == ".safetensors":
-        try:
-            return safetensors.torch.load_file(path, device="cpu")
-        except safetensors.SafetensorError as error:
-            raise CheckpointError(f"{path} is not a readable safetensors file: {error}") from error
-    if suffix not in _PICKLE_SUFFIXES:
-        raise CheckpointError(
-            f"{path}: unknown checkpoint suffix {path.suffix!r}; expected .safetensors or one of "
-            f"{', '.join(_PICKLE_SUFFIXES)}"
-        )
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as error:
-        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise CheckpointError(
-            f"{path} holds objects other than tensors and plain containers, and is refused: it is "
-            f"read with weights_only=True, which never runs code stored in a file ({first_line}). "
-            f"Re-save just the state dict (torch.save(state_dict, ...)) from code you trust."
-        ) from error
-    except RuntimeError as error:
-        raise CheckpointError(f"{path} is not a readable PyTorch checkpoint: {error}") from error
-
-
 def _natural(key: str) -> list:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", key)]
 
@@ -216,8 +189,17 @@ def _tensor_dict(obj: object, where: str) -> dict[str, torch.Tensor]:
     return {k: (v.float() if v.is_floating_point() else v) for k, v in obj.items()}
 
 
-def _unwrap(obj: object, path: Path, fmt: str, wrapped: bool) -> dict[str, torch.Tensor]:
+def _unwrap(obj: object, path: Path, fmt: str, wrapped: bool) -> tuple[dict[str, torch.Tensor], tuple[str, ...]]:
+    """(state dict, names of the file's entries that hold no weights and were not read).
+
+    A TorchScript archive gives its module's tensors (its non-tensor attributes are ignored); a
+    wrapped layout's pickle gives ``obj["model"]`` (a training checkpoint's ``optimizer``,
+    ``epoch``, ``scaler``, ``args``, ... are ignored); anything else is the state dict itself.
+    """
     where = f"{path} (format {fmt!r})"
+    if isinstance(obj, TorchScriptState):
+        return _tensor_dict(obj.tensors, where), tuple(sorted(obj.attributes, key=_natural))
+    ignored: tuple[str, ...] = ()
     if wrapped and path.suffix.lower() != ".safetensors":
         if not isinstance(obj, Mapping) or "model" not in obj:
             found = _named(map(str, obj)) if isinstance(obj, Mapping) else type(obj).__name__
@@ -225,8 +207,9 @@ def _unwrap(obj: object, path: Path, fmt: str, wrapped: bool) -> dict[str, torch
                 f"{where}: expected the state dict under the key 'model' (the MAE layout); found "
                 f"{found}. A raw timm-layout state dict loads with format 'timm', 'dino' or 'hrp'."
             )
+        ignored = tuple(sorted((str(k) for k in obj if k != "model"), key=_natural))
         obj = obj["model"]
-    return _tensor_dict(obj, where)
+    return _tensor_dict(obj, where), ignored
 
 
 def _key_error(where: str, missing=(), unexpected=(), hint: str = "") -> CheckpointError:
@@ -319,14 +302,14 @@ def _missing_anchors(state: dict, rename=lambda key: key) -> list[str]:
 def _load_timm_family(path: Path, fmt: str, image_size: int | None, num_heads: int | None) -> VisionTransformer:
     layout = _TIMM_LAYOUTS[fmt]
     where = f"{path} (format {fmt!r})"
-    state = _unwrap(read_checkpoint(path), path, fmt, layout.wrapped)
+    state, ignored = _unwrap(read_checkpoint(path), path, fmt, layout.wrapped)
     dropped = tuple(sorted((k for k in state if _matches(k, layout.extras)), key=_natural))
     state = {k: v for k, v in state.items() if k not in dropped}
     if anchors := _missing_anchors(state):
         raise _key_error(where, anchors, hint=layout.hint)
     arch = _infer_arch(state, num_heads, where, act="gelu", eps=1e-6)
     model = _build(state, arch, (IMAGENET_MEAN, IMAGENET_STD), where, image_size, layout.hint)
-    model.load_report = LoadReport(str(path), fmt, dropped, model.arch, arch["image_size"])
+    model.load_report = LoadReport(str(path), fmt, dropped, model.arch, arch["image_size"], ignored)
     return model
 
 
@@ -372,7 +355,7 @@ def _timm_to_clip_name(key: str, prefix: str) -> str:
 
 def _load_clip(path: Path, image_size: int | None, num_heads: int | None) -> VisionTransformer:
     where = f"{path} (format 'clip')"
-    state = _tensor_dict(read_checkpoint(path), where)
+    state, ignored = _unwrap(read_checkpoint(path), path, "clip", wrapped=False)
     prefix = "visual." if any(k.startswith("visual.") for k in state) else ""
     if prefix:
         visual = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
@@ -393,7 +376,22 @@ def _load_clip(path: Path, image_size: int | None, num_heads: int | None) -> Vis
         raise _key_error(where, [] if unknown else anchors, [prefix + k for k in unknown], hint)
     arch = _infer_arch(converted, num_heads, where, act="quick_gelu", eps=1e-5)
     model = _build(converted, arch, (CLIP_MEAN, CLIP_STD), where, image_size, rename=rename)
-    model.load_report = LoadReport(str(path), "clip", tuple(sorted(dropped, key=_natural)), model.arch, arch["image_size"])
+    model.load_report = LoadReport(str(path), "clip", tuple(sorted(dropped, key=_natural)), model.arch,
+                                   arch["image_size"], ignored)
+    return model
+
+
+# ---------------------------------------------------------------------------------------------
+# transformers ViT folders (the mapping is in hf.py).
+# ---------------------------------------------------------------------------------------------
+def _load_hf(path: Path, image_size: int | None, num_heads: int | None) -> VisionTransformer:
+    where = f"{path} (format 'hf')"
+    state, arch, normalisation, dropped, unknown, rename = read_hf(path, num_heads)
+    if unknown:
+        raise _key_error(where, unexpected=unknown)
+    model = _build(state, arch, normalisation, where, image_size, rename=rename)
+    model.load_report = LoadReport(str(path), "hf", tuple(sorted(dropped, key=_natural)), model.arch,
+                                   arch["image_size"])
     return model
 
 
@@ -499,7 +497,7 @@ def _load_native(path: Path, image_size: int | None, num_heads: int | None) -> V
     weights, _ = _native_paths(path)
     meta = read_native_metadata(path)
     where = f"{weights} (format 'native')"
-    state = _tensor_dict(read_checkpoint(weights), where)
+    state, _ = _unwrap(read_checkpoint(weights), weights, "native", wrapped=False)
     norm = meta["normalisation"]
     model = _build(state, meta["arch"], (norm["mean"], norm["std"]), where, image_size)
     model.load_report = LoadReport(str(path), "native", (), model.arch, meta["arch"]["image_size"])
@@ -530,4 +528,6 @@ def load_encoder(
         return _load_native(path, image_size, num_heads)
     if format == "clip":
         return _load_clip(path, image_size, num_heads)
+    if format == "hf":
+        return _load_hf(path, image_size, num_heads)
     return _load_timm_family(path, format, image_size, num_heads)
