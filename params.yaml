@@ -168,7 +168,8 @@ sim:                       # MetaWorld v3 (CortexBench protocol, REFERENCE.md se
   demos_per_task: 10       # successful scripted-expert demos kept per task
   eval_episodes: 10        # evaluation rollouts per (encoder, task, seed), horizon 500
   eval_batch: 8            # envs stepping together per evaluation worker (same outcomes for any value)
-  references: [proprio, random]  # reference policies from the same starts: no image, random encoder
+  references: [proprio]    # reference policies from the same starts: proprio (no image) | random (random-init
+                           # encoder; in the study preset, docs/experiments.md: it does not fit make run's budget)
   seed: 0
   workers: 2               # evaluation worker processes (one rendering env each)
 
