@@ -131,7 +131,7 @@ encoder:                   # the base encoder HRP starts from (stage base_encode
   arch: tiny               # ViT-Ti/16 | small | base, for mae and random
   image_size: 112
   checkpoint: ""           # init checkpoint: a public checkpoint file ...
-  format: ""               # ... and its layout: mae | vc1 | mvp | dino | hrp | clip | timm | native
+  format: ""               # ... and its layout: mae | vc1 | mvp | dino | hrp | clip | timm | hf | native
   seed: 0
   bf16: true               # bf16 autocast (pays on CPUs with AMX and on GPUs)
   mae:                     # the standard MAE recipe, at small scale
