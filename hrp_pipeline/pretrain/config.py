@@ -45,7 +45,7 @@ class EncoderConfig:
     arch: str = "tiny"  # tiny | small | base (ViT-*/16), for mae and random
     image_size: int = 112
     checkpoint: str = ""  # for init: checkpoint, a public checkpoint file
-    format: str = ""  # its layout: mae | vc1 | mvp | dino | hrp | clip | timm | native
+    format: str = ""  # its layout: mae | vc1 | mvp | dino | hrp | clip | timm | hf | native
     seed: int = 0
     bf16: bool = True
     mae: MAEConfig = field(default_factory=MAEConfig)
