@@ -16,9 +16,9 @@ from hrp_pipeline.config import ConfigError, from_mapping
 from hrp_pipeline.ingest.synthetic import SyntheticConfig
 
 SOURCES = ("synthetic", "sim_play", "video_dir", "ego4d")
-#: Sources that generate their clips, with exact ground truth.
-GENERATED_SOURCES = ("synthetic", "sim_play")
 _SHARE_TOLERANCE = 1e-6
+#: The scenes sim_play has an object script for (hrp_pipeline.ingest.sim_play.TASK_OBJECTS).
+SIM_PLAY_TASKS = ("assembly-v3", "bin-picking-v3", "button-press-topdown-v3", "drawer-open-v3", "hammer-v3")
 
 
 @dataclass(frozen=True)
@@ -28,12 +28,17 @@ class SimPlayParams:
     n_clips: int = 10
     frames_per_clip: int = 64
     seed: int = 0
-    tasks: tuple[str, ...] = ("assembly-v3", "bin-picking-v3", "button-press-topdown-v3", "drawer-open-v3",
-                              "hammer-v3")
+    tasks: tuple[str, ...] = SIM_PLAY_TASKS
     p_no_contact: float = 0.1
     camera_motion: float = 1.0
     codec: str = "mp4v"
     codec_quality: int = 30
+
+    def __post_init__(self) -> None:  # the rest is checked by sim_play.SimPlayConfig
+        unknown = [t for t in self.tasks if t not in SIM_PLAY_TASKS]
+        if unknown or not self.tasks:
+            raise ValueError(f"sim_play.tasks must be a non-empty list of {', '.join(SIM_PLAY_TASKS)}, "
+                             f"got {list(self.tasks)}")
 
 
 @dataclass(frozen=True)

@@ -69,7 +69,8 @@ from hrp_pipeline.ingest.realism import CODECS  # noqa: E402
 from hrp_pipeline.ingest.synthetic import CONTACT_FIXED, CONTACT_NONE, CONTACT_PORTABLE, ClipTruth  # noqa: E402
 from hrp_pipeline.sim.metaworld_env import ADDED_CAMERAS, TASKS, assert_not_blank  # noqa: E402
 
-__all__ = ["CONTACT_DIST", "TASK_OBJECTS", "SimPlayClip", "SimPlayConfig", "SimPlayScene", "generate_clip"]
+__all__ = ["CONTACT_DIST", "TASK_OBJECTS", "SimPlayClip", "SimPlayConfig", "SimPlayScene", "generate_clip",
+           "generate_clip_and_script", "pose_frame", "scene_for"]
 
 #: A hand geom this close (metres) to an object geom, by MuJoCo's contact list, is a touch.
 CONTACT_DIST = 0.001
@@ -449,7 +450,13 @@ class _Script:
     cam_pos: np.ndarray  # (T, 3)
     cam_quat: np.ndarray  # (T, 4)
     right: bool
-    poses: list = field(default_factory=list)
+    object_poses: list = field(default_factory=list)  # per frame (pos, quat) or None, set by _play
+
+
+def pose_frame(scene: SimPlayScene, script: _Script, t: int) -> None:
+    """Put ``scene`` in frame ``t`` of a played ``script`` (for tests and diagnostics)."""
+    poses, _ = hand_parts(script.wrist[t], script.R, script.curl[t], script.right, script.arm_dir[t])
+    scene.set_pose(poses, script.cam_pos[t], script.cam_quat[t], script.object_poses[t])
 
 
 def _hand_axes(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -462,7 +469,7 @@ def _hand_axes(yaw: float, pitch: float, roll: float) -> np.ndarray:
 
 def _touch_height(scene: SimPlayScene, above: np.ndarray, R: np.ndarray, curl: float, right: bool,
                   shoulder: np.ndarray, cam) -> float | None:
-    """Lowest-first: the height offset at which the hand first touches the object, lowering from above."""
+    """The wrist height (over ``above``) at which the hand first touches the object, lowered in 2 mm steps."""
     for h in np.arange(0.12, -0.06, -0.002):
         wrist = above + np.array([0, 0, h])
         poses, _ = hand_parts(wrist, R, curl, right, _unit(shoulder - wrist))
@@ -504,7 +511,7 @@ def _script(scene: SimPlayScene, config: SimPlayConfig, rng: np.random.Generator
         scene.failure = "the hand found no touch lowering onto the object"
         return None
     touch = above + np.array([0, 0, h_touch - rng.uniform(0.003, 0.006)])
-    t_c = int(round(rng.uniform(0.38, 0.62) * T))
+    t_c = round(rng.uniform(0.38, 0.62) * T)
     t_a = max(2, t_c - int(rng.integers(10, 19)))
     back = _unit(np.r_[shoulder[:2] - touch[:2], 0.0])
     side = np.array([-back[1], back[0], 0.0])
@@ -545,6 +552,7 @@ def _play(scene: SimPlayScene, script: _Script, kind: int, render: bool):
     T = len(script.wrist)
     h, w = scene.renderer.height, scene.renderer.width
     rel = None
+    script.object_poses = []
     states, points, planes, wrists, hand_boxes, object_boxes, frames = [], [], [], [], [], [], []
     for t in range(T):
         poses, tips = hand_parts(script.wrist[t], script.R, script.curl[t], script.right, script.arm_dir[t])
@@ -557,6 +565,7 @@ def _play(scene: SimPlayScene, script: _Script, kind: int, render: bool):
                 rel = (palm[1].T @ (scene.data.xpos[ob] - palm[0]), palm[1].T @ R_o)
             object_pose = (palm[0] + palm[1] @ rel[0], _mat_quat(palm[1] @ rel[1]))
         scene.set_pose(poses, script.cam_pos[t], script.cam_quat[t], object_pose)
+        script.object_poses.append(object_pose)
         touching = scene.contacts()
         states.append(kind if len(touching) else CONTACT_NONE)
         M = scene.camera_matrix()
@@ -589,20 +598,25 @@ def _play(scene: SimPlayScene, script: _Script, kind: int, render: bool):
     elif len(touched) == 0 or touched[0] < 1 or not np.all(states[touched[0]:]):
         scene.failure = f"contact frames {touched.tolist()} do not start after frame 0 and last to the end"
         return None
-    data = dict(states=states, points=points, planes=np.array(planes), wrists=np.array(wrists, np.float32),
-                hand_boxes=np.array(hand_boxes), object_boxes=np.array(object_boxes))
+    data = {"states": states, "points": points, "planes": np.array(planes), "wrists": np.array(wrists, np.float32),
+            "hand_boxes": np.array(hand_boxes), "object_boxes": np.array(object_boxes)}
     return data, (np.stack(frames) if render else None)
 
 
 def generate_clip(config: SimPlayConfig, index: int) -> SimPlayClip:
     """Clip ``index`` of the sim_play source (deterministic in ``config`` and ``index``)."""
+    return generate_clip_and_script(config, index)[0]
+
+
+def generate_clip_and_script(config: SimPlayConfig, index: int) -> tuple[SimPlayClip, _Script, int]:
+    """The clip, its played script and the env's reset seed (replay: ``scene.reset`` + :func:`pose_frame`)."""
     if index < 0:
         raise ValueError(f"index must be >= 0, got {index}")
     rng = np.random.default_rng(np.random.SeedSequence(config.seed, spawn_key=(index,)))
     task = config.tasks[int(rng.integers(len(config.tasks)))]
     scene = scene_for(task, config.frame_size)
     kind = CONTACT_NONE if rng.random() < config.p_no_contact else scene.spec.kind
-    tone, band = looks.sample_skin_tone(rng)
+    tone, _ = looks.sample_skin_tone(rng)  # the band is recomputed from the tone, as in the synthetic world
     for _ in range(_MAX_TRIES):
         env_seed = int(rng.integers(2**31 - 1))
         scene.reset(env_seed, tone)
@@ -634,6 +648,6 @@ def generate_clip(config: SimPlayConfig, index: int) -> SimPlayClip:
             background_kind="metaworld",
         )
         frames = realism.apply_codec(frames, config.codec, config.codec_quality)
-        return SimPlayClip(f"simplay-{index:05d}", task, frames, truth)
+        return SimPlayClip(f"simplay-{index:05d}", task, frames, truth), script, env_seed
     raise RuntimeError(f"sim_play clip {index} ({task}): no valid script in {_MAX_TRIES} tries; "
                        f"last reason: {scene.failure}")
