@@ -153,7 +153,7 @@ def _point() -> pa.DataType:
 MANIFEST_SCHEMA = pa.schema(
     [
         pa.field("clip_id", pa.string(), nullable=False),
-        pa.field("source", pa.string(), nullable=False),  # synthetic | video_dir | ego4d
+        pa.field("source", pa.string(), nullable=False),  # synthetic | sim_play | video_dir | ego4d
         pa.field("video_path", pa.string()),  # null for synthetic clips
         pa.field("start_sec", pa.float64(), nullable=False),  # in the source video
         pa.field("end_sec", pa.float64(), nullable=False),

@@ -29,6 +29,8 @@ centres at integers):
   objects stand above that plane, so for them ``P[t2] @ inv(P[t1])`` is only the table-plane
   approximation the method itself makes (parallax of a few pixels for head motion of ~1 cm).
 * ``wrist_xy``: the projection of the wrist point (the wrist sphere's centre).
+* ``skin_rgb``: the median colour of the rendered hand (within ~5 %; the material is the tone
+  divided by the scenes' light gain), ``skin_band`` its ITA band.
 * ``hand_box``: the bounds of the palm, finger and thumb pixels of a segmentation render that
   shows only those geoms (the forearm and everything else hidden), so it covers the hand where
   the object hides it; ``object_box``: the bounds of the object's pixels in a segmentation render
@@ -80,6 +82,10 @@ HAND_GROUP, ARM_GROUP, ROBOT_GROUP = 2, 3, 5
 PLAY_CAMERA = "play_cam"
 _HAND_MARGIN = 0.005  # contacts are listed from this distance on
 _MAX_TRIES = 30
+#: MetaWorld's lights render a material about 1.2 times as bright as its colour (median over the
+#: hand's pixels, 1.14-1.24 measured over the five scenes): the skin material is the tone divided
+#: by it, so that the rendered hand's median colour is the recorded ``skin_rgb``.
+_LIGHT_GAIN = 1.2
 _MIN_CAMERA_DISTANCE = 0.55  # metres from the camera to the touched geom
 #: The play camera: a little behind and above top_cap2 (0, 0.9, 0.6), a little wider (fovy 45).
 _CAMERA_POS, _CAMERA_FOVY = (0.0, 0.95, 0.7), 50.0
@@ -344,7 +350,7 @@ class SimPlayScene:
     def reset(self, seed: int, skin_rgb: np.ndarray) -> None:
         self.env.seed(int(seed))
         self.env.reset()
-        self.model.mat_rgba[self._skin] = [*(np.asarray(skin_rgb, float) / 255.0), 1.0]
+        self.model.mat_rgba[self._skin] = [*(np.asarray(skin_rgb, float) / 255.0 / _LIGHT_GAIN), 1.0]
         mujoco.mj_forward(self.model, self.data)
 
     def set_pose(self, poses, camera_pos: np.ndarray, camera_quat: np.ndarray, object_pose=None) -> None:

@@ -68,7 +68,11 @@ def test_wrist_and_boxes_match_the_rendered_geoms(played):
     hand_only = np.argwhere(np.isin(scene.segmentation("hand"), scene.hand_geoms))
     assert [hand_only[:, 1].min(), hand_only[:, 0].min(), hand_only[:, 1].max(), hand_only[:, 0].max()] == list(truth.hand_box[t])
     # The frame itself: the replayed render is the stored frame before the codec (close to it after).
-    assert np.abs(scene.render().astype(int) - clip.frames[t].astype(int)).mean() < 12
+    frame = scene.render()
+    assert np.abs(frame.astype(int) - clip.frames[t].astype(int)).mean() < 12
+    # The recorded skin tone is how the hand looks: the median of its visible pixels.
+    ratio = np.median(frame[np.isin(seg, scene.hand_geoms)], axis=0) / truth.skin_rgb
+    assert np.all((ratio > 0.88) & (ratio < 1.12)), ratio
 
 
 @pytest.mark.slow
