@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from hrp_pipeline import load_clips, read_ground_truth
+from hrp_pipeline import load_clips, read_ground_truth, read_rejects
 from hrp_pipeline.config import ConfigError
 from hrp_pipeline.ingest import sim_play
 from hrp_pipeline.ingest.config import IngestConfig, split_counts
@@ -171,3 +171,32 @@ def test_mixed_ingest_through_the_cli(write_params, tmp_path):
     assert set(truth.clip_id) == set(m.clip_id) and len(truth) == 3 * 36
     summary = json.loads((tmp_path / "clips" / "summary.json").read_text())
     assert summary["clips_by_source"] == {"synthetic": 2, "sim_play": 1}
+
+
+def test_mix_with_a_listed_source_keeps_its_first_clips(write_video, write_params, tmp_path):
+    """A listed source keeps the first share * mix_clips clips of its listing; an id already taken is rejected."""
+    videos = tmp_path / "videos"
+    for name in ("a", "b", "c", "synth-00000"):  # the last one collides with the synthetic source's first id
+        write_video(videos / f"{name}.mp4", n_frames=60, fps=30)
+    params = write_params({
+        "sources": [{"source": "synthetic", "share": 0.25}, {"source": "video_dir", "share": 0.75}], "mix_clips": 4,
+        "synthetic": {"frames_per_clip": 24}, "video_dir": {"path": str(videos)}, "workers": 1, "fps": 10,
+        "frame_size": [48, 48],
+    }, future_offset=10)
+    result = CliRunner().invoke(app, ["ingest", "--params", str(params), "--out", str(tmp_path / "clips")])
+    assert result.exit_code == 0, result.output
+    m = load_clips(tmp_path / "clips").manifest
+    assert list(m.clip_id) == ["synth-00000", "a", "b", "c"]  # 1 + 3: the fourth video is beyond video_dir's share
+    assert list(m.source) == ["synthetic", "video_dir", "video_dir", "video_dir"]
+    assert set(read_ground_truth(tmp_path / "clips").clip_id) == {"synth-00000"}  # truth only where there is one
+    # With room for all four videos, the colliding one is rejected, not silently dropped.
+    params = write_params({
+        "sources": [{"source": "synthetic", "share": 0.2}, {"source": "video_dir", "share": 0.8}], "mix_clips": 5,
+        "synthetic": {"frames_per_clip": 24}, "video_dir": {"path": str(videos)}, "workers": 1, "fps": 10,
+        "frame_size": [48, 48],
+    }, future_offset=10)
+    result = CliRunner().invoke(app, ["ingest", "--params", str(params), "--out", str(tmp_path / "clips2")])
+    assert result.exit_code == 0, result.output
+    rejects = read_rejects(tmp_path / "clips2")
+    assert list(rejects.clip_id) == ["synth-00000"] and "already came from another source" in rejects.detail[0]
+    assert len(load_clips(tmp_path / "clips2").manifest) == 4
