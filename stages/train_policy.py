@@ -31,6 +31,12 @@ def main(
 
     with user_errors(CheckpointError):
         config = PolicyConfig.from_params(load_params(params))
+        if config.encoder_mode == "frozen" or reference == "proprio":
+            import torch
+
+            # Only small MLP steps: one thread is as fast, and two spin badly on a busy machine
+            # (measured under load: 24 ms vs 437 ms per step).
+            torch.set_num_threads(1)
         logger = DvcLiveLogger(plots, resume=False)
         meta = run_train_policy(config, encoder, demos, task, out, seed=seed, log=logger, reference=reference)
         logger.close()

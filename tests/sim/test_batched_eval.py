@@ -1,8 +1,8 @@
 """Batched evaluation gives the same episodes as one env at a time, and as any worker count.
 
 A tiny policy acts on real rendered frames; the test compares every episode's actions step by
-step (bit for bit) between batch sizes 1 and 3, and the stage's per-episode rows between
-(1 worker, batch 1) and (2 workers, batch 3)."""
+step (bit for bit) between batch sizes 1 and 3, and the stage's per-episode rows (a job per
+seed, each with a rendering and a proprio-only policy) between 1 worker and 2 workers."""
 
 import json
 from dataclasses import asdict
@@ -91,8 +91,9 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
                     tmp_path / "enc", reference="proprio")
     rows = {}
     for workers, batch in ((1, 1), (2, 3)):
-        config = SimConfig(tasks=(TASK,), image_size=32, eval_episodes=2, eval_batch=batch, workers=workers)
+        # One episode per seed keeps it short: the batch itself is covered above, here the pool.
+        config = SimConfig(tasks=(TASK,), image_size=32, eval_episodes=1, eval_batch=batch, workers=workers)
         found = evaluate_rows(config, seeds, {"base": tmp_path / "enc", "proprio": None}, tmp_path / "policies")
         rows[workers] = [(r["encoder"], r["seed"], r["seeds"], r["successes"], r["steps"]) for r in found]
     assert rows[1] == rows[2] and len(rows[1]) == 4
-    assert rows[1][0][2] == eval_starts(0, 2, 0) and rows[1][2][2] == eval_starts(0, 2, 1)
+    assert rows[1][0][2] == eval_starts(0, 1, 0) and rows[1][2][2] == eval_starts(0, 1, 1)
