@@ -114,8 +114,10 @@ def test_ablations_rerun_only_what_they_change_and_the_report_agrees_with_exp_sh
         out = dvc(run, "repro", "--dry")
     finally:
         params.write_text(saved)
-    assert ran(out) == {f"train_policy@base-{TASK}-1", f"train_policy@hrp-{TASK}-1", f"train_reference@proprio-{TASK}-1",
-                        f"train_reference@random-{TASK}-1", "evaluate", "report"}, out
+    references = {f"train_reference@{ref}-{TASK}-1" for ref in yaml.safe_load(saved)["sim"]["references"]}
+    assert references, "the default trains at least one reference policy"
+    assert ran(out) == {f"train_policy@base-{TASK}-1", f"train_policy@hrp-{TASK}-1", *references,
+                        "evaluate", "report"}, out
 
 
 def test_a_queued_experiment_runs_and_the_combined_report_lists_every_experiment(project):
