@@ -118,7 +118,7 @@ class DohDetector(Detector):
             from hrp_pipeline.detect.doh_net import DohRunner, RunnerConfig, load_checkpoint
 
             config = self.config
-            net = load_checkpoint(self.checkpoint, device=_device(config.device), post_nms_top_n=config.rois)
+            net = load_checkpoint(self.checkpoint, post_nms_top_n=config.rois)  # the runner moves it to its device
             self._runner = DohRunner(net, RunnerConfig(
                 device=config.device, batch_size=config.batch_size, autocast=config.autocast,
                 scale=config.scale, max_size=config.max_size,
@@ -144,10 +144,3 @@ class DohDetector(Detector):
         return doh_arrays.clip_from_arrays(arrays, path, clip.clip_id, clip.n_frames, clip.frame_hw,
                                            self.config.thresholds(), wrists)
 
-
-def _device(name: str) -> str:
-    if name != "auto":
-        return name
-    import torch
-
-    return "cuda" if torch.cuda.is_available() else "cpu"
