@@ -178,11 +178,16 @@ def test_mix_with_a_listed_source_keeps_its_first_clips(write_video, write_param
     videos = tmp_path / "videos"
     for name in ("a", "b", "c", "synth-00000"):  # the last one collides with the synthetic source's first id
         write_video(videos / f"{name}.mp4", n_frames=60, fps=30)
-    params = write_params({
-        "sources": [{"source": "synthetic", "share": 0.25}, {"source": "video_dir", "share": 0.75}], "mix_clips": 4,
-        "synthetic": {"frames_per_clip": 24}, "video_dir": {"path": str(videos)}, "workers": 1, "fps": 10,
-        "frame_size": [48, 48],
-    }, future_offset=10)
+
+    def mix(synthetic_share, mix_clips):
+        return write_params({
+            "sources": [{"source": "synthetic", "share": synthetic_share},
+                        {"source": "video_dir", "share": 1 - synthetic_share}], "mix_clips": mix_clips,
+            "synthetic": {"frames_per_clip": 24}, "video_dir": {"path": str(videos)}, "workers": 1, "fps": 10,
+            "frame_size": [48, 48],
+        }, future_offset=10)
+
+    params = mix(0.25, 4)
     result = CliRunner().invoke(app, ["ingest", "--params", str(params), "--out", str(tmp_path / "clips")])
     assert result.exit_code == 0, result.output
     m = load_clips(tmp_path / "clips").manifest
@@ -190,11 +195,7 @@ def test_mix_with_a_listed_source_keeps_its_first_clips(write_video, write_param
     assert list(m.source) == ["synthetic", "video_dir", "video_dir", "video_dir"]
     assert set(read_ground_truth(tmp_path / "clips").clip_id) == {"synth-00000"}  # truth only where there is one
     # With room for all four videos, the colliding one is rejected, not silently dropped.
-    params = write_params({
-        "sources": [{"source": "synthetic", "share": 0.2}, {"source": "video_dir", "share": 0.8}], "mix_clips": 5,
-        "synthetic": {"frames_per_clip": 24}, "video_dir": {"path": str(videos)}, "workers": 1, "fps": 10,
-        "frame_size": [48, 48],
-    }, future_offset=10)
+    params = mix(0.2, 5)
     result = CliRunner().invoke(app, ["ingest", "--params", str(params), "--out", str(tmp_path / "clips2")])
     assert result.exit_code == 0, result.output
     rejects = read_rejects(tmp_path / "clips2")
