@@ -23,6 +23,7 @@ log-likelihood needs more than bf16's 8 bits of mantissa.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -97,7 +98,12 @@ class GMMHead(nn.Module):
         """``(B,)`` log-densities of ``(B, action_dim)`` actions under the predicted mixture."""
         if actions.ndim != 2 or actions.shape[1] != self.action_dim:
             raise ValueError(f"expected actions of shape (B, {self.action_dim}), got {tuple(actions.shape)}")
-        return self.distribution(features).log_prob(actions.float())
+        # The log-density of :meth:`distribution`, written out: the same sum, without the
+        # distribution objects (a third of a training step's forward pass on the CPU).
+        means, stds, logits = self.params(features)
+        z = (actions.float().unsqueeze(1) - means) / stds
+        per_mode = (-0.5 * z.square() - stds.log()).sum(-1) - 0.5 * math.log(2 * math.pi) * self.action_dim
+        return torch.logsumexp(per_mode + torch.log_softmax(logits, dim=1), dim=1)
 
     def sample(self, features: torch.Tensor, low_noise: bool = True, generator: torch.Generator | None = None,
                mode: str = "sample") -> torch.Tensor:

@@ -29,7 +29,8 @@ Encoder modes:
   encoder run, and the encoder trains end to end with the rest.
 
 Images are resized (bilinear, antialiased) to ``image_size`` (default: the encoder's) before
-the augmentation, at training and at acting alike.
+the augmentation, at training and at acting alike. A frozen encoder's uint8 frames on the CPU
+are resized as uint8 (to whole grey levels), the demos' and the live frames' alike.
 
 Acting on many observations at once (:meth:`BCPolicy.act_batch`, the evaluation's path; ``act``
 is its batch of one) gives every row the same action whatever the batch: the frozen encoder runs
@@ -298,7 +299,13 @@ class BCPolicy(nn.Module):
         out = []
         try:
             for start in range(0, images.shape[0], EMBED_CHUNK):
-                x = resize_square(images_to_float(images[start : start + EMBED_CHUNK]), self.image_size)
+                x = images[start : start + EMBED_CHUNK]
+                if x.dtype == torch.uint8 and x.device.type == "cpu":
+                    # Frames from the env or the demos: resized as uint8 (channels last, as they
+                    # come), about 4x faster than in float32 on the CPU.
+                    x = images_to_float(resize_square(x, self.image_size))
+                else:
+                    x = resize_square(images_to_float(x), self.image_size)
                 n = x.shape[0]
                 if n < EMBED_CHUNK:
                     x = torch.cat([x, x[-1:].expand(EMBED_CHUNK - n, -1, -1, -1)])

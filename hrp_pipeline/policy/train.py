@@ -120,7 +120,9 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
         batch[AUG_SEED] = augment_seeds(config.batch_size, generator)
         return batch
 
-    optimizer = torch.optim.Adam(policy.trainable_parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    # fused: one kernel for all parameters (about a third of a frozen-mode step on the CPU otherwise).
+    optimizer = torch.optim.Adam(policy.trainable_parameters(), lr=config.lr, weight_decay=config.weight_decay,
+                                 fused=True)
     train_loop(policy, optimizer, make_batch, bc_loss,
                LoopConfig(config.steps, config.batch_size, seed, config.bf16 and finetune,
                           config.checkpoint_every, config.log_every),

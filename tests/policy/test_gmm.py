@@ -56,6 +56,21 @@ def test_log_prob_equals_the_hand_computation(tanh_means):
         assert got[i].item() == pytest.approx(by_hand(head, x[i].tolist(), a[i].tolist()), abs=1e-5)
 
 
+def test_log_prob_equals_the_distribution_log_prob():
+    """The written-out log-density is torch's MixtureSameFamily's, gradients included, also where
+    the stds sit at the floor and the actions far from every mean."""
+    g = torch.Generator().manual_seed(3)
+    head = GMMHead(16, 4, modes=5, min_std=1e-4)
+    x = (torch.randn(32, 16, generator=g) * 3).requires_grad_()
+    a = torch.rand(32, 4, generator=g) * 2 - 1
+    got = head.log_prob(x, a)
+    want = head.distribution(x).log_prob(a)
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-4)
+    grad_got, = torch.autograd.grad(got.sum(), x)
+    grad_want, = torch.autograd.grad(want.sum(), x)
+    torch.testing.assert_close(grad_got, grad_want, rtol=1e-4, atol=1e-3)
+
+
 def test_distribution_shapes_and_std_floor():
     head = fixed_head()
     dist = head.distribution(torch.randn(5, IN))
