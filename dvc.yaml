@@ -117,12 +117,14 @@ stages:
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/rendering.py
+      - hrp_pipeline/parallel.py
     params:
       - sim.tasks
       - sim.camera
       - sim.image_size
       - sim.demos_per_task
       - sim.seed
+      - sim.workers
     outs:
       - data/demos
   train_policy:

@@ -171,7 +171,7 @@ sim:                       # MetaWorld v3 (CortexBench protocol, REFERENCE.md se
   references: [proprio]    # reference policies from the same starts: proprio (no image) | random (random-init
                            # encoder; in the study preset, docs/experiments.md: it does not fit make run's budget)
   seed: 0
-  workers: 2               # evaluation worker processes (one rendering env each)
+  workers: 2               # demos and evaluation worker processes (same outputs for any number)
 
 policy:                    # behaviour cloning (REFERENCE.md section 6), one policy per (encoder, task)
   encoder_mode: frozen     # frozen (CPU default, CortexBench: embeddings cached) | finetune (the paper)

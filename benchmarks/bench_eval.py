@@ -1,14 +1,16 @@
 """Benchmark of evaluation rollouts: policy steps/s against the raw env step + render rate.
 
-    .venv/bin/python benchmarks/bench_eval.py [--task drawer-open-v3] [--steps 200] [--image-size 128] [--batch 8]
+    .venv/bin/python benchmarks/bench_eval.py [--task drawer-open-v3] [--steps 100] [--rounds 3] [--batch 8]
 
 A policy on the default encoder architecture (ViT-Ti/16 at 112 px, random weights: speed does
 not depend on training; bfloat16 embedding as the default ``policy.embed_bf16``) acts on every
 rendered frame through the evaluation harness (:func:`run_episodes`, ``--batch`` envs stepping
-together, as an evaluation worker does with ``sim.eval_batch``); the raw rate steps one of the
-same envs with zero actions and renders, without any policy, in the same process and run. Both
-use one core (torch threads 1, Mesa ``LP_NUM_THREADS=1``, as evaluation workers do). Prints both
-rates, their ratio, and the one-frame-at-a-time rate (``--batch 1``) for comparison.
+together, as an evaluation worker does with ``sim.eval_batch``). The raw rate steps the same
+envs with zero actions and renders, without any policy, in the same process: one env for the
+one-env rollout, all of them in turn for the batched one (switching between envs' GL contexts
+costs the raw loop too). Both use one core (torch threads 1, Mesa ``LP_NUM_THREADS=1``, as
+evaluation workers do). Raw and rollout rates are measured in turn ``--rounds`` times; the
+printed ratios are the medians of the rounds' ratios.
 """
 
 from __future__ import annotations
@@ -35,10 +37,23 @@ def rollout_rate(envs: list, policy: BCPolicy, steps: int) -> float:
     return sum(r.steps for r in results) / (time.perf_counter() - start)
 
 
+def raw_rate(envs: list, steps: int) -> float:
+    """Zero actions, every env in turn (as the batched rollout steps them), rendering each step."""
+    for i, env in enumerate(envs):
+        env.reset(seed=i + 1)
+    zero = np.zeros(4, np.float32)
+    start = time.perf_counter()
+    for _ in range(steps):
+        for env in envs:
+            env.step(zero)
+    return steps * len(envs) / (time.perf_counter() - start)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="drawer-open-v3")
-    parser.add_argument("--steps", type=int, default=200, help="steps per env")
+    parser.add_argument("--steps", type=int, default=100, help="steps per env and round")
+    parser.add_argument("--rounds", type=int, default=3, help="raw and rollout measured in turn, this many times")
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--batch", type=int, default=8, help="envs stepping together (sim.eval_batch)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (evaluation workers use 1)")
@@ -51,22 +66,28 @@ def main() -> None:
     policy.fit_normaliser(np.random.default_rng(0).normal(size=(16, 4)), np.random.default_rng(1).uniform(-1, 1, (16, 4)))
     policy.eval()
     envs = [make_env(args.task, seed=0, image_size=args.image_size) for _ in range(args.batch)]
+    rates: dict[str, list[float]] = {"raw 1": [], "single": [], "raw n": [], "batched": []}
     try:
         policy.act_batch([envs[0].reset(seed=0)], [None])  # warm up (and make the bf16 copy)
-        envs[0].reset(seed=1)
-        start = time.perf_counter()
-        for _ in range(args.steps):
-            envs[0].step(np.zeros(4, np.float32))
-        raw = args.steps / (time.perf_counter() - start)
-        single = rollout_rate(envs[:1], policy, args.steps)
-        batched = rollout_rate(envs, policy, args.steps)
+        # Each round measures a raw rate right before the rollout it is compared with, so that
+        # a load change on a busy machine shifts both; the ratios are the rounds' medians.
+        for _ in range(args.rounds):
+            rates["raw 1"].append(raw_rate(envs[:1], args.steps))
+            rates["single"].append(rollout_rate(envs[:1], policy, args.steps))
+            rates["raw n"].append(raw_rate(envs, args.steps))
+            rates["batched"].append(rollout_rate(envs, policy, args.steps))
     finally:
         close_envs(envs)
+    median = {k: float(np.median(v)) for k, v in rates.items()}
+    ratio_single = float(np.median(np.divide(rates["single"], rates["raw 1"])))
+    ratio_batched = float(np.median(np.divide(rates["batched"], rates["raw n"])))
     print(f"{args.task}, {args.image_size}x{args.image_size} frames, torch threads {args.threads}, "
-          f"{'fp32' if args.fp32 else 'bf16'} embedding")
-    print(f"raw env step + render:                      {raw:7.1f} steps/s")
-    print(f"evaluation rollout, 1 env:                  {single:7.1f} steps/s = {single / raw:.2f} x the raw rate")
-    print(f"evaluation rollout, {args.batch} envs batched:        {batched:7.1f} steps/s = {batched / raw:.2f} x the raw rate")
+          f"{'fp32' if args.fp32 else 'bf16'} embedding; medians of {args.rounds} rounds")
+    print(f"raw env step + render, 1 env:               {median['raw 1']:7.1f} steps/s")
+    print(f"evaluation rollout, 1 env:                  {median['single']:7.1f} steps/s = {ratio_single:.2f} x the raw rate")
+    print(f"raw env step + render, {args.batch} envs in turn:     {median['raw n']:7.1f} steps/s")
+    print(f"evaluation rollout, {args.batch} envs batched:        {median['batched']:7.1f} steps/s = "
+          f"{ratio_batched:.2f} x the raw rate of the same {args.batch} envs")
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ def map_in_workers(
     desc: str,
     initializer: Callable[..., None] | None = None,
     initargs: tuple = (),
+    unit: str = "clip",
 ) -> Iterator[R]:
     """``fn`` over ``items`` in input order: inline for one worker or item, else in a pool.
 
@@ -42,10 +43,10 @@ def map_in_workers(
     if workers <= 1 or len(items) <= 1:
         if initializer is not None:
             initializer(*initargs)
-        for item in tqdm(items, desc=desc, unit="clip"):
+        for item in tqdm(items, desc=desc, unit=unit):
             yield fn(item)
         return
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=context,
                              initializer=_single_threaded, initargs=(initializer, *initargs)) as pool:
-        yield from tqdm(pool.map(fn, items), total=len(items), desc=desc, unit="clip")
+        yield from tqdm(pool.map(fn, items), total=len(items), desc=desc, unit=unit)

@@ -23,7 +23,7 @@ class SimConfig:
 
     #: What each stage reads (dvc.yaml lists exactly these).
     DEMOS_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.demos_per_task",
-                                               "sim.seed")
+                                               "sim.seed", "sim.workers")
     EVAL_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.eval_episodes",
                                               "sim.eval_batch", "sim.references", "sim.seed", "sim.workers",
                                               "seeds")

@@ -2,24 +2,39 @@
 
 from __future__ import annotations
 
-import gc
+import os
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from hrp_pipeline import contract
+from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.sim.config import SimConfig
 from hrp_pipeline.sim.experts import collect_demos
 
 
+def _init_worker() -> None:
+    # Mesa's software rasteriser starts a thread per core by default; the pool already uses them.
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+
+
+def _collect(job: tuple[str, int, int, str, int]) -> tuple[str, list, int]:
+    import hrp_pipeline  # noqa: F401  (headless GL before mujoco)
+
+    task, n, image_size, camera, seed = job
+    episodes, failed = collect_demos(task, n, image_size, camera, seed)
+    return task, episodes, failed
+
+
 def run_demos(config: SimConfig, out_dir: Path) -> dict:
-    """``config.demos_per_task`` successful demos per task (failures discarded and counted)."""
+    """``config.demos_per_task`` successful demos per task (failures discarded and counted), the
+    tasks in ``config.workers`` processes (each task's demos are fixed by the seed: the same
+    output for any number)."""
     summary = {"tasks": {}}
+    jobs = [(task, config.demos_per_task, config.image_size, config.camera, config.seed) for task in config.tasks]
     with contract.atomic_directory(Path(out_dir)) as tmp:
-        for task in tqdm(config.tasks, desc="demos: expert rollouts", unit="task"):
-            episodes, failed = collect_demos(task, config.demos_per_task, config.image_size, config.camera,
-                                             config.seed)
+        for task, episodes, failed in map_in_workers(_collect, jobs, config.workers, "demos: expert rollouts",
+                                                     _init_worker, unit="task"):
             ends = np.cumsum([len(e) for e in episodes])
             contract.write_demos(
                 contract.demos_path(tmp, task),
@@ -34,6 +49,5 @@ def run_demos(config: SimConfig, out_dir: Path) -> dict:
             summary["tasks"][task] = {"episodes": len(episodes), "frames": int(ends[-1]), "failed": int(failed),
                                       "mean_length": float(np.mean([len(e) for e in episodes]))}
             del episodes
-            gc.collect()  # one rendering env per process at a time (REFERENCE.md section 8)
         contract.write_json(Path(tmp) / "summary.json", summary)
     return summary

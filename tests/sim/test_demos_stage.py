@@ -24,3 +24,21 @@ def test_demos_stage_writes_successful_episodes_through_the_contract(write_param
     assert group["images"][:].std() > 5  # rendered, not blank
     summary = json.loads((tmp_path / "demos" / "summary.json").read_text())
     assert summary["tasks"]["button-press-topdown-v3"]["episodes"] == 2
+
+
+def test_demos_are_the_same_for_any_number_of_workers(write_params, tmp_path):
+    """Two tasks in two worker processes (one renderer each) give exactly the one-process demos."""
+    tasks = ["button-press-topdown-v3", "drawer-open-v3"]
+    outs = {}
+    for workers in (1, 2):
+        params = write_params(sim={"tasks": tasks, "demos_per_task": 1, "image_size": 32, "camera": "top_cap2",
+                                   "eval_episodes": 1, "seed": 5, "workers": workers})
+        outs[workers] = tmp_path / f"demos-{workers}"
+        result = CliRunner().invoke(app, ["demos", "--params", str(params), "--out", str(outs[workers])])
+        assert result.exit_code == 0, result.output
+    for task in tasks:
+        one, two = (contract.open_demos(contract.demos_path(outs[w], task)) for w in (1, 2))
+        for key in ("images", "proprio", "actions", "episode_ends"):
+            assert np.array_equal(one[key][:], two[key][:]), (task, key)
+        assert one["images"][:].std() > 5 and dict(one.attrs) == dict(two.attrs)
+    assert (outs[1] / "summary.json").read_text() == (outs[2] / "summary.json").read_text()
