@@ -27,7 +27,8 @@ from hrp_pipeline.sim.config import SimConfig
 
 @dataclass(frozen=True)
 class EvalJob:
-    """One task and policy seed: every policy of it (name, policy dir, encoder dir or "") in turn."""
+    """One task and policy seed: the given policies of it (name, policy dir, encoder dir or "") in
+    turn, from the same starts (:func:`evaluate_rows` gives each job one policy)."""
 
     task: str
     seed: int
@@ -201,17 +202,18 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
                   policies_root: Path, record: str = "") -> list[dict]:
     """Per (policy, task, seed) rows of per-episode outcomes; ``encoders`` maps a name to its
     encoder directory, or to ``None`` for a reference policy that carries its own (or none).
-    One job per (task, seed) in worker processes; every policy of a job runs from the same starts."""
+    One job per (task, seed, policy) in worker processes (jobs of one task follow each other, so
+    a worker mostly keeps its envs); every policy of a (task, seed) runs from the same starts."""
     tasks = list(config.tasks)
     names = list(encoders)
     missing = [str(policy_dir(policies_root, n, t, s)) for n in names for t in tasks for s in seeds
                if not policy_dir(policies_root, n, t, s).is_dir()]
     if missing:
         raise FileNotFoundError(f"no trained policy in {', '.join(missing)} (run the train_policy stages)")
-    jobs = [EvalJob(task, seed, tuple((n, str(policy_dir(policies_root, n, task, seed)),
-                                       str(encoders[n]) if encoders[n] is not None else "") for n in names),
+    jobs = [EvalJob(task, seed, ((n, str(policy_dir(policies_root, n, task, seed)),
+                                  str(encoders[n]) if encoders[n] is not None else ""),),
                     record if seed == seeds[0] else "")
-            for task in tasks for seed in seeds]
+            for task in tasks for seed in seeds for n in names]
     return [row for rows in map_in_workers(_run_job, jobs, config.workers, "evaluate: policy rollouts", _init,
                                            (config,)) for row in rows]
 
