@@ -15,6 +15,9 @@ ingest:
   fps: 10                  # frames kept per second of video
   frame_size: [128, 128]   # [height, width] of stored frames (videos are resized, not cropped)
   workers: 2               # processes for video_dir / ego4d decoding and sim_play rendering (same output for any number)
+  frame_codec: lossless    # how data/clips/frames.zarr stores frames: lossless (Blosc/zstd) | jpeg (4:4:4, 4-5x
+                           #   smaller, not bit exact; measured effect on the labels: docs/real-data.md, section 4)
+  frame_quality: 95        # frame_codec jpeg: JPEG quality 1..100
   synthetic:               # the embedded default: generated clips with exact ground truth
     style: realistic       # realistic (real photos as tables, any skin tone, lighting, blur, codec) | procedural
     backgrounds: ""        # realistic: a folder of your own images as tables ("" = photos bundled with scikit-image/-learn)

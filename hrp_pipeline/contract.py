@@ -15,15 +15,21 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+import imagecodecs.numcodecs
+import numcodecs
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import zarr
+import zarr.registry
+from zarr.codecs.numcodecs._codecs import _NumcodecsArrayBytesCodec
+from zarr.errors import ZarrUserWarning
 
 #: Bump when any layout below changes incompatibly.
 SCHEMA_VERSION = 2
@@ -135,8 +141,70 @@ FRAMES_DTYPE = np.dtype("uint8")
 FRAMES_PER_SHARD = 64
 
 
-def frames_codecs() -> list:
-    return [zarr.codecs.BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle")]
+#: Frame codecs (``ingest.frame_codec``): how each one-frame chunk is compressed.
+#: ``lossless``: Blosc/zstd with bit shuffling (the frames read back bit for bit).
+#: ``jpeg``: JPEG (libjpeg-turbo through imagecodecs) at ``quality``, chroma not subsampled
+#: (4:4:4: the skin colour models and the detector read colour); 4-5x smaller, not bit exact.
+FRAME_CODECS = ("lossless", "jpeg")
+
+
+class ImagecodecsJpeg(_NumcodecsArrayBytesCodec, codec_name="imagecodecs_jpeg"):
+    """imagecodecs' numcodecs JPEG codec as a Zarr v3 array-to-bytes codec (``numcodecs.imagecodecs_jpeg``).
+
+    Nothing is written by hand here: Zarr's own adapter for numcodecs codecs does the Zarr side
+    and imagecodecs the JPEG side. The codec and its settings are in the array's metadata, so a
+    store opens without knowing ``ingest.frame_codec``; importing this module registers the codec
+    with Zarr and numcodecs, and so does the ``zarr.codecs`` entry point of the installed package
+    (plain ``zarr.open_array`` reads the store). Zarr warns that numcodecs codecs are outside the
+    Zarr v3 specification (other Zarr implementations may not read them); that is known and
+    written in docs/data.md, so the warning is silenced.
+    """
+
+    def __init__(self, **codec_config) -> None:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Numcodecs codecs are not in the Zarr version 3",
+                                    category=ZarrUserWarning)
+            super().__init__(**codec_config)
+
+
+numcodecs.register_codec(imagecodecs.numcodecs.Jpeg)
+zarr.registry.register_codec(ImagecodecsJpeg.codec_name, ImagecodecsJpeg)
+
+
+@dataclass(frozen=True)
+class FrameCodec:
+    """How ``frames.zarr`` compresses its frames: ``name`` of ``FRAME_CODECS``, JPEG ``quality``."""
+
+    name: str = "lossless"
+    quality: int = 95  # jpeg only: 1..100
+
+    def __post_init__(self) -> None:
+        if self.name not in FRAME_CODECS:
+            raise ValueError(f"frame codec must be one of {', '.join(FRAME_CODECS)}, got {self.name!r}")
+        if not (isinstance(self.quality, int) and 1 <= self.quality <= 100):
+            raise ValueError(f"frame quality must be an integer in 1..100, got {self.quality!r}")
+
+    def zarr_codecs(self) -> dict:
+        """``serializer`` and ``compressors`` for ``zarr.create_array`` (one chunk = one frame)."""
+        if self.name == "jpeg":
+            return {"serializer": ImagecodecsJpeg(level=self.quality, subsampling="444"), "compressors": None}
+        return {"serializer": "auto",
+                "compressors": [zarr.codecs.BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle")]}
+
+    def round_trip(self, frames: np.ndarray) -> np.ndarray:
+        """``frames`` (T, H, W, 3) as the store will give them back: the same array when lossless."""
+        if self.name == "lossless":
+            return frames
+        codec = imagecodecs.numcodecs.Jpeg(level=self.quality, subsampling="444")
+        return np.stack([codec.decode(codec.encode(frame)) for frame in frames])
+
+
+LOSSLESS = FrameCodec()
+
+
+def frames_codecs(codec: FrameCodec = LOSSLESS) -> dict:
+    """Keyword arguments of ``zarr.create_array`` for frames stored one per chunk."""
+    return codec.zarr_codecs()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -328,18 +396,23 @@ def read_table(path: Path, artifact: str) -> pa.Table:
 # The frame store.
 # ---------------------------------------------------------------------------------------------
 class FrameStoreWriter:
-    """Appends frames to ``frames.zarr``, writing whole shards only (no read-modify-write)."""
+    """Appends frames to ``frames.zarr``, writing whole shards only (no read-modify-write).
 
-    def __init__(self, path: Path, height: int, width: int) -> None:
+    ``codec`` (``ingest.frame_codec``) is written into the array's metadata; readers need not know
+    it. ``stored(frames)`` is what reading the frames back will give (for content hashes).
+    """
+
+    def __init__(self, path: Path, height: int, width: int, codec: FrameCodec = LOSSLESS) -> None:
         self.path = Path(path)
         self.frame_shape = (height, width, 3)
+        self.codec = codec
         self._array = zarr.create_array(
             store=str(self.path),
             shape=(0, *self.frame_shape),
             chunks=(1, *self.frame_shape),
             shards=(FRAMES_PER_SHARD, *self.frame_shape),
             dtype=FRAMES_DTYPE,
-            compressors=frames_codecs(),
+            **frames_codecs(codec),
             overwrite=True,
         )
         self._array.attrs.update({VERSION_KEY: SCHEMA_VERSION, ARTIFACT_KEY: "frames", "layout": "NHWC RGB"})
@@ -373,6 +446,9 @@ class FrameStoreWriter:
         rest = buffer[n_write:]
         self._pending = [rest] if len(rest) else []
         self._n_pending = len(rest)
+
+    def stored(self, frames: np.ndarray) -> np.ndarray:
+        return self.codec.round_trip(frames)
 
     def close(self) -> None:
         self._flush(final=True)
@@ -409,7 +485,7 @@ def write_demos(path: Path, images: np.ndarray, proprio: np.ndarray, actions: np
                 episode_ends: np.ndarray, attrs: dict) -> None:
     group = zarr.open_group(str(path), mode="w")
     s = images.shape[1:]
-    group.create_array("images", data=images, chunks=(1, *s), compressors=frames_codecs())
+    group.create_array("images", data=images, chunks=(1, *s), **frames_codecs())
     group.create_array("proprio", data=proprio.astype(np.float32))
     group.create_array("actions", data=actions.astype(np.float32))
     group.create_array("episode_ends", data=episode_ends.astype(np.int64))

@@ -1,3 +1,7 @@
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -86,3 +90,67 @@ def test_atomic_directory_leaves_nothing_on_failure(tmp_path):
     with contract.atomic_directory(final) as tmp:
         (tmp / "new.txt").write_text("new")
     assert [p.name for p in final.iterdir()] == ["new.txt"]
+
+
+def photo_frames(n=5, size=(48, 64)):
+    """Real photo content (scikit-image's astronaut), shifted per frame: what JPEG is made for."""
+    import cv2
+    from skimage import data
+
+    photo = cv2.resize(data.astronaut(), (size[1] * 2, size[0] * 2), interpolation=cv2.INTER_AREA)
+    return np.stack([photo[i * 3 : i * 3 + size[0], i * 5 : i * 5 + size[1]] for i in range(n)])
+
+
+def psnr(a, b):
+    return 10 * np.log10(255.0**2 / np.mean((a.astype(np.float64) - b) ** 2))
+
+
+def test_jpeg_frame_store_reads_back_what_stored_promises(tmp_path):
+    frames = photo_frames()
+    writer = contract.FrameStoreWriter(tmp_path / "frames.zarr", 48, 64, contract.FrameCodec("jpeg", 90))
+    writer.append(frames[:2])
+    writer.append(frames[2:])
+    writer.close()
+    read = contract.open_frames(tmp_path / "frames.zarr")
+    assert read.shape == frames.shape and read.dtype == np.uint8 and read.chunks == (1, 48, 64, 3)
+    back = read[:]
+    np.testing.assert_array_equal(back, writer.stored(frames))  # the content hash sees what readers get
+    assert not np.array_equal(back, frames)  # lossy
+    assert 33 < psnr(frames, back) < 60
+    codecs = json.loads((tmp_path / "frames.zarr" / "zarr.json").read_text())["codecs"][0]["configuration"]["codecs"]
+    assert codecs == [{"name": "numcodecs.imagecodecs_jpeg", "configuration": {"level": 90, "subsampling": "444"}}]
+
+
+def test_a_lower_quality_is_smaller_and_further_from_the_frames(tmp_path):
+    frames = photo_frames(n=8, size=(96, 128))
+    sizes, errors = {}, {}
+    for name, quality in (("lossless", 95), ("jpeg", 95), ("jpeg", 60)):
+        path = tmp_path / f"{name}-{quality}.zarr"
+        writer = contract.FrameStoreWriter(path, 96, 128, contract.FrameCodec(name, quality))
+        writer.append(frames)
+        writer.close()
+        sizes[name, quality] = sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+        errors[name, quality] = np.abs(contract.open_frames(path)[:].astype(int) - frames).mean()
+    assert errors["lossless", 95] == 0
+    assert sizes["lossless", 95] > 2 * sizes["jpeg", 95] > 2 * sizes["jpeg", 60]
+    assert 0 < errors["jpeg", 95] < errors["jpeg", 60]
+
+
+def test_plain_zarr_opens_a_jpeg_store_through_the_entry_point(tmp_path):
+    writer = contract.FrameStoreWriter(tmp_path / "frames.zarr", 48, 64, contract.FrameCodec("jpeg", 80))
+    frames = photo_frames()
+    writer.append(frames)
+    writer.close()
+    np.save(tmp_path / "expected.npy", writer.stored(frames))
+    script = ("import sys, numpy as np, zarr; a = zarr.open_array(sys.argv[1], mode='r'); "
+              "np.testing.assert_array_equal(a[:], np.load(sys.argv[2])); print('ok')")
+    result = subprocess.run([sys.executable, "-W", "error::UserWarning", "-c", script, str(tmp_path / "frames.zarr"),
+                             str(tmp_path / "expected.npy")], capture_output=True, text=True)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr
+
+
+@pytest.mark.parametrize(("name", "quality", "message"), [("png", 95, "one of lossless, jpeg"),
+                                                          ("jpeg", 0, "1..100"), ("jpeg", 101, "1..100")])
+def test_frame_codec_is_checked(name, quality, message):
+    with pytest.raises(ValueError, match=message):
+        contract.FrameCodec(name, quality)

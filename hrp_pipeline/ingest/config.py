@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from hrp_pipeline.config import ConfigError, from_mapping
+from hrp_pipeline.contract import FrameCodec
 from hrp_pipeline.ingest.synthetic import SyntheticConfig
 
 SOURCES = ("synthetic", "sim_play", "video_dir", "ego4d")
@@ -76,6 +77,8 @@ class IngestConfig:
     fps: float = 10.0  # frames kept per second of video
     frame_size: tuple[int, int] = (128, 128)  # (height, width) of stored frames
     workers: int = 2  # decoding processes for the video sources (the output does not depend on it)
+    frame_codec: str = "lossless"  # how frames.zarr stores frames: lossless | jpeg (contract.FRAME_CODECS)
+    frame_quality: int = 95  # frame_codec jpeg: JPEG quality 1..100
     future_offset: int = 30  # the label horizon k: clips with at most k frames are dropped
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
     video_dir: VideoDirConfig = field(default_factory=VideoDirConfig)
@@ -88,6 +91,7 @@ class IngestConfig:
     PARAMS: ClassVar[tuple[str, ...]] = ("ingest", "future_offset")
 
     def __post_init__(self) -> None:
+        self.frame_store_codec  # noqa: B018 - validates frame_codec and frame_quality
         if self.source not in SOURCES:
             raise ValueError(f"source must be one of {', '.join(SOURCES)}, got {self.source!r}")
         for entry in self.sources:
@@ -120,6 +124,10 @@ class IngestConfig:
             raise ValueError("source 'video_dir' needs ingest.video_dir.path")
         if "ego4d" in self.source_names and not self.ego4d.root:
             raise ValueError("source 'ego4d' needs ingest.ego4d.root")
+
+    @property
+    def frame_store_codec(self) -> FrameCodec:
+        return FrameCodec(self.frame_codec, self.frame_quality)
 
     @property
     def source_names(self) -> tuple[str, ...]:

@@ -195,3 +195,17 @@ def test_readers_check_the_schema_version(write_params, tmp_path):
         load_clips(tmp_path / "c")
     result = runner.invoke(app, ["show-clips", "--clips", str(tmp_path / "c"), "--out", str(tmp_path / "x.png")])
     assert result.exit_code == 1 and "schema version 999" in result.output
+
+
+def test_frame_codec_param_stores_jpeg_frames_and_hashes_what_is_stored(write_params, tmp_path):
+    small = {"synthetic": {"n_clips": 1, "frames_per_clip": 32}, "frame_size": [64, 64]}
+    assert ingest(write_params(small), tmp_path / "lossless").exit_code == 0
+    result = ingest(write_params({**small, "frame_codec": "jpeg", "frame_quality": 90}), tmp_path / "jpeg")
+    assert result.exit_code == 0, result.output
+    lossless, jpeg = load_clips(tmp_path / "lossless"), load_clips(tmp_path / "jpeg")
+    stored = jpeg.frames("synth-00000")
+    assert content_hash(stored) == jpeg.manifest.content_hash[0] != lossless.manifest.content_hash[0]
+    reference = lossless.frames("synth-00000").astype(np.int16)
+    assert 0 < np.abs(stored - reference).mean() < 3  # grey levels
+    result = ingest(write_params({**small, "frame_codec": "webp"}), tmp_path / "bad")
+    assert result.exit_code == 1 and "frame codec must be one of lossless, jpeg" in result.output
