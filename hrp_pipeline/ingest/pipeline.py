@@ -205,7 +205,7 @@ def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path(".")) 
     height, width = config.frame_size
     with contract.atomic_directory(Path(out_dir)) as tmp:
         layout = contract.ClipsLayout(tmp)
-        writer = contract.FrameStoreWriter(layout.frames, height, width)
+        writer = contract.FrameStoreWriter(layout.frames, height, width, config.frame_store_codec)
         for clip in _iter_clips(config, Path(base_dir), summary, rejects):
             if clip.clip_id in seen:  # two sources listing the same id: keep the first
                 rejects.append(_reject_row(clip.clip_id, clip.source, clip.video_path, clip.start_sec, clip.end_sec,
@@ -231,7 +231,7 @@ def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path(".")) 
                 "frame_offset": offset,
                 "height": height,
                 "width": width,
-                "content_hash": content_hash(clip.frames),
+                "content_hash": content_hash(writer.stored(clip.frames)),  # as read back
             }
             for name, value in row.items():
                 manifest[name].append(value)
