@@ -1,33 +1,105 @@
-"""Label shards + frames as a torch Dataset, for the pre-training stage (and notebooks)."""
+"""Label shards + frames as a torch Dataset, for the pre-training stage (and notebooks).
+
+Reading is what limits the rate, not the labels (they are tensors in memory): one frame read
+through ``zarr.Array.__getitem__`` spends most of its time in Zarr's hand-off to its event-loop
+thread, not in decoding (measured in ``benchmarks/bench_dataset.py``). A batch is therefore read
+in one hand-off: the reads of all its frames run concurrently on Zarr's loop
+(``asyncio.gather`` over ``AsyncArray.getitem``, one chunk = one frame each), then the frames
+are converted to float once for the whole batch. The batched path is ``__getitems__`` (which
+``torch.utils.data.DataLoader`` calls with the indices of a batch) and :meth:`batch`; a single
+``dataset[i]`` is the same path with one index, so both give the same values bit for bit.
+"""
 
 from __future__ import annotations
 
+import asyncio
+from collections.abc import Sequence
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+import torch.nn.functional as F
+import zarr
+from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
+from zarr.core.sync import sync
 
 from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.extract.pipeline import read_labels
 from hrp_pipeline.images import resize_square
 
+LABEL_NAMES = ("contact", "hand", "object")
+
+
+#: Frame reads in flight at once within one batch read. More than a few only adds contention
+#: for the GIL between Zarr's threads (measured: 8 reads a batch of 64 1.6x faster than 1, and
+#: 1.8x faster than all 64 at once, on 2 cores).
+READ_CONCURRENCY = 8
+IMAGE_DTYPES = ("float32", "uint8")
+
+
+async def _read_rows(frames: zarr.AsyncArray, rows: Sequence[int], concurrency: int) -> list[np.ndarray]:
+    slots = asyncio.Semaphore(concurrency)
+
+    async def read(row: int) -> np.ndarray:
+        async with slots:
+            return await frames.getitem(int(row))
+
+    return await asyncio.gather(*(read(row) for row in rows))
+
+
+def read_frames(frames: zarr.Array, rows: Sequence[int], concurrency: int = READ_CONCURRENCY) -> np.ndarray:
+    """Rows ``rows`` of a frame store, (B, H, W, 3) uint8, read concurrently in one Zarr call."""
+    if len(rows) == 0:
+        return np.empty((0, *frames.shape[1:]), dtype=frames.dtype)
+    return np.stack(sync(_read_rows(frames.async_array, rows, concurrency)))
+
+
+def frames_to_images(frames: np.ndarray, image_size: int | None = None, dtype: str = "float32") -> torch.Tensor:
+    """(B, H, W, 3) uint8 frames to (B, 3, S, S) images (S = ``image_size`` or as stored).
+
+    ``float32``: in [0, 1]; one pass converts and transposes, then an in-place division by 255;
+    the resize (when S differs) is :func:`hrp_pipeline.images.resize_square`, the one the
+    policies use when they act, so training and acting see the same pixels. ``uint8``: 0..255,
+    resized in uint8 (antialiased bilinear, rounded: within one grey level of the float path);
+    a quarter of the bytes to copy to a GPU, converted there with :func:`to_float`.
+    """
+    source = torch.from_numpy(frames).permute(0, 3, 1, 2)
+    if dtype == "uint8":
+        if image_size is not None and source.shape[-2:] != (image_size, image_size):
+            return F.interpolate(source, size=(image_size, image_size), mode="bilinear", antialias=True,
+                                 align_corners=False).contiguous()
+        return source.contiguous()
+    images = torch.empty(source.shape, dtype=torch.float32).copy_(source).div_(255.0)
+    if image_size is not None:
+        images = resize_square(images, image_size)
+    return images
+
+
+def to_float(images: torch.Tensor) -> torch.Tensor:
+    """uint8 images (on any device) as float32 in [0, 1], the values of the ``float32`` items."""
+    return images.float().div_(255.0) if images.dtype == torch.uint8 else images
+
 
 class AffordanceDataset(Dataset):
     """One item per label row: the frame and its three labels with their masks.
 
     Items are dicts of tensors: ``image`` (3, S, S) float32 in [0, 1] (S = ``image_size``, or the
-    stored frame size), ``contact`` (2 x modes), ``hand`` (2), ``object`` (4), and
+    stored frame size; with ``image_dtype="uint8"``, uint8 0..255 for :func:`to_float` on the
+    GPU), ``contact``  (2 x modes), ``hand`` (2), ``object`` (4), and
     ``contact_mask`` / ``hand_mask`` / ``object_mask`` (float32 scalars, 0 or 1). Labels are
     normalised to the frame, so resizing the image leaves them unchanged. Frames are read lazily
-    from ``data/clips`` (each DataLoader worker opens the store itself).
+    from ``data/clips`` (each DataLoader worker opens the store itself). :meth:`batch` gives the
+    same as stacking the items, in one read; :meth:`loader` is a DataLoader that uses it.
     """
 
     def __init__(self, labels_dir: str | Path = contract.LABELS_DIR, clips_dir: str | Path = contract.CLIPS_DIR,
-                 image_size: int | None = None) -> None:
+                 image_size: int | None = None, image_dtype: str = "float32") -> None:
+        if image_dtype not in IMAGE_DTYPES:
+            raise ValueError(f"image_dtype must be one of {', '.join(IMAGE_DTYPES)}, got {image_dtype!r}")
         self.labels_dir, self.clips_dir, self.image_size = Path(labels_dir), Path(clips_dir), image_size
+        self.image_dtype = image_dtype
         rows = read_labels(self.labels_dir)
         manifest = load_clips(self.clips_dir).manifest.set_index("clip_id")
         missing = sorted(set(rows.clip_id) - set(manifest.index))
@@ -35,23 +107,67 @@ class AffordanceDataset(Dataset):
             raise ValueError(f"{self.labels_dir} has labels for clips not in {self.clips_dir}: {missing[:5]}")
         self.frame_rows = (manifest.frame_offset.loc[rows.clip_id].to_numpy() + rows.frame_index.to_numpy()).astype(np.int64)
         self.labels = {name: torch.tensor(np.stack(rows[name].map(np.asarray)), dtype=torch.float32)
-                       for name in ("contact", "hand", "object")}
+                       for name in LABEL_NAMES}
         self.masks = {f"{name}_mask": torch.tensor(rows[f"{name}_mask"].to_numpy(), dtype=torch.float32)
-                      for name in ("contact", "hand", "object")}
+                      for name in LABEL_NAMES}
 
     @cached_property
-    def _frames(self):
+    def _frames(self) -> zarr.Array:
         return load_clips(self.clips_dir).frame_array
 
     def __len__(self) -> int:
         return len(self.frame_rows)
 
+    def batch(self, indices: Sequence[int] | torch.Tensor, pin_memory: bool = False) -> dict[str, torch.Tensor]:
+        """The items ``indices`` stacked: ``image`` (B, 3, S, S) and each label (B, ...); one read.
+
+        ``pin_memory``: page-locked tensors, for fast (and ``non_blocking``) copies to a CUDA device.
+        """
+        index = torch.as_tensor(indices, dtype=torch.int64)
+        if index.ndim != 1:
+            raise ValueError(f"indices must be one-dimensional, got shape {tuple(index.shape)}")
+        frames = read_frames(self._frames, self.frame_rows[index.numpy()])
+        batch = {"image": frames_to_images(frames, self.image_size, self.image_dtype)}
+        batch.update({name: values[index] for name, values in self.labels.items()})
+        batch.update({name: values[index] for name, values in self.masks.items()})
+        if pin_memory:
+            batch = {name: value.pin_memory() for name, value in batch.items()}
+        return batch
+
+    def __getitems__(self, indices: list[int]) -> list[dict[str, torch.Tensor]]:
+        """What ``DataLoader(dataset, batch_size=B)`` asks for: the batch's items, read at once."""
+        batch = self.batch(indices)
+        return [{name: value[i] for name, value in batch.items()} for i in range(len(indices))]
+
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        frame = torch.from_numpy(np.ascontiguousarray(self._frames[int(self.frame_rows[index])]))
-        image = frame.permute(2, 0, 1).float().div_(255.0)
-        if self.image_size is not None:
-            image = resize_square(image[None], self.image_size)[0]
-        item = {"image": image}
-        item.update({name: values[index] for name, values in self.labels.items()})
-        item.update({name: values[index] for name, values in self.masks.items()})
-        return item
+        return self.__getitems__([int(index)])[0]
+
+    def loader(self, batch_size: int, shuffle: bool = True, num_workers: int = 0, drop_last: bool = False,
+               pin_memory: bool | None = None, generator: torch.Generator | None = None) -> DataLoader:
+        """A DataLoader of whole batches, each built by :meth:`batch` in a worker (no per-item collation).
+
+        ``pin_memory`` None: pinned when CUDA is available (the copy to the GPU then needs no
+        staging buffer and can overlap compute with ``non_blocking=True``).
+        """
+        sampler = RandomSampler(self, generator=generator) if shuffle else SequentialSampler(self)
+        pin = torch.cuda.is_available() if pin_memory is None else pin_memory
+        return DataLoader(_Batches(self), sampler=BatchSampler(sampler, batch_size, drop_last), batch_size=None,
+                          num_workers=num_workers, pin_memory=pin, persistent_workers=num_workers > 0)
+
+    def __getstate__(self) -> dict:  # workers open the store themselves (an open zarr.Array holds a loop)
+        state = dict(self.__dict__)
+        state.pop("_frames", None)
+        return state
+
+
+class _Batches(Dataset):
+    """The dataset indexed by a list of indices (a BatchSampler's), giving :meth:`AffordanceDataset.batch`."""
+
+    def __init__(self, dataset: AffordanceDataset) -> None:
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, indices: list[int]) -> dict[str, torch.Tensor]:
+        return self.dataset.batch(indices)

@@ -172,8 +172,7 @@ class LabelBatches:
 
     def __call__(self, step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         index = torch.randint(0, len(self.dataset), (self.batch_size,), generator=generator)
-        items = [self.dataset[i] for i in index.tolist()]
-        batch = {k: torch.stack([item[k] for item in items]) for k in items[0]}
+        batch = self.dataset.batch(index)  # one read for the whole batch: the stacked items
         if self.augment:
             image = batch["image"]
             b = image.shape[0]
