@@ -5,13 +5,16 @@
                                                  [--codec lossless jpeg] [--quality 95]
 
 Ingests synthetic clips of the realistic world at ``--size`` px into a temporary folder, once per
-frame codec, and writes one label row per frame (the labels' values do not matter to the loader:
-they are in-memory tensors; the frames are what it reads). Then, for random indices as
+frame codec, and writes four label rows per frame (the labels' values do not matter to the
+loader: they are in-memory tensors; the frames are what it reads). Then, for random indices as
 pre-training draws them:
 
-- one item at a time (``dataset[i]``, what the loader did before batched reads) and whole
-  batches (``dataset.batch``), in this process, with torch on one thread as in a worker;
-- ``dataset.loader(batch, num_workers=N)`` for each N, as items/s in all and per worker process.
+- one item at a time (``dataset[i]``, as the loader read before batched reads), whole batches
+  (``dataset.batch``), and whole batches of uint8 items (``image_dtype="uint8"``, converted on
+  the GPU), in this process, with torch on one thread as in a worker; the three take turns over
+  5 rounds and the medians are printed;
+- ``dataset.loader(batch, num_workers=N)`` for each N and item dtype, as items/s in all and per
+  worker process (the batches cross from the workers to this process through shared memory).
 
 Prints items/s, and the batched rate as a ratio of the per-item one (the machine is shared).
 """
@@ -27,7 +30,7 @@ import numpy as np
 import torch
 
 from hrp_pipeline import contract
-from hrp_pipeline.extract.dataset import AffordanceDataset
+from hrp_pipeline.extract.dataset import IMAGE_DTYPES, AffordanceDataset
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.pipeline import run_ingest
 from hrp_pipeline.ingest.synthetic import SyntheticConfig
@@ -39,8 +42,8 @@ def write_clips_and_labels(root: Path, n_clips: int, size: int, codec: str, qual
     config = IngestConfig(frame_size=frame_size, synthetic=synthetic, frame_codec=codec, frame_quality=quality)
     run_ingest(config, root / "clips")
     manifest = contract.read_table(contract.ClipsLayout(root / "clips").manifest, "manifest").to_pandas()
-    clip_ids = np.repeat(manifest.clip_id.to_numpy(), manifest.n_frames.to_numpy())
-    frame_index = np.concatenate([np.arange(n) for n in manifest.n_frames])
+    clip_ids = np.tile(np.repeat(manifest.clip_id.to_numpy(), manifest.n_frames.to_numpy()), ROWS_PER_FRAME)
+    frame_index = np.tile(np.concatenate([np.arange(n) for n in manifest.n_frames]), ROWS_PER_FRAME)
     n = len(clip_ids)
     rng = np.random.default_rng(0)
     (root / "labels").mkdir()
@@ -55,27 +58,42 @@ def write_clips_and_labels(root: Path, n_clips: int, size: int, codec: str, qual
     return n
 
 
+#: Label rows per frame: an epoch long enough to time the loader past its prefetched batches.
+ROWS_PER_FRAME = 4
+
+
 def rate(n_items: int, seconds: float) -> float:
     return n_items / seconds
 
 
-def bench_one_process(dataset: AffordanceDataset, indices: np.ndarray, batch: int) -> tuple[float, float]:
-    dataset[0]  # open the store
-    n_single = min(len(indices), 384)
-    start = time.perf_counter()
-    for i in indices[:n_single]:
-        dataset[int(i)]
-    single = rate(n_single, time.perf_counter() - start)
-    start = time.perf_counter()
-    for s in range(0, len(indices), batch):
-        dataset.batch(indices[s : s + batch])
-    return single, rate(len(indices), time.perf_counter() - start)
+def bench_one_process(datasets: dict[str, AffordanceDataset], indices: np.ndarray, batch: int,
+                      rounds: int = 5) -> dict[str, float]:
+    """Median items/s over ``rounds`` of each way of reading, the ways taking turns (the machine is shared)."""
+    float_items = datasets["float32"]
+    ways = {
+        "one at a time": lambda part: [float_items[int(i)] for i in part],
+        "in batches": lambda part: [float_items.batch(part[s : s + batch]) for s in range(0, len(part), batch)],
+        "in batches, uint8": lambda part: [datasets["uint8"].batch(part[s : s + batch])
+                                           for s in range(0, len(part), batch)],
+    }
+    for dataset in datasets.values():
+        dataset[0]  # open the store
+    rates: dict[str, list[float]] = {name: [] for name in ways}
+    per_round = len(indices) // rounds
+    for r in range(rounds):
+        part = indices[r * per_round : (r + 1) * per_round]
+        for name, read in ways.items():
+            start = time.perf_counter()
+            read(part)
+            rates[name].append(rate(len(part), time.perf_counter() - start))
+    return {name: float(np.median(values)) for name, values in rates.items()}
 
 
 def bench_loader(dataset: AffordanceDataset, n_items: int, batch: int, workers: int) -> float:
     loader = dataset.loader(batch, num_workers=workers, drop_last=True, generator=torch.Generator().manual_seed(0))
     batches = iter(loader)
-    next(batches)  # start the workers (and fill their prefetch queues) before the clock
+    for _ in range(2 * workers + 1):  # start the workers and drain what they prefetched before the clock
+        next(batches)
     start, seen = time.perf_counter(), 0
     for item in batches:
         seen += len(item["image"])
@@ -90,7 +108,7 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=224, help="stored frame side (px); the paper preset stores 224")
     parser.add_argument("--image-size", type=int, default=224, help="item side (pretrain.image_size)")
     parser.add_argument("--batch", type=int, default=64)
-    parser.add_argument("--items", type=int, default=1024)
+    parser.add_argument("--items", type=int, default=1280)
     parser.add_argument("--workers", type=int, nargs="*", default=[1, 2])
     parser.add_argument("--codec", nargs="+", default=["lossless", "jpeg"], choices=contract.FRAME_CODECS)
     parser.add_argument("--quality", type=int, default=95)
@@ -100,17 +118,22 @@ def main() -> None:
         with tempfile.TemporaryDirectory(prefix="h15b-bench-dataset-") as tmp:
             root = Path(tmp)
             n = write_clips_and_labels(root, args.clips, args.size, codec, args.quality)
-            dataset = AffordanceDataset(root / "labels", root / "clips", image_size=args.image_size)
             indices = np.random.default_rng(1).integers(0, n, args.items)
             name = codec if codec == "lossless" else f"{codec} q{args.quality}"
-            print(f"{name}: {n} frames of {args.size} px, items of {args.image_size} px, batches of {args.batch}")
-            single, batched = bench_one_process(dataset, indices, args.batch)
-            print(f"  one process: {single:.0f} items/s one at a time, {batched:.0f} items/s in batches "
-                  f"({batched / single:.2f}x)")
+            print(f"{name}: {n // ROWS_PER_FRAME} frames of {args.size} px, items of {args.image_size} px, batches of {args.batch}")
+            rates = bench_one_process({dtype: AffordanceDataset(root / "labels", root / "clips", args.image_size, dtype)
+                                       for dtype in IMAGE_DTYPES}, indices, args.batch)
+            single, batched = rates["one at a time"], rates["in batches"]
+            print(f"  one process, float32 items: {single:.0f} items/s one at a time, {batched:.0f} items/s in "
+                  f"batches ({batched / single:.2f}x); uint8 items in batches: {rates['in batches, uint8']:.0f} "
+                  f"items/s ({rates['in batches, uint8'] / single:.2f}x)")
             for workers in args.workers:
-                total = bench_loader(dataset, args.items, args.batch, workers)
-                print(f"  loader, {workers} worker(s): {total:.0f} items/s, {total / workers:.0f} per worker "
-                      f"({total / batched:.2f}x the one-process batched rate)")
+                for dtype in IMAGE_DTYPES:
+                    dataset = AffordanceDataset(root / "labels", root / "clips", args.image_size, dtype)
+                    total = bench_loader(dataset, args.items, args.batch, workers)
+                    print(f"  loader, {workers} worker(s), {dtype} items: {total:.0f} items/s, "
+                          f"{total / workers:.0f} per worker ({total / batched:.2f}x the one-process float32 "
+                          "batched rate)")
 
 
 if __name__ == "__main__":

@@ -62,15 +62,17 @@ def frames_to_images(frames: np.ndarray, image_size: int | None = None, dtype: s
     ``float32``: in [0, 1]; one pass converts and transposes, then an in-place division by 255;
     the resize (when S differs) is :func:`hrp_pipeline.images.resize_square`, the one the
     policies use when they act, so training and acting see the same pixels. ``uint8``: 0..255,
-    resized in uint8 (antialiased bilinear, rounded: within one grey level of the float path);
-    a quarter of the bytes to copy to a GPU, converted there with :func:`to_float`.
+    resized in uint8 (antialiased bilinear, rounded: within one grey level of the float path),
+    left in channels-last memory (``torch.channels_last``: the decoded frames as they are, no
+    transposing copy); a quarter of the bytes to copy to a GPU, converted there with
+    :func:`to_float`.
     """
-    source = torch.from_numpy(frames).permute(0, 3, 1, 2)
+    source = torch.from_numpy(frames).permute(0, 3, 1, 2)  # a view: channels-last memory, no copy
     if dtype == "uint8":
         if image_size is not None and source.shape[-2:] != (image_size, image_size):
             return F.interpolate(source, size=(image_size, image_size), mode="bilinear", antialias=True,
-                                 align_corners=False).contiguous()
-        return source.contiguous()
+                                 align_corners=False)
+        return source
     images = torch.empty(source.shape, dtype=torch.float32).copy_(source).div_(255.0)
     if image_size is not None:
         images = resize_square(images, image_size)

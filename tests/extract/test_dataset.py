@@ -112,7 +112,7 @@ def test_uint8_items_are_the_float_items_within_one_grey_level(store):
         exact = AffordanceDataset(root / "labels", root / "clips", image_size=size).batch(list(range(10)))
         compact = AffordanceDataset(root / "labels", root / "clips", image_size=size, image_dtype="uint8").batch(
             list(range(10)))
-        assert compact["image"].dtype == torch.uint8 and compact["image"].is_contiguous()
+        assert compact["image"].dtype == torch.uint8 and compact["image"].is_contiguous(memory_format=torch.channels_last)
         difference = (to_float(compact["image"]) - exact["image"]).abs().max().item()
         assert difference == 0 if size is None else difference <= 1 / 255 + 1e-6
         torch.testing.assert_close(compact["hand"], exact["hand"], rtol=0, atol=0)
