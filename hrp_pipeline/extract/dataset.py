@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 import zarr
 from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
 from zarr.core.sync import sync
@@ -69,10 +68,7 @@ def frames_to_images(frames: np.ndarray, image_size: int | None = None, dtype: s
     """
     source = torch.from_numpy(frames).permute(0, 3, 1, 2)  # a view: channels-last memory, no copy
     if dtype == "uint8":
-        if image_size is not None and source.shape[-2:] != (image_size, image_size):
-            return F.interpolate(source, size=(image_size, image_size), mode="bilinear", antialias=True,
-                                 align_corners=False)
-        return source
+        return source if image_size is None else resize_square(source, image_size)
     images = torch.empty(source.shape, dtype=torch.float32).copy_(source).div_(255.0)
     if image_size is not None:
         images = resize_square(images, image_size)
@@ -80,7 +76,11 @@ def frames_to_images(frames: np.ndarray, image_size: int | None = None, dtype: s
 
 
 def to_float(images: torch.Tensor) -> torch.Tensor:
-    """uint8 images (on any device) as float32 in [0, 1], the values of the ``float32`` items."""
+    """uint8 images (on any device) as float32 in [0, 1], the values of the ``float32`` items.
+
+    The same operation as ``hrp_pipeline.policy.policy.images_to_float``, kept here so that the
+    data set does not import the policy package.
+    """
     return images.float().div_(255.0) if images.dtype == torch.uint8 else images
 
 
