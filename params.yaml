@@ -161,6 +161,8 @@ pretrain:                  # HRP fine-tuning (stage pretrain -> models/hrp)
   bf16: true
   head_hidden: 256
   augment: true            # brightness/contrast jitter and blur (labels are positions: no crops)
+  loader_workers: 0        # processes reading the next batches' frames ahead (0: in the training process;
+                           #   a GPU needs about its images/s / 300 of them, docs/real-data.md section 4)
   checkpoint_every: 50
   log_every: 10
 

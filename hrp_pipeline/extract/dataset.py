@@ -13,14 +13,14 @@ are converted to float once for the whole batch. The batched path is ``__getitem
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 import torch
 import zarr
-from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, SequentialSampler
+from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, Sampler, SequentialSampler
 from zarr.core.sync import sync
 
 from hrp_pipeline import contract
@@ -173,3 +173,69 @@ class _Batches(Dataset):
 
     def __getitem__(self, indices: list[int]) -> dict[str, torch.Tensor]:
         return self.dataset.batch(indices)
+
+
+class _IndexedBatches(Dataset):
+    """Like :class:`_Batches`, with the indices beside the batch (to check what was read ahead)."""
+
+    def __init__(self, dataset: AffordanceDataset) -> None:
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, indices: list[int]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        return torch.as_tensor(indices, dtype=torch.int64), self.dataset.batch(indices)
+
+
+class _StepIndices(Sampler):
+    def __init__(self, indices_at: Callable[[int], list[int]], start: int, stop: int) -> None:
+        self.indices_at, self.start, self.stop = indices_at, start, stop
+
+    def __iter__(self) -> Iterator[list[int]]:
+        return (self.indices_at(step) for step in range(self.start, self.stop))
+
+    def __len__(self) -> int:
+        return max(0, self.stop - self.start)
+
+
+class PrefetchedBatches:
+    """The batches of steps ``start, start + 1, ... < stop``, read ahead by ``workers`` processes.
+
+    For a training loop whose batch indices are a function of the step (``indices_at(step)``,
+    picklable: the workers call it): ``get(step, indices)`` returns ``dataset.batch(indices)``,
+    read by a DataLoader worker while the model trained on the steps before. The indices the
+    worker read are checked against ``indices``; a step out of turn (a resumed run) restarts the
+    read-ahead there, and indices that differ are read here and now, so the batch is always
+    exactly ``dataset.batch(indices)``.
+    """
+
+    def __init__(self, dataset: AffordanceDataset, indices_at: Callable[[int], list[int]], stop: int, workers: int,
+                 pin_memory: bool = False) -> None:
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.dataset, self.indices_at, self.stop = dataset, indices_at, stop
+        self.workers, self.pin_memory = workers, pin_memory
+        self._batches: Iterator | None = None
+        self._next_step = -1
+
+    def _start(self, step: int) -> None:
+        self.close()
+        loader = DataLoader(_IndexedBatches(self.dataset), sampler=_StepIndices(self.indices_at, step, self.stop),
+                            batch_size=None, num_workers=self.workers, pin_memory=self.pin_memory)
+        self._batches, self._next_step = iter(loader), step
+
+    def get(self, step: int, indices: Sequence[int] | torch.Tensor) -> dict[str, torch.Tensor]:
+        indices = torch.as_tensor(indices, dtype=torch.int64)
+        if step >= self.stop:
+            return self.dataset.batch(indices)
+        if self._batches is None or step != self._next_step:
+            self._start(step)
+        read, batch = next(self._batches)
+        self._next_step += 1
+        return batch if torch.equal(read, indices) else self.dataset.batch(indices)
+
+    def close(self) -> None:
+        """Stop the workers: dropping the DataLoader's iterator shuts them down."""
+        self._batches = None
+

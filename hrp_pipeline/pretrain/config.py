@@ -80,6 +80,7 @@ class PretrainConfig:
     bf16: bool = True
     head_hidden: int = 256
     augment: bool = True  # photometric jitter and blur (geometric ones would move the labels)
+    loader_workers: int = 0  # processes reading the next batches' frames ahead (0: in the training process)
     checkpoint_every: int = 50
     log_every: int = 10
     lambdas: Lambdas = field(default_factory=Lambdas)
@@ -96,6 +97,8 @@ class PretrainConfig:
         for name in ("steps", "batch_size", "head_hidden"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.loader_workers < 0:
+            raise ValueError(f"loader_workers must be >= 0, got {self.loader_workers}")
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> PretrainConfig:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from dataclasses import asdict
@@ -16,13 +17,13 @@ from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer, vit
-from hrp_pipeline.extract.dataset import AffordanceDataset
+from hrp_pipeline.extract.dataset import AffordanceDataset, PrefetchedBatches
 from hrp_pipeline.hashing import file_sha256
 from hrp_pipeline.images import resize_square
 from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
 from hrp_pipeline.pretrain.hrp import AffordanceHeads, HRPModel, hrp_loss, select_trainable
 from hrp_pipeline.pretrain.mae import MAE, random_masking, warmup_cosine
-from hrp_pipeline.training import Distributed, LoopConfig, train_loop
+from hrp_pipeline.training import Distributed, LoopConfig, step_generator, train_loop
 
 TRAIN_CACHE = Path(".cache/train")  # resumable checkpoints, outside every DVC output
 
@@ -164,15 +165,31 @@ def train_mae(encoder: VisionTransformer, config: EncoderConfig, clips_dir: Path
 # ---------------------------------------------------------------------------------------------
 # pretrain (HRP)
 # ---------------------------------------------------------------------------------------------
-class LabelBatches:
-    """Random label rows with their frames; photometric augmentation (brightness, contrast, blur)."""
+def label_indices(step: int, n: int, batch_size: int, seed: int) -> list[int]:
+    """The label rows of step ``step``: LabelBatches' first draw from the loop's step generator."""
+    return torch.randint(0, n, (batch_size,), generator=step_generator(seed, step)).tolist()
 
-    def __init__(self, dataset: AffordanceDataset, batch_size: int, augment: bool) -> None:
+
+class LabelBatches:
+    """Random label rows with their frames; photometric augmentation (brightness, contrast, blur).
+
+    ``workers`` > 0 (``pretrain.loader_workers``): that many processes read the frames of the next
+    steps' batches while the model trains (:class:`PrefetchedBatches`; the rows of a step come
+    from the loop's step generator, so they are known ahead); the batches are the same as with 0.
+    """
+
+    def __init__(self, dataset: AffordanceDataset, batch_size: int, augment: bool, workers: int = 0,
+                 seed: int = 0, steps: int = 0) -> None:
         self.dataset, self.batch_size, self.augment = dataset, batch_size, augment
+        self.prefetch = None
+        if workers > 0:
+            indices_at = functools.partial(label_indices, n=len(dataset), batch_size=batch_size, seed=seed)
+            self.prefetch = PrefetchedBatches(dataset, indices_at, stop=steps, workers=workers)
 
     def __call__(self, step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         index = torch.randint(0, len(self.dataset), (self.batch_size,), generator=generator)
-        batch = self.dataset.batch(index)  # one read for the whole batch: the stacked items
+        # One read for the whole batch (the stacked items), here or ahead in a worker.
+        batch = self.dataset.batch(index) if self.prefetch is None else self.prefetch.get(step, index)
         if self.augment:
             image = batch["image"]
             b = image.shape[0]
@@ -210,14 +227,19 @@ def run_pretrain(config: PretrainConfig, base_dir_model: Path, labels_dir: Path,
     trainable = select_trainable(model, config.finetune_scheme)
     optimizer = torch.optim.Adam([*trainable, *model.heads.parameters()], lr=config.lr)
     inputs = file_digest([*Path(base_dir_model).glob("encoder.*"), *contract.LabelsLayout(Path(labels_dir)).shards()])
-    checkpoint = Path(cache_root) / f"hrp-{run_key('hrp', asdict(config), inputs)}.pt"
+    # loader_workers changes how the batches are read, not what they are: the same run either way.
+    result_config = {k: v for k, v in asdict(config).items() if k != "loader_workers"}
+    checkpoint = Path(cache_root) / f"hrp-{run_key('hrp', result_config, inputs)}.pt"
     logger = DvcLiveLogger(plots_dir if dist.is_main else None, resume=checkpoint.exists())
     bar = tqdm(total=config.steps, desc="pretrain: HRP fine-tuning", unit="step", disable=not dist.is_main)
-    train_loop(model, optimizer, LabelBatches(dataset, config.batch_size, config.augment), _hrp_loss(config.lambdas),
+    batches = LabelBatches(dataset, config.batch_size, config.augment, config.loader_workers, config.seed, config.steps)
+    train_loop(model, optimizer, batches, _hrp_loss(config.lambdas),
                LoopConfig(config.steps, config.batch_size, config.seed, config.bf16, config.checkpoint_every,
                           config.log_every),
                checkpoint=checkpoint, log=logger, dist=dist, stop_at=stop_at,
                progress=lambda step: bar.update(step - bar.n))
+    if batches.prefetch is not None:
+        batches.prefetch.close()
     bar.close()
     logger.close()
     source = {"init": "hrp", "base": json.loads((Path(base_dir_model) / "encoder.json").read_text()).get("source"),

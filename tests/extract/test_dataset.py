@@ -10,7 +10,7 @@ import zarr
 from skimage import data
 
 from hrp_pipeline import contract
-from hrp_pipeline.extract.dataset import AffordanceDataset, read_frames, to_float
+from hrp_pipeline.extract.dataset import AffordanceDataset, PrefetchedBatches, read_frames, to_float
 
 N_CLIPS, N_FRAMES, H, W = 3, 40, 48, 64
 
@@ -139,3 +139,26 @@ def test_loader_workers_give_the_same_batches(store):
 
     for in_process, from_worker in zip(epoch(0), epoch(2), strict=True):
         torch.testing.assert_close(from_worker, in_process, rtol=0, atol=0)
+
+
+def steps_indices(step, n=42, batch_size=6):
+    return torch.randint(0, n, (batch_size,), generator=torch.Generator().manual_seed(100 + step)).tolist()
+
+
+@pytest.mark.slow
+def test_prefetched_batches_are_the_batches_of_their_steps(store):
+    root, labels = store
+    dataset = AffordanceDataset(root / "labels", root / "clips", image_size=32)
+    assert len(dataset) == 42
+    ahead = PrefetchedBatches(dataset, steps_indices, stop=8, workers=2)
+    try:
+        for step in [0, 1, 2, 5, 6, 7, 8]:  # a jump (a resumed run) and a step past the last
+            torch.testing.assert_close(ahead.get(step, steps_indices(step)), dataset.batch(steps_indices(step)),
+                                       rtol=0, atol=0)
+        ahead._start(0)
+        other = [3, 3, 4, 9, 0, 1]  # not what the worker read for step 0: read here instead
+        torch.testing.assert_close(ahead.get(0, other), dataset.batch(other), rtol=0, atol=0)
+    finally:
+        ahead.close()
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        PrefetchedBatches(dataset, steps_indices, stop=8, workers=0)

@@ -178,3 +178,22 @@ def test_mae_loss_falls():
         optimizer.step()
         losses.append(loss.item())
     assert sum(losses[-5:]) / 5 < 0.7 * sum(losses[:5]) / 5
+
+
+def test_label_batches_read_ahead_by_workers_are_the_in_process_batches(tmp_path):
+    from hrp_pipeline.contract import LOSSLESS
+    from hrp_pipeline.extract.dataset import AffordanceDataset
+    from hrp_pipeline.pretrain.run import LabelBatches
+    from hrp_pipeline.training import step_generator
+    from tests.extract.test_dataset import write_clips_and_labels
+
+    write_clips_and_labels(tmp_path, LOSSLESS)
+    dataset = AffordanceDataset(tmp_path / "labels", tmp_path / "clips", image_size=32)
+    here = LabelBatches(dataset, batch_size=5, augment=True)
+    ahead = LabelBatches(dataset, batch_size=5, augment=True, workers=2, seed=7, steps=6)
+    try:
+        for step in (0, 1, 2, 4, 5):  # step 3 skipped: a run resumed from a checkpoint
+            torch.testing.assert_close(ahead(step, step_generator(7, step)), here(step, step_generator(7, step)),
+                                       rtol=0, atol=0)
+    finally:
+        ahead.prefetch.close()
