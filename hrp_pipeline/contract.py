@@ -28,7 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import zarr
 import zarr.registry
-from zarr.codecs.numcodecs._codecs import _NumcodecsArrayBytesCodec
+from zarr.codecs.numcodecs import _NumcodecsArrayBytesCodec  # zarr's adapter base, in its __all__
 from zarr.errors import ZarrUserWarning
 
 #: Bump when any layout below changes incompatibly.
