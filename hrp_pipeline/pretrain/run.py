@@ -8,7 +8,6 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from tqdm import tqdm
@@ -17,7 +16,7 @@ from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer, vit
-from hrp_pipeline.extract.dataset import AffordanceDataset, PrefetchedBatches
+from hrp_pipeline.extract.dataset import AffordanceDataset, PrefetchedBatches, read_frames
 from hrp_pipeline.hashing import file_sha256
 from hrp_pipeline.images import resize_square
 from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
@@ -89,8 +88,8 @@ class FrameBatches:
         n, h, w, _ = self.frames.shape
         index = torch.randint(0, n, (self.batch_size,), generator=generator)
         crops = []
-        for i in index.tolist():
-            frame = torch.from_numpy(np.ascontiguousarray(self.frames[i])).permute(2, 0, 1).float() / 255
+        for frame in read_frames(self.frames, index.tolist()):  # one batched read, then crop by crop
+            frame = torch.from_numpy(frame).permute(2, 0, 1).float() / 255
             scale = self.min_scale + (1 - self.min_scale) * torch.rand((), generator=generator).item()
             ch, cw = max(1, round(h * scale ** 0.5)), max(1, round(w * scale ** 0.5))
             y = int(torch.randint(0, h - ch + 1, (), generator=generator))
