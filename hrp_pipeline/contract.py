@@ -53,6 +53,17 @@ DEMOS_DIR = Path("data/demos")
 DETECT_CACHE_DIR = Path(".cache/detect")
 
 
+def shard_part(root: Path, stem: str, shard_index: int, num_shards: int, suffix: str = "") -> Path:
+    """``root/<stem>-shard-IIIII-of-NNNNN<suffix>``: what shard ``shard_index`` of a ``--num-shards``
+    job array writes into a stage's output folder before ``--merge`` (hrp_pipeline/shards.py)."""
+    return Path(root) / f"{stem}-shard-{shard_index:05d}-of-{num_shards:05d}{suffix}"
+
+
+def shard_record(root: Path, stage: str, shard_index: int, num_shards: int) -> Path:
+    """The JSON record a shard writes last, next to its part: ``<stage>-part-shard-IIIII-of-NNNNN.json``."""
+    return shard_part(root, f"{stage}-part", shard_index, num_shards, ".json")
+
+
 @dataclass(frozen=True)
 class ClipsLayout:
     """Files of the ``ingest`` stage output directory (``data/clips`` by default)."""
@@ -84,6 +95,10 @@ class ClipsLayout:
         """Counts of the run, JSON (also printed by the stage)."""
         return self.root / "summary.json"
 
+    def part(self, shard_index: int, num_shards: int) -> Path:
+        """A shard's clips before the merge: a folder with ``frames.zarr`` and ``ground_truth.parquet``."""
+        return shard_part(self.root, "ingest", shard_index, num_shards)
+
 
 @dataclass(frozen=True)
 class DetectionsLayout:
@@ -99,7 +114,7 @@ class DetectionsLayout:
     def part(self, shard_index: int = 0, num_shards: int = 1) -> Path:
         if num_shards == 1:
             return self.root / "detections.parquet"
-        return self.root / f"detections-shard-{shard_index:05d}-of-{num_shards:05d}.parquet"
+        return shard_part(self.root, "detections", shard_index, num_shards, ".parquet")
 
     def parts(self) -> list[Path]:
         return sorted(self.root.glob("detections*.parquet"))
@@ -120,6 +135,10 @@ class LabelsLayout:
 
     def shards(self) -> list[Path]:
         return sorted(self.root.glob("shard-*.parquet"))
+
+    def part(self, shard_index: int, num_shards: int) -> Path:
+        """A shard's labels before the merge (``LABELS_PART_SCHEMA``)."""
+        return shard_part(self.root, "labels", shard_index, num_shards, ".parquet")
 
     @property
     def summary(self) -> Path:
@@ -305,6 +324,18 @@ LABELS_SCHEMA = pa.schema(
     ]
 )
 
+
+
+def _as_float64(f: pa.Field) -> pa.Field:
+    if pa.types.is_fixed_size_list(f.type):
+        return f.with_type(pa.list_(pa.float64(), f.type.list_size))
+    return f.with_type(pa.list_(pa.float64())) if pa.types.is_list(f.type) else f
+
+
+#: A shard's labels before ``extract --merge``: the labels in float64, as computed, so that the
+#: merge measures the run's QA on the very values the single run measures it on.
+LABELS_PART_SCHEMA = pa.schema([_as_float64(f) for f in LABELS_SCHEMA])
+
 #: One row per clip of ``extract``: how well its labels came out (``data/labels/clips.parquet``).
 CLIP_QA_SCHEMA = pa.schema(
     [
@@ -325,6 +356,7 @@ CLIP_QA_SCHEMA = pa.schema(
 
 _SCHEMAS = {
     "labels": LABELS_SCHEMA,
+    "labels_part": LABELS_PART_SCHEMA,
     "clip_qa": CLIP_QA_SCHEMA,
     "detections": DETECTIONS_SCHEMA,
     "manifest": MANIFEST_SCHEMA,

@@ -24,3 +24,11 @@ def user_errors(*extra: type[Exception]):
     except (ConfigError, SchemaVersionError, FileNotFoundError, *extra) as err:
         typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from err
+
+
+# Cluster job arrays: every per-clip stage (ingest, detect, extract) takes the same three options.
+ShardIndexOption = Annotated[int, typer.Option(min=0, help="This job's shard (cluster job arrays).")]
+NumShardsOption = Annotated[int, typer.Option(min=1, help="Number of shards the clip list is split into.")]
+MergeOption = Annotated[bool, typer.Option(
+    "--merge", help="Merge the parts of a --num-shards N job array in --out into the single run's output (and "
+                    "metrics).")]

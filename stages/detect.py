@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import CLIPS_DIR, DETECTIONS_DIR
-from stages.common import ParamsOption, user_errors
+from stages.common import MergeOption, NumShardsOption, ParamsOption, ShardIndexOption, user_errors
 
 
 def main(
@@ -17,8 +17,9 @@ def main(
     out: Annotated[Path, typer.Option(help="Output directory.")] = DETECTIONS_DIR,
     metrics: Annotated[Path, typer.Option(help="Accuracy against synthetic ground truth (JSON).")] = Path(
         "metrics/detect.json"),
-    shard_index: Annotated[int, typer.Option(min=0, help="This job's shard (cluster job arrays).")] = 0,
-    num_shards: Annotated[int, typer.Option(min=1, help="Number of shards the clip list is split into.")] = 1,
+    shard_index: ShardIndexOption = 0,
+    num_shards: NumShardsOption = 1,
+    merge: MergeOption = False,
     strict: Annotated[bool, typer.Option(
         "--strict", help="Fail (exit 1) when more frames than detect.max_implausible_share had implausible "
                          "detections.")] = False,
@@ -28,19 +29,24 @@ def main(
     from hrp_pipeline.config import load_params
     from hrp_pipeline.detect.config import DetectConfig
     from hrp_pipeline.detect.doh import DetectionInputError
-    from hrp_pipeline.detect.pipeline import run_detect, write_detect_metrics
+    from hrp_pipeline.detect.pipeline import merge_detect, run_detect, write_detect_metrics
+    from hrp_pipeline.shards import ShardError, check_shard
 
-    with user_errors(DetectionInputError):
+    with user_errors(DetectionInputError, ShardError):
+        check_shard(shard_index, num_shards)
         config = DetectConfig.from_params(load_params(params))
         base = params.resolve().parent
         detector = config.build(base)
-        summary = run_detect(detector, clips, out, config.cache_path(base), workers=config.workers,
-                             shard_index=shard_index, num_shards=num_shards,
-                             max_hand_box_share=config.max_hand_box_share,
-                             max_implausible_share=config.max_implausible_share)
+        shares = {"max_hand_box_share": config.max_hand_box_share,
+                  "max_implausible_share": config.max_implausible_share}
+        if merge:
+            summary = merge_detect(detector, clips, out, num_shards, **shares)
+        else:
+            summary = run_detect(detector, clips, out, config.cache_path(base), workers=config.workers,
+                                 shard_index=shard_index, num_shards=num_shards, **shares)
         for line in summary.lines():
             typer.echo(line)
-        if num_shards == 1:
+        if merge or num_shards == 1:
             result = write_detect_metrics(out, clips, metrics)
             if result is not None:
                 typer.echo(f"accuracy vs ground truth ({metrics}): " + ", ".join(

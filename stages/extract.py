@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import CLIPS_DIR, DETECTIONS_DIR, LABELS_DIR
-from stages.common import ParamsOption, user_errors
+from stages.common import MergeOption, NumShardsOption, ParamsOption, ShardIndexOption, user_errors
 
 
 def main(
@@ -21,16 +21,24 @@ def main(
         "metrics/labels_qa.json"),
     strict: Annotated[bool, typer.Option(
         "--strict", help="Fail (exit 1) when the run's coverage is below extract.coverage's thresholds.")] = False,
+    shard_index: ShardIndexOption = 0,
+    num_shards: NumShardsOption = 1,
+    merge: MergeOption = False,
 ) -> None:
     """Contact points (5 GMM means), future wrist and active-object box per frame, via SIFT homographies."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
     from hrp_pipeline.config import load_params
     from hrp_pipeline.extract.config import ExtractConfig
-    from hrp_pipeline.extract.pipeline import run_extract
+    from hrp_pipeline.extract.pipeline import merge_extract, run_extract
+    from hrp_pipeline.shards import ShardError, check_shard
 
-    with user_errors():
+    with user_errors(ShardError):
+        check_shard(shard_index, num_shards)
         config = ExtractConfig.from_params(load_params(params))
-        summary, quality = run_extract(config, clips, detections, out, metrics, qa)
+        if merge:
+            summary, quality = merge_extract(config, clips, detections, out, metrics, qa, num_shards)
+        else:
+            summary, quality = run_extract(config, clips, detections, out, metrics, qa, shard_index, num_shards)
     for line in summary.lines():
         typer.echo(line)
     if quality is not None:

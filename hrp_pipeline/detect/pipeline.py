@@ -16,6 +16,7 @@ from hrp_pipeline.detect.cache import DetectionCache, cache_key
 from hrp_pipeline.detect.metrics import by_group, detection_metrics, with_source
 from hrp_pipeline.detect.types import ClipDetections
 from hrp_pipeline.parallel import map_in_workers
+from hrp_pipeline.shards import check_partition, fingerprint, read_records, shard_of, write_record
 
 
 #: Prefixes of the ``skipped`` reasons that mean "the detector could not tell" (frames without a
@@ -69,10 +70,9 @@ class DetectSummary:
         return ", ".join(f"{k} {v}" for k, v in reasons.items()) or "none"
 
     def lines(self) -> list[str]:
-        lines = [
-            f"detect ({self.detector}): {self.n_clips} clips, {self.n_hands} hand detections",
-            f"cache: {self.cache_hits} hits, {self.cache_misses} misses (detected now)",
-        ]
+        lines = [f"detect ({self.detector}): {self.n_clips} clips, {self.n_hands} hand detections"]
+        if self.cache_hits or self.cache_misses:  # a merge looks nothing up
+            lines.append(f"cache: {self.cache_hits} hits, {self.cache_misses} misses (detected now)")
         if self.skipped:
             lines.append("skipped: " + ", ".join(f"{k} {v}" for k, v in sorted(self.skipped.items())))
         lines.extend(f"warning: {w}" for w in self.warnings)
@@ -80,13 +80,6 @@ class DetectSummary:
         if worst:
             lines.append("most implausible frames: " + ", ".join(f"{c} {n}" for n, c in worst))
         return lines
-
-
-def shard_of(clips: list[ClipInfo], shard_index: int, num_shards: int) -> list[ClipInfo]:
-    """Clips ``shard_index, shard_index + num_shards, ...`` of the manifest order."""
-    if num_shards < 1 or not 0 <= shard_index < num_shards:
-        raise ValueError(f"need 0 <= shard_index < num_shards, got {shard_index} of {num_shards}")
-    return clips[shard_index::num_shards]
 
 
 # Each worker process opens the clip store once, in the pool initializer.
@@ -117,7 +110,8 @@ def run_detect(
     """Detect every clip of this shard (cache first) and write its part of ``out_dir``.
 
     A single run (``num_shards=1``) replaces ``out_dir`` atomically. A shard run writes only its
-    own part file into ``out_dir`` (atomically), so the shards of a job array can share it.
+    own part file and its record into ``out_dir`` (atomically), so the shards of a job array can
+    share it; :func:`merge_detect` then writes what the single run writes.
     """
     store = load_clips(clips_dir)
     all_clips = [ClipInfo.from_row(row) for _, row in store.manifest.iterrows()]
@@ -147,15 +141,74 @@ def run_detect(
     columns = _concat([to_columns(d) for d in parts])
 
     if num_shards == 1:
-        with contract.atomic_directory(Path(out_dir)) as tmp:
-            layout = contract.DetectionsLayout(tmp)
-            contract.write_table(layout.part(), "detections", columns)
-            contract.write_json(layout.summary, summary.as_dict())
+        _write_output(Path(out_dir), columns, summary)
     else:
         layout = contract.DetectionsLayout(Path(out_dir))
         layout.root.mkdir(parents=True, exist_ok=True)
         contract.write_table(layout.part(shard_index, num_shards), "detections", columns)
+        write_record(layout.root, "detect", shard_index, num_shards,
+                     _fingerprint(detector, all_clips, max_hand_box_share, max_implausible_share), {
+                         "clip_ids": [clip.clip_id for clip in clips],
+                         "n_frames": summary.n_frames, "n_hand_detections": summary.n_hands,
+                         "skipped": dict(summary.skipped), "implausible": summary.implausible,
+                         "warnings": summary.warnings})
     return summary
+
+
+def merge_detect(
+    detector: Detector,
+    clips_dir: Path,
+    out_dir: Path,
+    num_shards: int,
+    max_hand_box_share: float = 0.5,
+    max_implausible_share: float = 0.2,
+) -> DetectSummary:
+    """The parts of a ``num_shards`` job array in ``out_dir`` as the single run's output (atomically).
+
+    Raises :class:`~hrp_pipeline.shards.ShardError` when a part is missing, duplicated, or from
+    other clips or params than this merge's.
+    """
+    store = load_clips(clips_dir)
+    all_clips = [ClipInfo.from_row(row) for _, row in store.manifest.iterrows()]
+    layout = contract.DetectionsLayout(Path(out_dir))
+    records = read_records(layout.root, "detect", num_shards,
+                           _fingerprint(detector, all_clips, max_hand_box_share, max_implausible_share),
+                           "hrp-pipeline detect")
+    check_partition([r["clip_ids"] for r in records], [clip.clip_id for clip in all_clips])
+    summary = DetectSummary(detector.name, n_clips=len(all_clips), max_implausible_share=max_implausible_share,
+                            warnings=records[0]["warnings"])
+    rows: dict[str, pd.DataFrame] = {}
+    for record in records:
+        summary.n_frames += record["n_frames"]
+        summary.n_hands += record["n_hand_detections"]
+        summary.skipped.update(record["skipped"])
+        table = contract.read_table(layout.part(record["shard_index"], num_shards), "detections").to_pandas()
+        rows.update((clip_id, part) for clip_id, part in table.groupby("clip_id", sort=False))
+    implausible = {k: v for r in records for k, v in r["implausible"].items()}
+    summary.implausible = {clip.clip_id: implausible[clip.clip_id] for clip in all_clips}
+    names = contract.DETECTIONS_SCHEMA.names
+    ordered = [rows[clip.clip_id] for clip in all_clips if clip.clip_id in rows]
+    table = pd.concat(ordered, ignore_index=True) if ordered else pd.DataFrame(columns=names)
+    _write_output(layout.root, {name: [_plain(v) for v in table[name]] for name in names}, summary)
+    return summary
+
+
+def _plain(value):
+    """A cell read back from Parquet as the Python value the detector wrote (lists, not arrays)."""
+    return value.tolist() if hasattr(value, "tolist") else value
+
+
+def _fingerprint(detector: Detector, clips: list[ClipInfo], max_hand_box_share: float,
+                 max_implausible_share: float) -> str:
+    return fingerprint("detect", detector.name, detector.version, detector.cache_config(),
+                       [(c.clip_id, c.content_hash) for c in clips], max_hand_box_share, max_implausible_share)
+
+
+def _write_output(out_dir: Path, columns: dict[str, list], summary: DetectSummary) -> None:
+    with contract.atomic_directory(out_dir) as tmp:
+        layout = contract.DetectionsLayout(tmp)
+        contract.write_table(layout.part(), "detections", columns)
+        contract.write_json(layout.summary, summary.as_dict())
 
 
 def drop_implausible(detections: ClipDetections, frame_hw: tuple[int, int], max_hand_box_share: float) -> ClipDetections:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +20,7 @@ from hrp_pipeline.extract.coverage import CoverageReport, assess_coverage, poole
 from hrp_pipeline.extract.labels import ClipLabels, clip_labels
 from hrp_pipeline.extract.qa import label_qa
 from hrp_pipeline.parallel import map_in_workers
+from hrp_pipeline.shards import check_partition, fingerprint, read_records, shard_of, write_record
 
 LABEL_NAMES = ("contact", "hand", "object")
 
@@ -89,37 +92,126 @@ def run_extract(
     out_dir: Path,
     metrics_path: Path,
     qa_path: Path,
+    shard_index: int = 0,
+    num_shards: int = 1,
 ) -> tuple[ExtractSummary, dict | None]:
-    """Labels for every clip into ``out_dir`` shards; counts and (synthetic) QA as JSON metrics."""
-    store = load_clips(clips_dir)
-    detections = read_detections(detections_dir)
-    by_clip = {clip_id: rows.reset_index(drop=True) for clip_id, rows in detections.groupby("clip_id")}
-    empty = detections.iloc[0:0]
-    truth = with_source(store.ground_truth(), store.manifest) if store.layout.ground_truth.exists() else None
-    planes = {}
-    if truth is not None:
-        for clip_id, rows in truth.groupby("clip_id"):
-            planes[clip_id] = np.stack([np.asarray(p, float).reshape(3, 3) for p in rows.sort_values("frame_index").plane_to_frame])
-    jobs = [(clip_id, by_clip.get(clip_id, empty), planes.get(clip_id)) for clip_id in store.clip_ids]
+    """Labels for every clip into ``out_dir`` shards; counts and (synthetic) QA as JSON metrics.
 
-    summary = ExtractSummary(n_clips=len(jobs), n_frames=int(store.manifest.n_frames.sum()))
+    With ``num_shards`` > 1 this job labels only every ``num_shards``-th clip of the manifest and
+    writes its part of ``out_dir`` (labels and a record of each clip's counts and statistics), no
+    metrics; :func:`merge_extract` then writes what the single run writes. Returns the summary
+    and the QA (None without ground truth, or for a shard).
+    """
+    inputs = _Inputs.read(clips_dir, detections_dir)
+    jobs = [(clip_id, inputs.detections.get(clip_id, inputs.empty), inputs.planes.get(clip_id))
+            for clip_id in shard_of(inputs.store.clip_ids, shard_index, num_shards)]
+    results = list(map_in_workers(_extract_clip, jobs, config.workers, "extract: labelling clips",
+                                  _init_worker, (str(clips_dir), config)))
+    clip_ids = [job[0] for job in jobs]
+    if num_shards == 1:
+        return _write_output(config, inputs, clip_ids, results, Path(out_dir), Path(metrics_path), Path(qa_path))
+    layout = contract.LabelsLayout(Path(out_dir))
+    layout.root.mkdir(parents=True, exist_ok=True)
+    names = contract.LABELS_PART_SCHEMA.names
+    contract.write_table(layout.part(shard_index, num_shards), "labels_part",
+                         {n: [v for r in results for v in r.columns[n]] for n in names})
+    clips = [{"clip_id": clip_id, "n_rows": len(r.columns["clip_id"]), "contact_frame": r.contact_frame,
+              "hand_side": r.hand_side, "counts": dict(r.counts), "homography_errors_px": r.homography_errors_px,
+              "stats": r.stats} for clip_id, r in zip(clip_ids, results)]
+    write_record(layout.root, "extract", shard_index, num_shards, _fingerprint(config, inputs, detections_dir),
+                 {"clip_ids": clip_ids, "clips": clips})
+    summary = ExtractSummary(n_clips=len(results), n_frames=sum(r.stats["n_frames"] for r in results),
+                             n_samples=sum(c["n_rows"] for c in clips),
+                             n_labels={name: sum(r.stats[f"{name}_labels"] for r in results) for name in LABEL_NAMES},
+                             clips_with_contact=sum(r.contact_frame >= 0 for r in results))
+    return summary, None
+
+
+def merge_extract(
+    config: ExtractConfig,
+    clips_dir: Path,
+    detections_dir: Path,
+    out_dir: Path,
+    metrics_path: Path,
+    qa_path: Path,
+    num_shards: int,
+) -> tuple[ExtractSummary, dict | None]:
+    """The parts of a ``num_shards`` job array in ``out_dir`` as the single run's output and metrics.
+
+    Raises :class:`~hrp_pipeline.shards.ShardError` when a part is missing, duplicated, or from
+    other clips, detections or params than this merge's.
+    """
+    inputs = _Inputs.read(clips_dir, detections_dir)
+    layout = contract.LabelsLayout(Path(out_dir))
+    records = read_records(layout.root, "extract", num_shards, _fingerprint(config, inputs, detections_dir),
+                           "hrp-pipeline extract")
+    check_partition([r["clip_ids"] for r in records], inputs.store.clip_ids)
+    by_clip: dict[str, ClipLabels] = {}
+    for record in records:
+        table = contract.read_table(layout.part(record["shard_index"], num_shards), "labels_part").to_pydict()
+        start = 0
+        for clip in record["clips"]:
+            stop = start + clip["n_rows"]
+            columns = {name: values[start:stop] for name, values in table.items()}
+            by_clip[clip["clip_id"]] = ClipLabels(columns, clip["contact_frame"], clip["hand_side"],
+                                                  Counter(clip["counts"]), clip["homography_errors_px"],
+                                                  stats=clip["stats"])
+            start = stop
+    clip_ids = list(inputs.store.clip_ids)
+    return _write_output(config, inputs, clip_ids, [by_clip[c] for c in clip_ids], layout.root, Path(metrics_path),
+                         Path(qa_path))
+
+
+@dataclass
+class _Inputs:
+    """What every run and merge of ``extract`` reads: the clips, detections per clip, ground truth."""
+
+    store: object
+    detections: dict[str, pd.DataFrame]
+    empty: pd.DataFrame
+    truth: pd.DataFrame | None
+    planes: dict[str, np.ndarray]
+
+    @classmethod
+    def read(cls, clips_dir: Path, detections_dir: Path) -> _Inputs:
+        store = load_clips(clips_dir)
+        detections = read_detections(detections_dir)
+        by_clip = {clip_id: rows.reset_index(drop=True) for clip_id, rows in detections.groupby("clip_id")}
+        truth = with_source(store.ground_truth(), store.manifest) if store.layout.ground_truth.exists() else None
+        planes = {}
+        if truth is not None:
+            for clip_id, rows in truth.groupby("clip_id"):
+                planes[clip_id] = np.stack([np.asarray(p, float).reshape(3, 3)
+                                            for p in rows.sort_values("frame_index").plane_to_frame])
+        return cls(store, by_clip, detections.iloc[0:0], truth, planes)
+
+
+def _fingerprint(config: ExtractConfig, inputs: _Inputs, detections_dir: Path) -> str:
+    params = {k: v for k, v in dataclasses.asdict(config).items() if k != "workers"}
+    detections = [hashlib.sha256(p.read_bytes()).hexdigest()
+                  for p in contract.DetectionsLayout(Path(detections_dir)).parts()]
+    return fingerprint("extract", params, list(zip(inputs.store.manifest.clip_id, inputs.store.manifest.content_hash)),
+                       detections)
+
+
+def _write_output(config: ExtractConfig, inputs: _Inputs, clip_ids: list[str], results: list[ClipLabels],
+                  out_dir: Path, metrics_path: Path, qa_path: Path) -> tuple[ExtractSummary, dict | None]:
+    """The labels of every clip (in manifest order) as shards, the per-clip table, metrics and QA."""
+    store, truth = inputs.store, inputs.truth
+    summary = ExtractSummary(n_clips=len(clip_ids), n_frames=int(store.manifest.n_frames.sum()))
     names = contract.LABELS_SCHEMA.names
     columns: dict[str, list] = {name: [] for name in names}
-    results: list[ClipLabels] = []
-    for result in map_in_workers(_extract_clip, jobs, config.workers, "extract: labelling clips",
-                                 _init_worker, (str(clips_dir), config)):
+    for result in results:
         for name in names:
             columns[name].extend(result.columns[name])
         summary.masked.update(result.counts)
         summary.clips_with_contact += result.contact_frame >= 0
-        results.append(result)
     report = assess_coverage([r.stats for r in results], [r.counts for r in results], config.coverage)
-    clip_ids = [job[0] for job in jobs]
     summary.coverage = report.as_dict(clip_ids)
     summary.n_samples = len(columns["clip_id"])
     summary.n_labels = {name: int(np.sum(columns[f"{name}_mask"])) for name in LABEL_NAMES}
 
-    with contract.atomic_directory(Path(out_dir)) as tmp:
+    with contract.atomic_directory(out_dir) as tmp:
         layout = contract.LabelsLayout(tmp)
         starts = range(0, max(summary.n_samples, 1), config.rows_per_shard)
         for index, start in enumerate(starts):
@@ -128,7 +220,6 @@ def run_extract(
         summary.n_shards = len(starts)
         contract.write_table(layout.clip_qa, "clip_qa", _clip_qa_columns(clip_ids, results, report))
         contract.write_json(layout.summary, summary.as_dict())
-    metrics_path = Path(metrics_path)
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     contract.write_json(metrics_path, summary.as_dict())
 
@@ -146,10 +237,9 @@ def run_extract(
                     "homography_share": pooled_homography_share([stats[c] for c in ids])}
 
         qa = qa_of(set(clip_ids))
-        contract.write_json(Path(qa_path), {"ground_truth": True, **qa, **by_group(truth, qa_of)})
+        contract.write_json(qa_path, {"ground_truth": True, **qa, **by_group(truth, qa_of)})
     else:
-        contract.write_json(Path(qa_path), {"ground_truth": False,
-                                            "note": "the clips have no ground truth (not synthetic)"})
+        contract.write_json(qa_path, {"ground_truth": False, "note": "the clips have no ground truth (not synthetic)"})
     return summary, qa
 
 

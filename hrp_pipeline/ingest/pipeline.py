@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import heapq
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
+from functools import partial
+from itertools import groupby
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +21,7 @@ from hrp_pipeline.ingest.sources import ClipSpec, ListingReject, list_ego4d, lis
 from hrp_pipeline.ingest.synthetic import ClipTruth, generate_clip
 from hrp_pipeline.ingest.video import ClipRejected, decode_interval
 from hrp_pipeline.parallel import map_in_workers
+from hrp_pipeline.shards import check_partition, fingerprint, read_records, shard_of, write_record
 
 
 class IngestError(RuntimeError):
@@ -91,49 +95,72 @@ def _list_specs(config: IngestConfig, source: str, base_dir: Path) -> tuple[list
     )
 
 
-def _iter_clips(config: IngestConfig, base_dir: Path, summary: IngestSummary, rejects: list[dict]) -> Iterator[_Clip]:
-    """Every clip of the configured source(s), in plan order; rejects are appended as they happen."""
-    for source, count in config.plan():
-        yield from _iter_source(config, source, count, base_dir, summary, rejects)
+@dataclass(frozen=True)
+class _Candidate:
+    """One clip a source will try to produce: its place in the run (``key``) and how to make it."""
+
+    key: tuple[int, int, int]  # (source position in the plan, 1, position in the source)
+    source: str
+    index: int  # synthetic/sim_play clip index, or position in the listing
+    spec: ClipSpec | None = None
+
+    def describe(self) -> tuple:
+        spec = self.spec
+        return self.key, self.source, None if spec is None else (spec.clip_id, str(spec.video_path),
+                                                                 spec.start_sec, spec.end_sec)
 
 
-def _iter_source(config: IngestConfig, source: str, count: int | None, base_dir: Path, summary: IngestSummary,
-                 rejects: list[dict]) -> Iterator[_Clip]:
-    """The clips of one source: ``count`` of them (None: its own n_clips, or all it lists)."""
-    if source == "synthetic":
-        synthetic = config.synthetic
-        if synthetic.backgrounds:  # a relative folder is relative to the repository root
-            synthetic = replace(synthetic, backgrounds=str(_resolve(synthetic.backgrounds, base_dir)))
-        n = synthetic.n_clips if count is None else count
-        for index in tqdm(range(n), desc="ingest: generating synthetic clips", unit="clip"):
-            clip = generate_clip(synthetic, index)
-            duration = len(clip.frames) / config.fps
-            yield _Clip(clip.clip_id, "synthetic", None, 0.0, duration, clip.frames, clip.truth)
-        return
-    if source == "sim_play":
-        play = sim_play_config(config)
-        n = play.n_clips if count is None else count
-        jobs = [(play, index) for index in range(n)]
-        for clip_id, frames, truth in map_in_workers(_generate_sim_play, jobs, config.workers,
-                                                     "ingest: rendering sim_play clips"):
-            yield _Clip(clip_id, "sim_play", None, 0.0, len(frames) / config.fps, frames, truth)
-        return
-    specs, listing_rejects, filtered = _list_specs(config, source, base_dir)
-    summary.ego4d_filtered += filtered
-    if count is not None:
-        specs = specs[:count]
-    for reject in listing_rejects:
-        rejects.append(_reject_row(reject.clip_id, reject.source, reject.video_path, reject.start_sec,
-                                   reject.end_sec, reject.reason, reject.detail))
-    jobs = [(spec, config.fps, config.frame_size) for spec in specs]
-    for spec, decoded, reject in map_in_workers(_decode, jobs, config.workers,
-                                                f"ingest: decoding {source} clips"):
-        if reject is not None:
-            rejects.append(_reject_row(spec.clip_id, spec.source, spec.video_path, spec.start_sec, spec.end_sec,
-                                       *reject))
+def _list_candidates(config: IngestConfig, base_dir: Path, summary: IngestSummary) -> tuple[list[_Candidate], list]:
+    """Every clip of the configured source(s) in plan order, and the listing's rejects as
+    ``(key, row)`` (key ``(source position, 0, position)``: before the source's own clips)."""
+    candidates: list[_Candidate] = []
+    listing_rejects: list[tuple[tuple[int, int, int], dict]] = []
+    for position, (source, count) in enumerate(config.plan()):
+        if source in ("synthetic", "sim_play"):
+            own = config.synthetic.n_clips if source == "synthetic" else config.sim_play.n_clips
+            n = own if count is None else count
+            candidates.extend(_Candidate((position, 1, i), source, i) for i in range(n))
             continue
-        frames, start, end = decoded
-        yield _Clip(spec.clip_id, spec.source, str(spec.video_path), start, end, frames)
+        specs, rejects, filtered = _list_specs(config, source, base_dir)
+        summary.ego4d_filtered += filtered
+        if count is not None:
+            specs = specs[:count]
+        listing_rejects.extend(((position, 0, j), _reject_row(r.clip_id, r.source, r.video_path, r.start_sec,
+                                                              r.end_sec, r.reason, r.detail))
+                               for j, r in enumerate(rejects))
+        candidates.extend(_Candidate((position, 1, i), source, i, spec) for i, spec in enumerate(specs))
+    return candidates, listing_rejects
+
+
+def _iter_clips(config: IngestConfig, candidates: list[_Candidate], base_dir: Path) -> Iterator[tuple]:
+    """``(key, clip, None)`` or ``(key, None, reject row)`` for each candidate, in their order."""
+    for _, group in groupby(candidates, key=lambda c: c.key[0]):
+        group = list(group)
+        source = group[0].source
+        if source == "synthetic":
+            synthetic = config.synthetic
+            if synthetic.backgrounds:  # a relative folder is relative to the repository root
+                synthetic = replace(synthetic, backgrounds=str(_resolve(synthetic.backgrounds, base_dir)))
+            for candidate in tqdm(group, desc="ingest: generating synthetic clips", unit="clip"):
+                clip = generate_clip(synthetic, candidate.index)
+                duration = len(clip.frames) / config.fps
+                yield candidate.key, _Clip(clip.clip_id, "synthetic", None, 0.0, duration, clip.frames, clip.truth), None
+        elif source == "sim_play":
+            play = sim_play_config(config)
+            jobs = [(play, candidate.index) for candidate in group]
+            results = map_in_workers(_generate_sim_play, jobs, config.workers, "ingest: rendering sim_play clips")
+            for candidate, (clip_id, frames, truth) in zip(group, results):
+                yield candidate.key, _Clip(clip_id, "sim_play", None, 0.0, len(frames) / config.fps, frames, truth), None
+        else:
+            jobs = [(candidate.spec, config.fps, config.frame_size) for candidate in group]
+            results = map_in_workers(_decode, jobs, config.workers, f"ingest: decoding {source} clips")
+            for candidate, (spec, decoded, reject) in zip(group, results):
+                if reject is not None:
+                    yield candidate.key, None, _reject_row(spec.clip_id, spec.source, spec.video_path,
+                                                           spec.start_sec, spec.end_sec, *reject)
+                    continue
+                frames, start, end = decoded
+                yield candidate.key, _Clip(spec.clip_id, spec.source, str(spec.video_path), start, end, frames), None
 
 
 def sim_play_config(config: IngestConfig):
@@ -191,55 +218,49 @@ def append_truth_rows(clip_id: str, truth: ClipTruth, columns: dict[str, list]) 
     columns["background_kind"].extend([truth.background_kind] * n)
 
 
-def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path(".")) -> IngestSummary:
-    """Ingest every clip of ``config.source`` (or of the ``config.sources`` mix) into ``out_dir``, atomically.
+class _Output:
+    """What a single run writes, fed clip by clip in run order (by the run itself or a merge)."""
 
-    Relative paths in ``config`` are taken relative to ``base_dir`` (the repository root).
-    Raises :class:`IngestError` when no clip is usable.
-    """
-    summary = IngestSummary("+".join(config.source_names))
-    seen: set[str] = set()
-    rejects: list[dict] = []
-    manifest = {name: [] for name in contract.MANIFEST_SCHEMA.names}
-    truth = {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}
-    height, width = config.frame_size
-    with contract.atomic_directory(Path(out_dir)) as tmp:
-        layout = contract.ClipsLayout(tmp)
-        writer = contract.FrameStoreWriter(layout.frames, height, width, config.frame_store_codec)
-        for clip in _iter_clips(config, Path(base_dir), summary, rejects):
-            if clip.clip_id in seen:  # two sources listing the same id: keep the first
-                rejects.append(_reject_row(clip.clip_id, clip.source, clip.video_path, clip.start_sec, clip.end_sec,
-                                           "bad_annotation", f"clip_id {clip.clip_id!r} already came from another source"))
-                continue
-            seen.add(clip.clip_id)
-            if len(clip.frames) <= config.future_offset:
-                rejects.append(_reject_row(
-                    clip.clip_id, clip.source, clip.video_path, clip.start_sec, clip.end_sec, "too_short",
-                    f"{len(clip.frames)} frames at {config.fps:g} fps, the label horizon future_offset "
-                    f"needs more than {config.future_offset}",
-                ))
-                continue
-            offset = writer.append(clip.frames)
-            row = {
-                "clip_id": clip.clip_id,
-                "source": clip.source,
-                "video_path": clip.video_path,
-                "start_sec": clip.start_sec,
-                "end_sec": clip.end_sec,
-                "fps": config.fps,
-                "n_frames": len(clip.frames),
-                "frame_offset": offset,
-                "height": height,
-                "width": width,
-                "content_hash": content_hash(writer.stored(clip.frames)),  # as read back
-            }
-            for name, value in row.items():
-                manifest[name].append(value)
-            if clip.truth is not None:
-                append_truth_rows(clip.clip_id, clip.truth, truth)
-            summary.n_clips += 1
-            summary.n_frames += len(clip.frames)
-            summary.clips_by_source[clip.source] += 1
+    def __init__(self, config: IngestConfig, summary: IngestSummary, root: Path) -> None:
+        self.config, self.summary = config, summary
+        self.layout = contract.ClipsLayout(root)
+        self.writer = contract.FrameStoreWriter(self.layout.frames, *config.frame_size, config.frame_store_codec)
+        self.seen: set[str] = set()
+        self.rejects: list[dict] = []
+        self.manifest = {name: [] for name in contract.MANIFEST_SCHEMA.names}
+        self.truth = {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}
+
+    def reject(self, row: dict) -> None:
+        self.rejects.append(row)
+
+    def clip(self, meta: dict, frames: Callable[[], np.ndarray], truth: Callable[[dict], None] | None) -> None:
+        """One clip (``meta``: manifest fields but the store's and the hash; ``frames()`` only if it is kept)."""
+        config, n = self.config, meta["n_frames"]
+        where = (meta["clip_id"], meta["source"], meta["video_path"], meta["start_sec"], meta["end_sec"])
+        if meta["clip_id"] in self.seen:  # two sources listing the same id: keep the first
+            self.reject(_reject_row(*where, "bad_annotation",
+                                    f"clip_id {meta['clip_id']!r} already came from another source"))
+            return
+        self.seen.add(meta["clip_id"])
+        if n <= config.future_offset:
+            self.reject(_reject_row(*where, "too_short", f"{n} frames at {config.fps:g} fps, the label horizon "
+                                                         f"future_offset needs more than {config.future_offset}"))
+            return
+        pixels = frames()
+        row = {**meta, "fps": config.fps, "frame_offset": self.writer.append(pixels),
+               "height": config.frame_size[0], "width": config.frame_size[1],
+               "content_hash": content_hash(self.writer.stored(pixels))}  # as read back
+        for name, values in self.manifest.items():
+            values.append(row[name])
+        if truth is not None:
+            truth(self.truth)
+        self.summary.n_clips += 1
+        self.summary.n_frames += n
+        self.summary.clips_by_source[meta["source"]] += 1
+
+    def close(self) -> None:
+        """Write the tables (raises :class:`IngestError` when no clip is usable)."""
+        summary, rejects, layout = self.summary, self.rejects, self.layout
         summary.rejected = Counter(r["reason"] for r in rejects)
         if summary.n_clips == 0:
             examples = "; ".join(f"{r['clip_id'] or r['video_path']}: {r['detail']}" for r in rejects[:5])
@@ -247,10 +268,132 @@ def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path(".")) 
                 f"ingest ({summary.source}) found no usable clip ({len(rejects)} rejected). "
                 f"First reasons: {examples or 'the source lists no clips'}"
             )
-        writer.close()
-        contract.write_table(layout.manifest, "manifest", manifest)
+        self.writer.close()
+        contract.write_table(layout.manifest, "manifest", self.manifest)
         contract.write_table(layout.rejects, "rejects", {n: [r[n] for r in rejects] for n in contract.REJECTS_SCHEMA.names})
-        if truth["clip_id"]:  # the generated sources' clips (a mix with real video: only theirs)
-            contract.write_table(layout.ground_truth, "ground_truth", truth)
+        if self.truth["clip_id"]:  # the generated sources' clips (a mix with real video: only theirs)
+            contract.write_table(layout.ground_truth, "ground_truth", self.truth)
         contract.write_json(layout.summary, summary.as_dict())
+
+
+def _meta(clip: _Clip) -> dict:
+    return {"clip_id": clip.clip_id, "source": clip.source, "video_path": clip.video_path,
+            "start_sec": clip.start_sec, "end_sec": clip.end_sec, "n_frames": len(clip.frames)}
+
+
+def _events(config: IngestConfig, candidates: list[_Candidate], listing_rejects: list, base_dir: Path) -> Iterator:
+    """The listing's rejects and the candidates' outcomes, in run order."""
+    return heapq.merge(((key, None, row) for key, row in listing_rejects), _iter_clips(config, candidates, base_dir),
+                       key=lambda event: event[0])
+
+
+def _fingerprint(config: IngestConfig, candidates: list[_Candidate], listing_rejects: list) -> str:
+    params = {k: v for k, v in dataclasses.asdict(config).items() if k != "workers"}
+    return fingerprint("ingest", params, [c.describe() for c in candidates], listing_rejects)
+
+
+def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path("."), shard_index: int = 0,
+               num_shards: int = 1) -> IngestSummary:
+    """Ingest every clip of ``config.source`` (or of the ``config.sources`` mix) into ``out_dir``, atomically.
+
+    Relative paths in ``config`` are taken relative to ``base_dir`` (the repository root).
+    Raises :class:`IngestError` when no clip is usable. With ``num_shards`` > 1 this job makes
+    only every ``num_shards``-th clip of the listing and writes them as its part of ``out_dir``
+    (a folder ``ingest-shard-IIIII-of-NNNNN`` and its record); :func:`merge_ingest` then writes
+    what the single run writes.
+    """
+    summary = IngestSummary("+".join(config.source_names))
+    candidates, listing_rejects = _list_candidates(config, Path(base_dir), summary)
+    if num_shards > 1:
+        return _run_shard(config, candidates, listing_rejects, Path(out_dir), Path(base_dir), shard_index,
+                          num_shards, summary)
+    with contract.atomic_directory(Path(out_dir)) as tmp:
+        output = _Output(config, summary, tmp)
+        for _, clip, reject in _events(config, candidates, listing_rejects, Path(base_dir)):
+            if reject is not None:
+                output.reject(reject)
+            else:
+                output.clip(_meta(clip), lambda clip=clip: clip.frames,
+                            None if clip.truth is None else partial(append_truth_rows, clip.clip_id, clip.truth))
+        output.close()
     return summary
+
+
+def _run_shard(config: IngestConfig, candidates: list[_Candidate], listing_rejects: list, out_dir: Path,
+               base_dir: Path, shard_index: int, num_shards: int, summary: IngestSummary) -> IngestSummary:
+    """This shard's clips into ``out_dir/ingest-shard-IIIII-of-NNNNN`` (frames and truth of every clip
+    long enough to keep) and its record, each event with its place in the run. The part's frames
+    are lossless whatever ``ingest.frame_codec`` says: the merge compresses them once, as the
+    single run does, so that a lossy codec is applied once and gives the single run's bytes."""
+    mine = shard_of(candidates, shard_index, num_shards)
+    listed = listing_rejects if shard_index == 0 else []  # the listing's rejects: shard 0 keeps them
+    events = []
+    with contract.atomic_directory(contract.ClipsLayout(out_dir).part(shard_index, num_shards)) as tmp:
+        layout = contract.ClipsLayout(tmp)
+        writer = contract.FrameStoreWriter(layout.frames, *config.frame_size, contract.LOSSLESS)
+        truth = {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}
+        for key, clip, reject in _events(config, mine, listed, base_dir):
+            if reject is not None:
+                events.append({"key": key, "reject": reject})
+                summary.rejected[reject["reason"]] += 1
+                continue
+            stored = len(clip.frames) > config.future_offset
+            event = {"key": key, "clip": _meta(clip), "offset": None}
+            if stored:
+                event["offset"] = writer.append(clip.frames)
+                if clip.truth is not None:
+                    append_truth_rows(clip.clip_id, clip.truth, truth)
+                summary.n_clips += 1
+                summary.n_frames += len(clip.frames)
+            events.append(event)
+        writer.close()
+        contract.write_table(layout.ground_truth, "ground_truth", truth)
+    write_record(out_dir, "ingest", shard_index, num_shards, _fingerprint(config, candidates, listing_rejects),
+                 {"keys": [list(c.key) for c in mine], "ego4d_filtered": summary.ego4d_filtered, "events": events})
+    return summary
+
+
+def merge_ingest(config: IngestConfig, out_dir: Path, num_shards: int, base_dir: Path = Path(".")) -> IngestSummary:
+    """The parts of a ``num_shards`` job array in ``out_dir`` as the single run's output (atomically).
+
+    Raises :class:`~hrp_pipeline.shards.ShardError` when a part is missing, duplicated, or from
+    another listing or other params than this merge's; :class:`IngestError` when no clip is usable.
+    """
+    out_dir = Path(out_dir)
+    summary = IngestSummary("+".join(config.source_names))
+    candidates, listing_rejects = _list_candidates(config, Path(base_dir), summary)
+    records = read_records(out_dir, "ingest", num_shards, _fingerprint(config, candidates, listing_rejects),
+                           "hrp-pipeline ingest")
+    check_partition([map(str, r["keys"]) for r in records], [str(list(c.key)) for c in candidates], "candidate clip")
+    events = sorted(((tuple(e["key"]), r["shard_index"], e) for r in records for e in r["events"]),
+                    key=lambda item: item[0])
+    parts = {i: contract.ClipsLayout(contract.ClipsLayout(out_dir).part(i, num_shards)) for i in range(num_shards)}
+    frames = {i: contract.open_frames(layout.frames) for i, layout in parts.items()}
+    truth = {i: _truth_by_clip(layout.ground_truth) for i, layout in parts.items()}
+    with contract.atomic_directory(out_dir) as tmp:
+        output = _Output(config, summary, tmp)
+        for _, shard, event in events:
+            if "reject" in event:
+                output.reject(event["reject"])
+                continue
+            meta, start = event["clip"], event["offset"]
+            rows = truth[shard].get(meta["clip_id"])
+            output.clip(meta, lambda s=shard, a=start, n=meta["n_frames"]: frames[s][a:a + n],
+                        None if rows is None else partial(_extend, rows))
+        output.close()
+    return summary
+
+
+def _truth_by_clip(path: Path) -> dict[str, dict[str, list]]:
+    table = contract.read_table(path, "ground_truth").to_pydict()
+    by_clip: dict[str, dict[str, list]] = {}
+    for i, clip_id in enumerate(table["clip_id"]):
+        rows = by_clip.setdefault(clip_id, {name: [] for name in table})
+        for name, values in table.items():
+            rows[name].append(values[i])
+    return by_clip
+
+
+def _extend(rows: dict[str, list], columns: dict[str, list]) -> None:
+    for name, values in rows.items():
+        columns[name].extend(values)
