@@ -16,7 +16,7 @@ import json
 import os
 import shutil
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -561,8 +561,21 @@ def atomic_directory(final: Path) -> Iterator[Path]:
     os.replace(tmp, final)
 
 
-def write_json(path: Path, payload: dict) -> None:
+def replace_atomically(path: Path, write: Callable[[Path], object]) -> None:
+    """``write(tmp)`` to a temporary sibling, then rename it over ``path``.
+
+    Never writes into an existing file: with DVC's hard- or symlinked cache (``.dvc/config``) an
+    output file shares its bytes with the cache, and writing into it would change the cache too.
+    """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps({VERSION_KEY: SCHEMA_VERSION, **payload}, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_json(path: Path, payload: dict) -> None:
+    text = json.dumps({VERSION_KEY: SCHEMA_VERSION, **payload}, indent=2, sort_keys=False) + "\n"
+    replace_atomically(path, lambda tmp: tmp.write_text(text))

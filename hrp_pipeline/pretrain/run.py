@@ -249,7 +249,7 @@ def run_pretrain(config: PretrainConfig, base_dir_model: Path, labels_dir: Path,
         out = Path(out_dir)
         import safetensors.torch
 
-        safetensors.torch.save_file({k: v.contiguous() for k, v in model.heads.state_dict().items()},
-                                    out / "heads.safetensors")
+        heads = {k: v.contiguous() for k, v in model.heads.state_dict().items()}
+        contract.replace_atomically(out / "heads.safetensors", lambda tmp: safetensors.torch.save_file(heads, tmp))
     dist.barrier()
     return source
