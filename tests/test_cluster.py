@@ -1,7 +1,7 @@
 """The cluster recipe of docs/real-data.md run for real: scripts/cluster/submit.sh with 2 shards per stage.
 
 No Slurm here: a stand-in ``sbatch`` on PATH runs each job at once, in submission order, an array
-once per task with ``SLURM_ARRAY_TASK_ID``/``SLURM_ARRAY_TASK_COUNT`` set as Slurm sets them (so a
+once per task with ``SLURM_ARRAY_TASK_ID`` set as Slurm sets it (so a
 dependency is met by the order; a failing job fails the submission, as ``afterok`` would stop the
 chain). Everything else is real: the job scripts, the stage commands read from dvc.yaml, the
 merges, ``dvc commit`` and DVC's cache with the repository's link types (hard links here). What it cannot show:
@@ -42,8 +42,7 @@ done
   if [[ -n $wrap ]]; then bash -c "$wrap"
   elif [[ -n $array ]]; then
     for ((i = ${array%-*}; i <= ${array#*-}; i++)); do
-      SLURM_ARRAY_TASK_ID=$i SLURM_ARRAY_TASK_MIN=${array%-*} SLURM_ARRAY_TASK_COUNT=$((${array#*-} - ${array%-*} + 1)) \
-        bash "${args[@]}" || exit 1
+      SLURM_ARRAY_TASK_ID=$i bash "${args[@]}" || exit 1
     done
   else bash "${args[@]}"
   fi
@@ -90,10 +89,11 @@ def test_submit_runs_shards_merges_and_dvc_commit_as_dvc_repro_would(tmp_path):
 
     # Shards and a merge again over the linked outputs (as after a failed job): the cache stays intact.
     for task in ("0", "1"):
-        assert run("env", f"PATH={path}", f"SLURM_ARRAY_TASK_ID={task}", "SLURM_ARRAY_TASK_COUNT=2", "bash",
-                   "scripts/cluster/stage.sbatch", "ingest").returncode == 0
-    assert run("env", f"PATH={path}", "bash", "scripts/cluster/stage.sbatch", "ingest", "--merge",
-               "--num-shards", "2").returncode == 0
+        assert run("env", f"PATH={path}", f"SLURM_ARRAY_TASK_ID={task}", "bash", "scripts/cluster/stage.sbatch",
+                   "ingest", "2").returncode == 0
+    assert run("env", f"PATH={path}", "bash", "scripts/cluster/stage.sbatch", "ingest", "2", "--merge").returncode == 0
+    missing = run("env", f"PATH={path}", "bash", "scripts/cluster/stage.sbatch", "ingest", "2")
+    assert missing.returncode != 0 and "not an array task" in missing.stderr
     for entry in (sharded / ".dvc" / "cache" / "files" / "md5").rglob("*"):
         if entry.is_file():
             name = entry.parent.name + entry.name

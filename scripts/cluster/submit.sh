@@ -9,9 +9,8 @@ n=${1:?usage: scripts/cluster/submit.sh N [sbatch options]}
 shift
 after=()
 for stage in ingest detect extract; do
-  shards=$(sbatch --parsable "${after[@]}" "$@" --array=0-$((n - 1)) scripts/cluster/stage.sbatch "$stage")
-  merge=$(sbatch --parsable --dependency=afterok:"${shards%%;*}" "$@" scripts/cluster/stage.sbatch "$stage" \
-    --merge --num-shards "$n")
+  shards=$(sbatch --parsable "${after[@]}" "$@" --array=0-$((n - 1)) scripts/cluster/stage.sbatch "$stage" "$n")
+  merge=$(sbatch --parsable --dependency=afterok:"${shards%%;*}" "$@" scripts/cluster/stage.sbatch "$stage" "$n" --merge)
   after=(--dependency=afterok:"${merge%%;*}")
   echo "$stage: $n shards in job ${shards%%;*}, merge in job ${merge%%;*}"
 done
