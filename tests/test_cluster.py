@@ -10,6 +10,8 @@ Slurm's own scheduling, several nodes on a shared file system.
 
 import hashlib
 import os
+import re
+import shlex
 import shutil
 import stat
 import sys
@@ -28,6 +30,7 @@ PER_CLIP = ("ingest", "detect", "extract")
 
 FAKE_SBATCH = r"""#!/bin/bash
 # Stand-in for Slurm's sbatch (tests/test_cluster.py): runs the job now; prints a job id.
+echo "$*" >> sbatch.calls
 array= wrap= args=()
 while (($#)); do
   case $1 in
@@ -47,8 +50,25 @@ done
   else bash "${args[@]}"
   fi
 } >> sbatch.log 2>&1 || { echo "job failed: $wrap ${args[*]}" >&2; exit 1; }
-echo $RANDOM
+echo $(($(wc -l < sbatch.calls)))  # job ids 1, 2, ... in submission order
 """
+
+
+def documented_submissions(n: int) -> list[str]:
+    """The sbatch lines docs/real-data.md spells out for 64 shards, for ``n`` shards and job ids 1, 2, ..."""
+    text = (REPO / "docs" / "real-data.md").read_text()
+    block = text[text.index("a=$(sbatch"):]
+    block = block[: block.index("```")]
+    names = {}
+    calls = []
+    for line in block.strip().splitlines():
+        match = re.fullmatch(r"(?:(\w)=\$\()?(sbatch .*?)\)?", line.strip())
+        command = re.sub(r"\$(\w)", lambda m: str(names[m[1]]), match[2])
+        args = [a for a in shlex.split(command)[1:] if a != "--parsable"]
+        calls.append(" ".join({"64": str(n), "--array=0-63": f"--array=0-{n - 1}"}.get(a, a) for a in args))
+        if match[1]:
+            names[match[1]] = len(calls)
+    return calls
 
 
 def test_submit_runs_shards_merges_and_dvc_commit_as_dvc_repro_would(tmp_path):
@@ -64,7 +84,10 @@ def test_submit_runs_shards_merges_and_dvc_commit_as_dvc_repro_would(tmp_path):
     result = run("env", f"PATH={path}", "bash", "scripts/cluster/submit.sh", "2")
     log = (sharded / "sbatch.log").read_text() if (sharded / "sbatch.log").exists() else ""
     assert result.returncode == 0, result.stdout + result.stderr + log
-    assert "ingest: 2 shards in job" in result.stdout and "dvc commit in job" in result.stdout
+    assert "ingest: 2 shards in job 1, merge in job 2" in result.stdout and "dvc commit in job 7" in result.stdout
+    submitted = [" ".join(a for a in line.split() if a != "--parsable")
+                 for line in (sharded / "sbatch.calls").read_text().splitlines()]
+    assert submitted == documented_submissions(2)  # the documented lines are what submit.sh submits
     assert "kept 2 clips, 80 frames" in log and "kept 1 clips, 40 frames" in log and "kept 3 clips" in log
     assert "quality vs ground truth" in log  # the extract merge wrote the QA
     assert not list((sharded / "data").rglob("*-shard-*"))  # the merges consumed every part
