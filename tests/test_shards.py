@@ -201,3 +201,18 @@ def test_ingest_shards_keep_the_single_runs_rejects_order_and_collisions(write_v
     assert "already came from another source" in rejects.set_index("clip_id").loc["synth-00001"].detail
     assert list(load_clips(sharded).manifest.clip_id) == ["synth-00000", "synth-00001", "synth-00002", "good-all",
                                                          "good-late"]
+
+
+def test_ingest_shards_with_a_lossy_codec_compress_once_as_the_single_run(write_params, tmp_path):
+    """JPEG frames: the parts keep their frames lossless and the merge compresses them once, so
+    the store and the content hashes (of the frames as read back) are the single run's."""
+    params = write_params({"synthetic": {"n_clips": 3, "frames_per_clip": 24}, "frame_size": [48, 64],
+                           "frame_codec": "jpeg", "frame_quality": 80}, future_offset=10)
+    single, sharded = tmp_path / "single" / "clips", tmp_path / "sharded" / "clips"
+    run("ingest", "--params", params, "--out", single)
+    for i in (0, 1):
+        run("ingest", "--params", params, "--out", sharded, "--shard-index", i, "--num-shards", 2)
+    run("ingest", "--params", params, "--out", sharded, "--merge", "--num-shards", 2)
+    expected, merged = files(single), files(sharded)
+    assert sorted(merged) == sorted(expected) and [n for n in expected if merged[n] != expected[n]] == []
+    assert "imagecodecs_jpeg" in (single / "frames.zarr" / "zarr.json").read_text()
