@@ -77,6 +77,7 @@ def pipeline(tmp_path_factory):
     return root, outputs
 
 
+@pytest.mark.slow  # the pipeline fixture: 15-40 s
 @pytest.mark.parametrize("stage", ["ingest", "detect", "extract"])
 def test_two_shards_and_the_merge_write_exactly_the_single_run(pipeline, stage):
     root, outputs = pipeline
@@ -87,6 +88,7 @@ def test_two_shards_and_the_merge_write_exactly_the_single_run(pipeline, stage):
     assert len(single) >= {"ingest": 8, "detect": 3, "extract": 6}[stage]
 
 
+@pytest.mark.slow
 def test_the_shards_split_the_clips_and_the_merge_has_them_all(pipeline):
     root, outputs = pipeline
     assert "kept 3 clips, 120 frames" in outputs["ingest"][0] and "kept 2 clips, 80 frames" in outputs["ingest"][1]
@@ -147,6 +149,7 @@ def test_a_clip_in_two_parts_or_in_none_is_refused():
         check_partition([["a", "x"], ["b"]], ["a", "b", "c"])
 
 
+@pytest.mark.slow
 def test_extract_merge_refuses_parts_made_from_other_detections(pipeline, tmp_path):
     root, _ = pipeline
     args = stage_args(root / "single")["extract"]
