@@ -62,6 +62,7 @@ from pathlib import Path
 import safetensors.torch
 import torch
 
+from hrp_pipeline.contract import replace_atomically
 from hrp_pipeline.encoders.files import CheckpointError, TorchScriptState, read_checkpoint
 from hrp_pipeline.encoders.hf import read_hf
 from hrp_pipeline.encoders.vit import IMAGENET_MEAN, IMAGENET_STD, VisionTransformer, resize_pos_embed
@@ -450,15 +451,6 @@ def read_native_metadata(path: str | os.PathLike) -> dict:
     return meta
 
 
-def _replace_atomically(final: Path, write) -> None:
-    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
-    try:
-        write(tmp)
-        os.replace(tmp, final)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def save_native(
     model: VisionTransformer,
     directory: str | os.PathLike,
@@ -486,8 +478,8 @@ def save_native(
         raise ValueError(f"source must be JSON-serialisable: {error}") from error
     tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in model.state_dict().items()}
     directory.mkdir(parents=True, exist_ok=True)
-    _replace_atomically(directory / NATIVE_WEIGHTS, lambda tmp: safetensors.torch.save_file(tensors, tmp))
-    _replace_atomically(directory / NATIVE_METADATA, lambda tmp: tmp.write_text(text))
+    replace_atomically(directory / NATIVE_WEIGHTS, lambda tmp: safetensors.torch.save_file(tensors, tmp))
+    replace_atomically(directory / NATIVE_METADATA, lambda tmp: tmp.write_text(text))
     return directory
 
 

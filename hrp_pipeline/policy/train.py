@@ -132,7 +132,8 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     # A frozen encoder is not copied into every policy: the metadata names it instead (a random
     # reference encoder exists nowhere else: it is saved next to the policy).
     state = {k: v.contiguous() for k, v in policy.state_dict().items() if finetune or not k.startswith("encoder.")}
-    safetensors.torch.save_file(state, out / POLICY_WEIGHTS)
+    # Never into an existing file: a policy folder may hold read-only links into DVC's cache.
+    contract.replace_atomically(out / POLICY_WEIGHTS, lambda tmp: safetensors.torch.save_file(state, tmp))
     if reference == "random":
         save_native(encoder, out / RANDOM_ENCODER_DIR, source={"init": "random", "like": str(encoder_dir),
                                                                 "seed": seed + RANDOM_ENCODER_SEED_OFFSET})
@@ -140,7 +141,8 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
             "config": asdict(config), "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
             "embed_dim": encoder.embed_dim if encoder else 0, "proprio_dim": int(proprio.shape[1]),
             "action_dim": int(actions.shape[1])}
-    (out / POLICY_METADATA).write_text(json.dumps(meta, indent=2) + "\n")
+    text = json.dumps(meta, indent=2) + "\n"
+    contract.replace_atomically(out / POLICY_METADATA, lambda tmp: tmp.write_text(text))
     return meta
 
 
