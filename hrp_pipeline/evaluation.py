@@ -75,11 +75,11 @@ _WORKER: dict = {}
 
 
 def _init(config: SimConfig) -> None:
-    import os
-
-    # Mesa's software rasteriser starts a thread per core by default; the pool already uses them.
-    os.environ.setdefault("LP_NUM_THREADS", "1")
     import torch
+
+    from hrp_pipeline.rendering import single_threaded_rasteriser
+
+    single_threaded_rasteriser()
 
     torch.set_num_threads(1)  # also inline (workers: 1): small batches on 2 threads only spin
     _WORKER["config"] = config

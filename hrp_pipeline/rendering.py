@@ -43,6 +43,15 @@ def configure_mujoco_gl() -> str | None:
     return backend
 
 
+def single_threaded_rasteriser() -> None:
+    """One rasteriser thread for Mesa (llvmpipe) in this process, unless the user set one.
+
+    Mesa's software rasteriser starts a thread per core by default; worker pools already use
+    every core. Call before the process creates its first renderer.
+    """
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+
+
 def missing_backend_message() -> str:
     """What to tell a user whose machine has no headless OpenGL library."""
     egl = " ".join(MESA_PACKAGES["egl"])

@@ -2,20 +2,15 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from hrp_pipeline import contract
 from hrp_pipeline.parallel import map_in_workers
+from hrp_pipeline.rendering import single_threaded_rasteriser
 from hrp_pipeline.sim.config import SimConfig
 from hrp_pipeline.sim.experts import collect_demos
-
-
-def _init_worker() -> None:
-    # Mesa's software rasteriser starts a thread per core by default; the pool already uses them.
-    os.environ.setdefault("LP_NUM_THREADS", "1")
 
 
 def _collect(job: tuple[str, int, int, str, int]) -> tuple[str, list, int]:
@@ -34,7 +29,7 @@ def run_demos(config: SimConfig, out_dir: Path) -> dict:
     jobs = [(task, config.demos_per_task, config.image_size, config.camera, config.seed) for task in config.tasks]
     with contract.atomic_directory(Path(out_dir)) as tmp:
         for task, episodes, failed in map_in_workers(_collect, jobs, config.workers, "demos: expert rollouts",
-                                                     _init_worker, unit="task"):
+                                                     single_threaded_rasteriser, unit="task"):
             ends = np.cumsum([len(e) for e in episodes])
             contract.write_demos(
                 contract.demos_path(tmp, task),
