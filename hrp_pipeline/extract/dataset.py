@@ -26,7 +26,7 @@ from zarr.core.sync import sync
 from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.extract.pipeline import read_labels
-from hrp_pipeline.images import resize_square
+from hrp_pipeline.images import images_to_float, resize_square
 
 LABEL_NAMES = ("contact", "hand", "object")
 
@@ -75,13 +75,8 @@ def frames_to_images(frames: np.ndarray, image_size: int | None = None, dtype: s
     return images
 
 
-def to_float(images: torch.Tensor) -> torch.Tensor:
-    """uint8 images (on any device) as float32 in [0, 1], the values of the ``float32`` items.
-
-    The same operation as ``hrp_pipeline.policy.policy.images_to_float``, kept here so that the
-    data set does not import the policy package.
-    """
-    return images.float().div_(255.0) if images.dtype == torch.uint8 else images
+#: uint8 images (on any device) as float32 in [0, 1], the values of the ``float32`` items.
+to_float = images_to_float
 
 
 class AffordanceDataset(Dataset):

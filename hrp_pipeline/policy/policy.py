@@ -65,7 +65,7 @@ import torch
 from torch import nn
 
 from hrp_pipeline.encoders.vit import VisionTransformer
-from hrp_pipeline.images import resize_square
+from hrp_pipeline.images import images_to_float, resize_square
 from hrp_pipeline.policy.augment import AugmentConfig
 from hrp_pipeline.policy.augment import augment as augment_images
 from hrp_pipeline.policy.gmm import GMMHead, GMMParams
@@ -88,15 +88,6 @@ ACTION_BOUNDS = (-1.0, 1.0)
 EMBED_CHUNK = 8
 
 _TINY = 1e-6  # a std or half-range below this is treated as a constant dimension
-
-
-def images_to_float(images: torch.Tensor) -> torch.Tensor:
-    """uint8 ``(B, 3, H, W)`` -> float32 in ``[0, 1]`` (``/ 255``); float input passes through."""
-    if images.dtype == torch.uint8:
-        return images.float().div_(255.0)
-    if not images.is_floating_point():
-        raise ValueError(f"images must be uint8 or float in [0, 1], got {images.dtype}")
-    return images
 
 
 def augment_seeds(batch_size: int, generator: torch.Generator) -> torch.Tensor:
