@@ -70,6 +70,7 @@ detect:
     min_model_frames: 5    # frames with plausible hands needed to learn the clip's skin colour
     bootstrap: clusters    # none | clusters: seed hands from colour clusters where the boxes see skin everywhere
     max_size_change: 0.3   # seed-cluster hands: box area may differ this much from the clip's median
+    max_breadth_change: 0.15  # a hand's breadth may differ this much from the clip's median (merged with an object, broken up)
   doh:                     # the public 100DOH model run here (docs/real-data.md: where to get the checkpoint)
     checkpoint: models/doh/faster_rcnn_1_8_132028.pth
     device: auto           # auto (cuda when available) | cpu | cuda

@@ -12,7 +12,13 @@ out from the background). Per frame:
    (palm with thumb) gives the hand breadth ``B``; the wrist lies ``hand_length_ratio * B``
    back from the fingertip along the axis (the hand length / breadth proportion of human hands).
    Across the axis the wrist is the middle of the arm's cross-section there. The hand box is
-   the box of the component's pixels beyond the wrist (palm and fingers).
+   the box of the component's pixels beyond the wrist (palm and fingers). A hand keeps its size
+   through a clip, so ``B`` is measured in every frame first and each pass runs again with the
+   clip's breadth (:func:`clip_breadths`): where the mask came from a learned colour model or
+   from seed clusters (ragged edges), the clip's ``B`` sets the hand length; where the colour
+   boxes isolated the hand, each frame's own ``B`` does (it follows the camera's zoom). Either
+   way a hand whose breadth strays more than ``max_breadth_change`` from the clip's is dropped
+   (``implausible_hand_shape``: merged with a skin-coloured object, or broken up).
 4. **Objects**: strongly saturated, non-skin regions (the table is duller), opened and closed,
    large enough (or colour-cluster patches, below); the active object of a hand is the
    candidate nearest its fingertip.
@@ -50,9 +56,9 @@ cluster as ``cannot_tell_no_seed_hands``; hands whose box area strays more than
 where saturation means nothing, are compact patches of the clip's colour clusters at the
 fingertip (:meth:`hrp_pipeline.detect.seeds.ClipColours.objects_near`).
 
-Measured on the 16 default realistic clips (``metrics/detect.json``): hand recall 0.06 with
-``bootstrap: none``, 0.68 with it, wrist error median 2.4 px (of 128; 0.7 px on the procedural
-world), objects found in about a fifth of the contact frames.
+Measured on the 16 default realistic clips (``metrics/detect.json``): hand recall 0.22 with
+``bootstrap: none``, 0.65 with it, wrist error median 1.9 px, p90 4.7 px (of 128; 0.7 px on the
+procedural world), objects found in about a fifth of the contact frames.
 
 What it cannot do: find most objects on photo tables (dull, skin-coloured or photo-textured
 objects break up into several clusters or merge with the table); tell a hand from a
@@ -65,6 +71,7 @@ except the merged hand-and-object frames, which the size check catches only in p
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -97,13 +104,15 @@ class ClassicalConfig:
     min_model_frames: int = 5  # frames with plausible hands needed to learn the clip's skin colour
     bootstrap: str = "clusters"  # none | clusters: seed hands from colour clusters when the boxes see skin everywhere
     max_size_change: float = 0.3  # seed-cluster hands: a box's area may differ this much from the clip median
+    max_breadth_change: float = 0.15  # a hand's breadth may differ this much from the clip's median (merged, broken)
 
     def __post_init__(self) -> None:
         for name in ("max_skin_share", "max_hand_area", "max_object_area"):
             if not 0 < getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
-        if not self.max_size_change > 0:
-            raise ValueError(f"max_size_change must be positive, got {self.max_size_change}")
+        for name in ("max_size_change", "max_breadth_change"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.bootstrap not in BOOTSTRAPS:
             raise ValueError(f"bootstrap must be one of {', '.join(BOOTSTRAPS)}, got {self.bootstrap!r}")
         if self.min_model_frames < 1:
@@ -129,6 +138,7 @@ class _Hand:
     tip: np.ndarray
     mask: np.ndarray  # the hand's pixels beyond the wrist (no forearm)
     score: float
+    breadth: float  # this frame's widest cross-section of the distal part (palm with thumb), px
 
 
 def _components(mask: np.ndarray, min_area: int, limit: int, max_area: int | None = None) -> list[np.ndarray]:
@@ -150,8 +160,13 @@ def _border_entry(component: np.ndarray) -> tuple[np.ndarray, bool]:
     return np.array([xs[lowest], ys[lowest]], float), False
 
 
-def analyse_hand(component: np.ndarray, hand_length_ratio: float) -> _Hand | None:
-    """Side, wrist and hand box of one skin component (hand with forearm)."""
+def analyse_hand(component: np.ndarray, hand_length_ratio: float,
+                 breadths: Mapping[int, float] | None = None) -> _Hand | None:
+    """Side, wrist and hand box of one skin component (hand with forearm).
+
+    ``breadths``: the clip's hand breadth per side (:func:`clip_breadths`); the hand length is
+    ``hand_length_ratio`` times it instead of times this frame's own widest cross-section.
+    """
     h, w = component.shape
     ys, xs = np.nonzero(component)
     points = np.stack([xs, ys], axis=1).astype(np.float64)
@@ -177,7 +192,8 @@ def analyse_hand(component: np.ndarray, hand_length_ratio: float) -> _Hand | Non
     arm_width = float(np.median(width[: max(1, n_bins // 4)]))
     distal = width[max(0, n_bins - int(3 * arm_width)) :]
     breadth = float(distal.max())
-    hand_length = hand_length_ratio * breadth
+    side = RIGHT if entry[0] >= (w - 1) / 2 else LEFT
+    hand_length = hand_length_ratio * (breadths or {}).get(side, breadth)
     wrist_s = max(0.0, length - hand_length)
     # Across the axis, the wrist is the middle of the arm's cross-section there (the axis from the
     # entry point to the fingertip need not run down the middle of a turned or bent hand).
@@ -189,10 +205,9 @@ def analyse_hand(component: np.ndarray, hand_length_ratio: float) -> _Hand | Non
     hand_mask[ys[hand_pixels], xs[hand_pixels]] = True
     hx, hy = xs[hand_pixels], ys[hand_pixels]
     box = (float(hx.min()), float(hy.min()), float(hx.max()), float(hy.max()))
-    side = RIGHT if entry[0] >= (w - 1) / 2 else LEFT
     wrist_xy = (float(np.clip(wrist[0], 0, w - 1)), float(np.clip(wrist[1], 0, h - 1)))
     score = 1.0 if touches_border else 0.75  # an arm that never meets the border is less hand-like
-    return _Hand(side, box, wrist_xy, tip, hand_mask, score)
+    return _Hand(side, box, wrist_xy, tip, hand_mask, score, breadth)
 
 
 #: More of the frame saturated (outside the skin) than this: saturation cannot single out an object.
@@ -230,16 +245,17 @@ def _touches_border(component: np.ndarray) -> bool:
     return bool(component[0].any() or component[-1].any() or component[:, 0].any() or component[:, -1].any())
 
 
-def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 0, skin: np.ndarray | None = None,
-                 skipped: Counter | None = None, colours: ClipColours | None = None) -> list[HandDetection]:
-    """Hands (with contact and active object) in one RGB frame.
+def hands_in(skin: np.ndarray, config: ClassicalConfig, skipped: Counter | None = None,
+             breadths: Mapping[int, float] | None = None, clip_length: bool = True) -> list[_Hand]:
+    """The plausible hands among a skin mask's components; the implausible ones are counted.
 
-    ``skin``: the frame's skin mask (default: the fixed colour boxes). Implausible findings are
-    dropped and counted in ``skipped`` (module docstring). ``colours``: the clip's colour
-    clusters, to look for objects there where saturation cannot single one out (photo tables).
+    ``breadths``: the clip's hand breadth per side (:func:`clip_breadths`). A hand whose own
+    breadth strays more than ``max_breadth_change`` from it is dropped
+    (``implausible_hand_shape``): a hand merged with a skin-coloured object it touches, or one
+    broken up by shading. With ``clip_length`` the hand length follows the clip's breadth
+    instead of the frame's own.
     """
     skipped = Counter() if skipped is None else skipped
-    skin = skin_mask(frame) if skin is None else skin
     h, w = skin.shape
     if skin.mean() > config.max_skin_share:
         skipped["implausible_skin_share"] += 1
@@ -248,11 +264,54 @@ def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 
     for c in _components(skin, int(config.min_hand_area * h * w), config.max_hands):
         if c.mean() > config.max_hand_area:
             skipped["implausible_hand_area"] += 1
-        elif not _touches_border(c):
+            continue
+        if not _touches_border(c):
             skipped["implausible_hand_no_border"] += 1
+            continue
+        hand = analyse_hand(c, config.hand_length_ratio, breadths if clip_length else None)
+        if hand is None:
+            continue
+        if breadths and hand.side in breadths and abs(hand.breadth / breadths[hand.side] - 1) > config.max_breadth_change:
+            skipped["implausible_hand_shape"] += 1
         else:
-            hands.append(analyse_hand(c, config.hand_length_ratio))
-    hands = [x for x in hands if x is not None]
+            hands.append(hand)
+    return hands
+
+
+def clip_breadths(hands: Iterable[_Hand], max_change: float) -> dict[int, float]:
+    """The clip's hand breadth per side: the median of its hands' breadths, then again of those
+    within ``max_change`` of that median.
+
+    A hand keeps its size through a clip, while one frame's widest cross-section jumps with the
+    fingers' spread, blur and the mask's edge, and a hand merged with an object it touches is
+    broader for as long as it touches it (the second median leaves those frames out).
+    """
+    by_side: dict[int, list[float]] = {}
+    for hand in hands:
+        by_side.setdefault(hand.side, []).append(hand.breadth)
+    out = {}
+    for side, values in by_side.items():
+        values = np.asarray(values)
+        first = np.median(values)
+        near = values[np.abs(values / first - 1) <= max_change]
+        out[side] = float(np.median(near)) if len(near) else float(first)
+    return out
+
+
+def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 0, skin: np.ndarray | None = None,
+                 skipped: Counter | None = None, colours: ClipColours | None = None,
+                 breadths: Mapping[int, float] | None = None, clip_length: bool = True) -> list[HandDetection]:
+    """Hands (with contact and active object) in one RGB frame.
+
+    ``skin``: the frame's skin mask (default: the fixed colour boxes). Implausible findings are
+    dropped and counted in ``skipped`` (module docstring). ``colours``: the clip's colour
+    clusters, to look for objects there where saturation cannot single one out (photo tables).
+    ``breadths``, ``clip_length``: the clip's hand breadths and their use (:func:`hands_in`).
+    """
+    skipped = Counter() if skipped is None else skipped
+    skin = skin_mask(frame) if skin is None else skin
+    h, w = skin.shape
+    hands = hands_in(skin, config, skipped, breadths, clip_length)
     objects = object_candidates(frame, skin, config, skipped) if hands else []
     if hands and not objects and colours is not None:
         area = (config.min_object_area, config.max_object_area)
@@ -275,6 +334,19 @@ def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 
     return out
 
 
+def _detect_pass(clip_id: str, frames: np.ndarray, skins: Sequence[np.ndarray | None], config: ClassicalConfig,
+                 colours: ClipColours | None = None, clip_length: bool = True) -> ClipDetections:
+    """:func:`detect_frame` on every frame with its skin mask (``None``: no hand there), with the
+    clip's hand breadths (:func:`clip_breadths`) measured first from every frame's hands alone."""
+    alone = (hand for skin in skins if skin is not None for hand in hands_in(skin, config))
+    breadths = clip_breadths(alone, config.max_breadth_change)
+    result = ClipDetections(clip_id)
+    for t, (frame, skin) in enumerate(zip(frames, skins)):
+        if skin is not None:
+            result.hands.extend(detect_frame(frame, config, t, skin, result.skipped, colours, breadths, clip_length))
+    return result
+
+
 #: Median share of skin pixels away from the hands above which the colour boxes are not trusted.
 _MAX_STRAY_SKIN = 0.02
 
@@ -295,37 +367,35 @@ def _stray_skin_share(skin: np.ndarray, boxes: np.ndarray) -> float:
 
 
 def detect_clip(clip_id: str, frames: np.ndarray, config: ClassicalConfig) -> ClipDetections:
-    """One clip's detections: the colour boxes, else the clip's learned skin, else seed clusters (module docstring)."""
+    """One clip's detections: the colour boxes, else the clip's learned skin, else seed clusters
+    (module docstring); whichever pass stands is run with the clip's hand breadths (:func:`hands_in`)."""
     first = ClipDetections(clip_id)
-    per_frame, stray = [], []
+    skins, per_frame, stray = [], [], []
     for t, frame in enumerate(frames):
-        skin = skin_mask(frame)
-        found = detect_frame(frame, config, t, skin=skin, skipped=first.skipped)
+        skins.append(skin_mask(frame))
+        found = detect_frame(frame, config, t, skin=skins[-1], skipped=first.skipped)
         first.hands.extend(found)
         per_frame.append(np.asarray([hand.box for hand in found], np.float64).reshape(-1, 4))
-        stray.append(_stray_skin_share(skin, per_frame[-1]))
+        stray.append(_stray_skin_share(skins[-1], per_frame[-1]))
     # Where the colour boxes isolate the hands (no frame skipped, next to no skin elsewhere), the
-    # first pass stands; otherwise learn this clip's skin colour from its plausible hands.
+    # first pass stands; otherwise learn this clip's skin colour from its plausible hands. The
+    # boxes' clean masks measure each frame's hand breadth well (it follows the camera's zoom);
+    # the learned colours' and the clusters' masks have ragged edges, so the clip's breadth
+    # sets the hand length there.
     if not first.skipped and np.median(stray) <= _MAX_STRAY_SKIN:
-        if any(hand.object_box is not None for hand in first.hands):
-            return first
-        # The hands stand out but no object does by saturation (dull objects, a photo table):
-        # look for objects among the clip's colour clusters instead.
-        colours, again = ClipColours.of(frames), ClipDetections(clip_id)
-        for t, frame in enumerate(frames):
-            again.hands.extend(detect_frame(frame, config, t, skipped=again.skipped, colours=colours))
-        return again
+        # The hands stand out; where no object does by saturation (dull objects, a photo
+        # table), look for objects among the clip's colour clusters instead.
+        found_objects = any(hand.object_box is not None for hand in first.hands)
+        colours = None if found_objects else ClipColours.of(frames)
+        return _detect_pass(clip_id, frames, skins, config, colours, clip_length=False)
     if sum(len(boxes) > 0 for boxes in per_frame) < config.min_model_frames:
         if config.bootstrap == "clusters":
             return _detect_by_clusters(clip_id, frames, config, first.skipped)
-        return first
+        return _detect_pass(clip_id, frames, skins, config)
     model = ClipSkinModel.fit(frames, per_frame)
     if model is None:
-        return first
-    second = ClipDetections(clip_id)
-    for t, frame in enumerate(frames):
-        second.hands.extend(detect_frame(frame, config, t, skin=model.mask(frame), skipped=second.skipped))
-    return second
+        return _detect_pass(clip_id, frames, skins, config)
+    return _detect_pass(clip_id, frames, [model.mask(frame) for frame in frames], config)
 
 
 def _detect_by_clusters(clip_id: str, frames: np.ndarray, config: ClassicalConfig, skipped: Counter) -> ClipDetections:
@@ -336,20 +406,17 @@ def _detect_by_clusters(clip_id: str, frames: np.ndarray, config: ClassicalConfi
     (``cannot_tell_no_arm_like_component``), as are clips with no seed cluster
     (``cannot_tell_no_seed_hands``).
     """
-    result = ClipDetections(clip_id)
     colours = ClipColours.of(frames)
     seeds = colours.seed_components(config.min_model_frames, frame_step=1)
     if not seeds:
-        result.skipped = skipped.copy()
+        result = ClipDetections(clip_id, skipped=skipped.copy())
         result.skipped["cannot_tell_no_seed_hands"] += 1
         return result
     model = ClipSkinModel.fit_masks(frames, seeds)
-    for t, frame in enumerate(frames):
-        if t not in seeds:
-            result.skipped["cannot_tell_no_arm_like_component"] += 1
-            continue
-        skin = seeds[t] if model is None else _grown(seeds[t], model.mask(frame))
-        result.hands.extend(detect_frame(frame, config, t, skin=skin, skipped=result.skipped, colours=colours))
+    skins = [None if t not in seeds else seeds[t] if model is None else _grown(seeds[t], model.mask(frame))
+             for t, frame in enumerate(frames)]
+    result = _detect_pass(clip_id, frames, skins, config, colours=colours)
+    result.skipped["cannot_tell_no_arm_like_component"] += sum(skin is None for skin in skins)
     result.hands = _consistent_size(result.hands, config.max_size_change, result.skipped)
     return result
 
@@ -390,7 +457,7 @@ def _consistent_size(hands: list[HandDetection], max_change: float, skipped: Cou
 
 class ClassicalDetector(Detector):
     name = "classical"
-    version = "3"
+    version = "4"
 
     def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
         return detect_clip(clip.clip_id, store.frames(clip.clip_id), self.config)

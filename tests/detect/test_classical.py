@@ -1,9 +1,11 @@
+from collections import Counter
+
 import numpy as np
 import pandas as pd
 import pytest
 
 from hrp_pipeline import contract
-from hrp_pipeline.detect.classical import ClassicalConfig, detect_clip, detect_frame
+from hrp_pipeline.detect.classical import ClassicalConfig, analyse_hand, clip_breadths, detect_clip, detect_frame, hands_in
 from hrp_pipeline.detect.metrics import box_iou, detection_metrics
 from hrp_pipeline.detect.pipeline import collect
 from hrp_pipeline.detect.types import LEFT, RIGHT, ClipDetections
@@ -67,10 +69,53 @@ def test_config_validation(field, value):
 
 
 @pytest.mark.parametrize("field, value", [("bootstrap", "motion"), ("max_size_change", -1), ("max_skin_share", 0),
-                                          ("max_hand_area", 1.5), ("min_model_frames", 0)])
+                                          ("max_hand_area", 1.5), ("min_model_frames", 0), ("max_breadth_change", 0)])
 def test_new_config_validation(field, value):
     with pytest.raises(ValueError, match=field):
         ClassicalConfig(**{field: value})
+
+
+def _arm(palm_width: int, centre: int = 68) -> np.ndarray:
+    """A drawn right arm entering from the bottom border: a forearm 11 px wide (rows 80-127), a
+    palm ``palm_width`` px wide (rows 50-79) and one finger with a one-pixel tip at (centre, 40)."""
+    mask = np.zeros((128, 128), bool)
+    mask[80:, centre - 5:centre + 6] = True
+    half = palm_width // 2
+    mask[50:80, centre - half:centre - half + palm_width] = True
+    mask[41:50, centre - 1:centre + 2] = True
+    mask[40, centre] = True
+    return mask
+
+
+def test_the_hand_length_follows_the_breadth_it_is_given():
+    """Fingertip at y 40, entry at y 127 (axis length 87): the wrist lies 1.6 breadths back."""
+    arm = _arm(palm_width=25)
+    own = analyse_hand(arm, 1.6)
+    assert own.side == RIGHT and own.breadth == 25
+    assert own.wrist == pytest.approx((68, 127 - (87 - 1.6 * 25)), abs=0.5)
+    given = analyse_hand(arm, 1.6, {RIGHT: 20.0})
+    assert given.breadth == 25  # the frame's own breadth is still what it measured
+    assert given.wrist == pytest.approx((68, 127 - (87 - 1.6 * 20)), abs=0.5)
+    assert analyse_hand(arm, 1.6, {LEFT: 20.0}).wrist == own.wrist  # the other side's breadth is not this hand's
+
+
+def test_a_hand_much_broader_than_the_clips_is_dropped_and_counted():
+    config = ClassicalConfig()  # max_breadth_change 0.15
+    merged = _arm(palm_width=37)  # a palm merged with a skin-coloured object it touches
+    assert len(hands_in(merged, config)) == 1  # on its own, the frame cannot tell
+    skipped = Counter()
+    assert hands_in(merged, config, skipped, {RIGHT: 25.0}) == []
+    assert skipped == {"implausible_hand_shape": 1}
+    kept = hands_in(_arm(palm_width=27), config, Counter(), {RIGHT: 25.0}, clip_length=False)
+    assert len(kept) == 1 and kept[0].wrist == analyse_hand(_arm(palm_width=27), 1.6).wrist  # its own length
+
+
+def test_the_clips_breadth_leaves_the_merged_frames_out():
+    hands = [analyse_hand(_arm(width), 1.6) for width in (24, 25, 27, 40, 42)]
+    hands += [analyse_hand(_arm(31, centre=40), 1.6)]  # a left hand
+    assert [hand.side for hand in hands] == [RIGHT] * 5 + [LEFT]
+    # Plain median of the right hands 27; of those within 15 % of it, 25.
+    assert clip_breadths(hands, 0.15) == {RIGHT: 25.0, LEFT: 31.0}
 
 
 @pytest.fixture(scope="module")
@@ -91,13 +136,15 @@ def realistic_run():
 def test_realistic_hands_are_found_or_counted(realistic_run):
     """Photo tables (wood, skin-toned, warm, grey; light to dark skin): measured, not assumed.
 
-    Measured here: hand recall 0.66 and wrist error median 3.2 px on the 16 default clips; the
-    first 8 are asserted with a margin. Objects are not found on photo tables (documented).
+    Measured here on these 8 clips: hand recall 0.68, wrist error median 2.06 px, p90 7.1 px
+    (on the 16 default clips 0.65, 1.94 px and 4.7 px). Objects are not found on photo tables
+    (documented).
     """
     detections, truth, skipped = realistic_run
     m = detection_metrics(detections, truth)
     assert m["hand_recall"] >= 0.5, m
-    assert m["wrist_error_px_median"] <= 4.0, m  # 3 % of the 128 px frame
+    assert m["wrist_error_px_median"] <= 2.56, m  # 2 % of the 128 px frame
+    assert m["wrist_error_px_p90"] <= 10, m
     per_clip = detections.groupby("clip_id").frame_index.nunique()
     for clip_id, counts in zip(sorted(truth.clip_id.unique()), skipped):
         with_hands = int(per_clip.get(clip_id, 0))

@@ -51,7 +51,7 @@ def test_label_quality_meets_the_targets(pipeline_run):
         # Photo tables through the classical detector (hands from seed clusters, objects from
         # colour clusters, hrp_pipeline/detect/classical.py): fewer labels, measured here on
         # these 4 clips at wrist 1.1 %, object IoU 0.89, contact 1.5 %; asserted with a margin.
-        assert qa["n_hand_labels"] > 30 and qa["wrist_error_frac_median"] <= 0.025, qa
+        assert qa["n_hand_labels"] > 30 and qa["wrist_error_frac_median"] <= 0.02, qa
         assert qa["n_object_labels"] > 20 and qa["object_iou_median"] >= 0.75, qa
         assert qa["n_contact_labels"] > 5 and qa["contact_error_frac_median"] <= 0.03, qa
         assert qa["false_contact_labels"] == 0 and qa["false_object_labels"] == 0
