@@ -10,8 +10,10 @@ What it gives each trainer:
   the CPU, nccl on GPUs) and rank ``r`` trains on rows ``r::world`` of the global batch; with a
   loss that is a mean over the rows, the averaged gradients equal one process's on the global
   batch.
-- **Checkpoints** (model, optimizer, step) written atomically every ``checkpoint_every`` steps
-  to a path outside the DVC outputs; a run that finds one resumes from it.
+- **Checkpoints** (model, optimizer, step, and the values logged so far) written atomically
+  every ``checkpoint_every`` steps to a path outside the DVC outputs; a run that finds one
+  resumes from it and first logs again what was logged up to it, so that its curves are whole
+  (a rerun that finds a finished run's checkpoint writes the whole curve, not an empty one).
 - **bf16 autocast** where asked (CPUs with AMX, GPUs), losses computed in fp32.
 - **Logging** of every loss term through a callback (dvclive in the stages).
 """
@@ -111,12 +113,15 @@ def train_loop(
     values to log. ``lr_at(step)`` sets every param group's learning rate before each step.
     ``stop_at`` ends the run early without a final checkpoint, as a kill would (for tests).
     """
-    start = 0
+    start, logged = 0, []
     if checkpoint is not None and checkpoint.exists():
         state = torch.load(checkpoint, map_location=dist.device, weights_only=True)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
-        start = int(state["step"])
+        start, logged = int(state["step"]), list(state.get("logged", []))
+        if log is not None and dist.is_main:
+            for step, values in logged:
+                log(int(step), dict(values))
     trained = model
     if dist.world_size > 1:
         trained = nn.parallel.DistributedDataParallel(model, device_ids=None if dist.device.type == "cpu" else [dist.device])
@@ -135,12 +140,15 @@ def train_loop(
             loss, terms = loss_fn(trained, batch)
         loss.backward()
         optimizer.step()
-        if log is not None and dist.is_main and (step % loop.log_every == 0 or step == loop.steps):
-            log(step, {"loss": float(loss.detach()), **terms})
+        if step % loop.log_every == 0 or step == loop.steps:
+            logged.append((step, {"loss": float(loss.detach()), **terms}))
+            if log is not None and dist.is_main:
+                log(*logged[-1])
         if progress is not None:
             progress(step)
         if checkpoint is not None and dist.is_main and (step % loop.checkpoint_every == 0 or step == loop.steps):
-            _save(checkpoint, {"step": step, "model": model.state_dict(), "optimizer": optimizer.state_dict()})
+            _save(checkpoint, {"step": step, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                               "logged": logged})
         if checkpoint is not None and step % loop.checkpoint_every == 0:
             dist.barrier()  # no rank runs ahead of a checkpoint it might have to resume from
     return step

@@ -37,7 +37,7 @@ def main(
             # Only small MLP steps: one thread is as fast, and two spin badly on a busy machine
             # (measured under load: 24 ms vs 437 ms per step).
             torch.set_num_threads(1)
-        logger = DvcLiveLogger(plots, resume=False)
+        logger = DvcLiveLogger(plots)
         meta = run_train_policy(config, encoder, demos, task, out, seed=seed, log=logger, reference=reference)
         logger.close()
     what = {"proprio": "no image", "random": "random encoder"}.get(reference or "", f"{config.encoder_mode} encoder")

@@ -52,14 +52,15 @@ def ensure_plots_dir(directory: Path) -> Path:
 class DvcLiveLogger:
     """Per-term training curves for `dvc plots` (main process only)."""
 
-    def __init__(self, directory: Path | None, resume: bool) -> None:
+    def __init__(self, directory: Path | None) -> None:
         self.live = None
         if directory is not None:
             from dvclive import Live
 
             ensure_plots_dir(directory)
 
-            self.live = Live(dir=str(directory), resume=resume, save_dvc_exp=False, dvcyaml=None, report=None)
+            # Always a fresh curve: a resumed train_loop logs again what its checkpoint had logged.
+            self.live = Live(dir=str(directory), resume=False, save_dvc_exp=False, dvcyaml=None, report=None)
 
     def __call__(self, step: int, values: dict[str, float]) -> None:
         if self.live is None:
@@ -149,7 +150,7 @@ def train_mae(encoder: VisionTransformer, config: EncoderConfig, clips_dir: Path
     model = MAE(encoder, m.decoder_dim, m.decoder_depth, m.decoder_heads, m.norm_pix_loss).to(dist.device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=m.lr, betas=(0.9, 0.95), weight_decay=m.weight_decay)
     checkpoint = cache_root / f"mae-{run_key('mae', asdict(config), inputs)}.pt"
-    logger = DvcLiveLogger(plots_dir if dist.is_main else None, resume=checkpoint.exists())
+    logger = DvcLiveLogger(plots_dir if dist.is_main else None)
     bar = tqdm(total=m.steps, desc="base_encoder: MAE pre-training", unit="step", disable=not dist.is_main)
     train_loop(model, optimizer, FrameBatches(clips_dir, config.image_size, m.batch_size, m.min_crop_scale),
                _mae_loss(m.mask_ratio), LoopConfig(m.steps, m.batch_size, config.seed, config.bf16,
@@ -229,7 +230,7 @@ def run_pretrain(config: PretrainConfig, base_dir_model: Path, labels_dir: Path,
     # loader_workers changes how the batches are read, not what they are: the same run either way.
     result_config = {k: v for k, v in asdict(config).items() if k != "loader_workers"}
     checkpoint = Path(cache_root) / f"hrp-{run_key('hrp', result_config, inputs)}.pt"
-    logger = DvcLiveLogger(plots_dir if dist.is_main else None, resume=checkpoint.exists())
+    logger = DvcLiveLogger(plots_dir if dist.is_main else None)
     bar = tqdm(total=config.steps, desc="pretrain: HRP fine-tuning", unit="step", disable=not dist.is_main)
     batches = LabelBatches(dataset, config.batch_size, config.augment, config.loader_workers, config.seed, config.steps)
     train_loop(model, optimizer, batches, _hrp_loss(config.lambdas),

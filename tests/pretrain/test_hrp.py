@@ -107,18 +107,25 @@ def test_loss_falls_on_learnable_labels():
 
 def test_killed_run_resumes_to_the_same_result(tmp_path):
     def run(checkpoint, stop_at=None):
-        model = tiny_model()
+        model, logged = tiny_model(), []
         optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
         train_loop(model, optimizer, lambda step, g: toy_batch(8, g), loss_fn(),
-                   LoopConfig(steps=10, batch_size=8, checkpoint_every=4), checkpoint=checkpoint, stop_at=stop_at)
-        return model
+                   LoopConfig(steps=10, batch_size=8, checkpoint_every=4, log_every=1), checkpoint=checkpoint,
+                   stop_at=stop_at, log=lambda step, values: logged.append((step, values)))
+        return model, logged
 
-    straight = run(tmp_path / "a.pt")
-    run(tmp_path / "b.pt", stop_at=7)  # killed at step 7: the last checkpoint is step 4
+    straight, straight_log = run(tmp_path / "a.pt")
+    _, killed_log = run(tmp_path / "b.pt", stop_at=7)  # killed at step 7: the last checkpoint is step 4
     assert torch.load(tmp_path / "b.pt", weights_only=True)["step"] == 4
-    resumed = run(tmp_path / "b.pt")
+    assert [step for step, _ in killed_log] == list(range(1, 8))
+    resumed, resumed_log = run(tmp_path / "b.pt")
     for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
         assert torch.equal(a, b), name
+    # The resumed run logs steps 1-4 again from the checkpoint, then 5-10: the whole curve, once.
+    assert resumed_log == straight_log and [step for step, _ in straight_log] == list(range(1, 11))
+    # A rerun that finds the finished run's checkpoint trains nothing and still logs the whole curve.
+    again, again_log = run(tmp_path / "a.pt")
+    assert again_log == straight_log
 
 
 def _free_port() -> int:
