@@ -59,7 +59,7 @@ def _write_curves(root: Path) -> None:
     from hrp_pipeline.pretrain.run import DvcLiveLogger
 
     for stage, terms in (("base_encoder", ("loss", "mae")), ("pretrain", ("loss", "contact_l2", "hand_l2", "object_l2"))):
-        logger = DvcLiveLogger(root / "dvclive" / stage, resume=False)
+        logger = DvcLiveLogger(root / "dvclive" / stage)
         for step in range(10, 60, 10):
             logger(step, {term: 1.0 / step + 0.01 * i for i, term in enumerate(terms)})
         logger.close()
