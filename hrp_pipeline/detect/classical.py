@@ -310,8 +310,14 @@ def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 
     """
     skipped = Counter() if skipped is None else skipped
     skin = skin_mask(frame) if skin is None else skin
+    return _with_objects(frame, hands_in(skin, config, skipped, breadths, clip_length), skin, config, frame_index,
+                         skipped, colours)
+
+
+def _with_objects(frame: np.ndarray, hands: list[_Hand], skin: np.ndarray, config: ClassicalConfig, frame_index: int,
+                  skipped: Counter, colours: ClipColours | None) -> list[HandDetection]:
+    """The frame's hands as detections, each with its contact state and active object (:func:`detect_frame`)."""
     h, w = skin.shape
-    hands = hands_in(skin, config, skipped, breadths, clip_length)
     objects = object_candidates(frame, skin, config, skipped) if hands else []
     if hands and not objects and colours is not None:
         area = (config.min_object_area, config.max_object_area)
@@ -335,11 +341,14 @@ def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 
 
 
 def _detect_pass(clip_id: str, frames: np.ndarray, skins: Sequence[np.ndarray | None], config: ClassicalConfig,
-                 colours: ClipColours | None = None, clip_length: bool = True) -> ClipDetections:
+                 colours: ClipColours | None = None, clip_length: bool = True,
+                 alone: Sequence[list[_Hand]] | None = None) -> ClipDetections:
     """:func:`detect_frame` on every frame with its skin mask (``None``: no hand there), with the
-    clip's hand breadths (:func:`clip_breadths`) measured first from every frame's hands alone."""
-    alone = (hand for skin in skins if skin is not None for hand in hands_in(skin, config))
-    breadths = clip_breadths(alone, config.max_breadth_change)
+    clip's hand breadths (:func:`clip_breadths`) measured first from every frame's hands alone
+    (``alone``: those hands, where an earlier pass over the same masks already found them)."""
+    if alone is None:
+        alone = [[] if skin is None else hands_in(skin, config) for skin in skins]
+    breadths = clip_breadths((hand for hands in alone for hand in hands), config.max_breadth_change)
     result = ClipDetections(clip_id)
     for t, (frame, skin) in enumerate(zip(frames, skins)):
         if skin is not None:
@@ -370,10 +379,11 @@ def detect_clip(clip_id: str, frames: np.ndarray, config: ClassicalConfig) -> Cl
     """One clip's detections: the colour boxes, else the clip's learned skin, else seed clusters
     (module docstring); whichever pass stands is run with the clip's hand breadths (:func:`hands_in`)."""
     first = ClipDetections(clip_id)
-    skins, per_frame, stray = [], [], []
+    skins, alone, per_frame, stray = [], [], [], []
     for t, frame in enumerate(frames):
         skins.append(skin_mask(frame))
-        found = detect_frame(frame, config, t, skin=skins[-1], skipped=first.skipped)
+        alone.append(hands_in(skins[-1], config, first.skipped))
+        found = _with_objects(frame, alone[-1], skins[-1], config, t, first.skipped, None)
         first.hands.extend(found)
         per_frame.append(np.asarray([hand.box for hand in found], np.float64).reshape(-1, 4))
         stray.append(_stray_skin_share(skins[-1], per_frame[-1]))
@@ -387,14 +397,14 @@ def detect_clip(clip_id: str, frames: np.ndarray, config: ClassicalConfig) -> Cl
         # table), look for objects among the clip's colour clusters instead.
         found_objects = any(hand.object_box is not None for hand in first.hands)
         colours = None if found_objects else ClipColours.of(frames)
-        return _detect_pass(clip_id, frames, skins, config, colours, clip_length=False)
+        return _detect_pass(clip_id, frames, skins, config, colours, clip_length=False, alone=alone)
     if sum(len(boxes) > 0 for boxes in per_frame) < config.min_model_frames:
         if config.bootstrap == "clusters":
             return _detect_by_clusters(clip_id, frames, config, first.skipped)
-        return _detect_pass(clip_id, frames, skins, config)
+        return _detect_pass(clip_id, frames, skins, config, alone=alone)
     model = ClipSkinModel.fit(frames, per_frame)
     if model is None:
-        return _detect_pass(clip_id, frames, skins, config)
+        return _detect_pass(clip_id, frames, skins, config, alone=alone)
     return _detect_pass(clip_id, frames, [model.mask(frame) for frame in frames], config)
 
 
