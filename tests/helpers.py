@@ -21,6 +21,17 @@ def truncate(path: Path, keep: float = 0.5) -> Path:
     return path
 
 
+def write_reject_videos(write_video, folder: Path, csv_rows: str) -> Path:
+    """``folder`` with a video of every fate (good.avi 4 s, short.mp4 1.5 s, a truncated cut.avi,
+    junk.mp4 that is no video) and a clips.csv of ``csv_rows`` (video,start_sec,end_sec,clip_id)."""
+    write_video(folder / "good.avi", n_frames=120, fps=30)
+    write_video(folder / "short.mp4", n_frames=45, fps=30)
+    truncate(write_video(folder / "cut.avi", n_frames=120, fps=30))
+    (folder / "junk.mp4").write_bytes(b"\x00not a video" * 100)
+    (folder / "clips.csv").write_text("video,start_sec,end_sec,clip_id\n" + csv_rows)
+    return folder
+
+
 # ---------------------------------------------------------------------------------------------
 # A throwaway copy of the repository, for real `dvc repro` / `dvc exp run`
 

@@ -16,7 +16,7 @@ from hrp_pipeline.detect.pipeline import read_detections
 from hrp_pipeline.shards import ShardError, check_partition
 from stages.cli import app
 from tests.conftest import REPO
-from tests.helpers import truncate
+from tests.helpers import write_reject_videos
 
 runner = CliRunner()
 
@@ -170,13 +170,7 @@ def test_extract_merge_refuses_parts_made_from_other_detections(pipeline, tmp_pa
 def test_ingest_shards_keep_the_single_runs_rejects_order_and_collisions(write_video, write_params, tmp_path):
     """A synthetic + video_dir mix with every kind of reject (listing, decoding, too short, an id
     that another source already gave) in 3 shards: the same rejects in the same order, the same bytes."""
-    videos = tmp_path / "videos"
-    write_video(videos / "good.avi", n_frames=120, fps=30)
-    write_video(videos / "short.mp4", n_frames=45, fps=30)
-    truncate(write_video(videos / "cut.avi", n_frames=120, fps=30))
-    (videos / "junk.mp4").write_bytes(b"\x00not a video" * 100)
-    (videos / "clips.csv").write_text(
-        "video,start_sec,end_sec,clip_id\n"
+    write_reject_videos(write_video, tmp_path / "videos", (
         "good.avi,0,4,good-all\n"
         "gone.mp4,0,1,gone\n"
         "good.avi,1,3.5,synth-00001\n"
@@ -186,7 +180,7 @@ def test_ingest_shards_keep_the_single_runs_rejects_order_and_collisions(write_v
         "good.avi,0,x,bad-row\n"
         "cut.avi,0,4,cut\n"
         "good.avi,0.5,3,good-late\n"
-    )
+    ))
     params = write_params({
         "sources": [{"source": "synthetic", "share": 0.25}, {"source": "video_dir", "share": 0.75}], "mix_clips": 12,
         "synthetic": {"frames_per_clip": 24, "style": "procedural"}, "fps": 10, "frame_size": [32, 48], "workers": 1,

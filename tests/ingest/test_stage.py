@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from hrp_pipeline import contract, load_clips, read_ground_truth, read_rejects
 from hrp_pipeline.ingest.pipeline import content_hash
 from stages.cli import app
-from tests.helpers import truncate
+from tests.helpers import write_reject_videos
 
 runner = CliRunner()
 SMALL_SYNTHETIC = {"n_clips": 3, "frames_per_clip": 36}
@@ -68,13 +68,7 @@ def test_short_synthetic_clips_are_dropped_and_counted(write_params, tmp_path):
 
 
 def test_video_dir_with_csv_and_rejects(write_video, write_params, tmp_path):
-    videos = tmp_path / "videos"
-    write_video(videos / "good.avi", n_frames=120, fps=30)  # 4 s
-    write_video(videos / "short.mp4", n_frames=45, fps=30)  # 1.5 s
-    truncate(write_video(videos / "cut.avi", n_frames=120, fps=30))
-    (videos / "junk.mp4").write_bytes(b"\x00not a video" * 100)
-    (videos / "clips.csv").write_text(
-        "video,start_sec,end_sec,clip_id\n"
+    write_reject_videos(write_video, tmp_path / "videos", (
         "good.avi,0,4,good-all\n"
         "good.avi,1,3.5,good-mid\n"
         "good.avi,2,2,zero\n"
@@ -82,7 +76,7 @@ def test_video_dir_with_csv_and_rejects(write_video, write_params, tmp_path):
         "cut.avi,0,4,cut\n"
         "junk.mp4,0,1,junk\n"
         "gone.mp4,0,1,gone\n"
-    )
+    ))
     params = write_params(
         {"source": "video_dir", "fps": 10, "frame_size": [32, 48],
          "video_dir": {"path": "videos", "clips_csv": "videos/clips.csv"}},
