@@ -127,45 +127,48 @@ stages:
       - sim.workers
     outs:
       - data/demos
+  # One stage per (encoder, seed): every task's policy, policy.workers at a time.
   train_policy:
     matrix:
       encoder: [base, hrp]
-      task: ${sim.tasks}
       seed: ${seeds}
-    cmd: hrp-pipeline train-policy --params params.yaml --encoder models/${item.encoder} --task ${item.task} --seed ${item.seed} --demos data/demos --out models/policies/${item.encoder}/${item.task}/seed-${item.seed}
+    cmd: hrp-pipeline train-policy --params params.yaml --encoder models/${item.encoder} --seed ${item.seed} --demos data/demos --out models/policies/${item.encoder}/seed-${item.seed}
     deps:
       - models/${item.encoder}
-      - data/demos/${item.task}.zarr
+      - data/demos
       - stages/train_policy.py
       - hrp_pipeline/policy
       - hrp_pipeline/encoders
       - hrp_pipeline/training.py
       - hrp_pipeline/images.py
+      - hrp_pipeline/parallel.py
       - hrp_pipeline/contract.py
     params:
       - policy
+      - sim.tasks
     outs:
-      - models/policies/${item.encoder}/${item.task}/seed-${item.seed}
+      - models/policies/${item.encoder}/seed-${item.seed}
   # Reference rows, from the same demos and starts: no image (proprio), a random encoder (random).
   train_reference:
     matrix:
       reference: ${sim.references}
-      task: ${sim.tasks}
       seed: ${seeds}
-    cmd: hrp-pipeline train-policy --params params.yaml --encoder models/base --reference ${item.reference} --task ${item.task} --seed ${item.seed} --demos data/demos --out models/policies/${item.reference}/${item.task}/seed-${item.seed}
+    cmd: hrp-pipeline train-policy --params params.yaml --encoder models/base --reference ${item.reference} --seed ${item.seed} --demos data/demos --out models/policies/${item.reference}/seed-${item.seed}
     deps:
       - models/base
-      - data/demos/${item.task}.zarr
+      - data/demos
       - stages/train_policy.py
       - hrp_pipeline/policy
       - hrp_pipeline/encoders
       - hrp_pipeline/training.py
       - hrp_pipeline/images.py
+      - hrp_pipeline/parallel.py
       - hrp_pipeline/contract.py
     params:
       - policy
+      - sim.tasks
     outs:
-      - models/policies/${item.reference}/${item.task}/seed-${item.seed}
+      - models/policies/${item.reference}/seed-${item.seed}
   evaluate:
     cmd: hrp-pipeline evaluate --params params.yaml --encoder base=models/base --encoder hrp=models/hrp --policies models/policies --metrics metrics/eval.json --paired metrics/eval_paired.json --plot-rows metrics/eval_episodes.json --chart reports/eval.png --gifs reports/rollouts
     deps:

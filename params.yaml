@@ -179,7 +179,7 @@ sim:                       # MetaWorld v3 (CortexBench protocol, REFERENCE.md se
   seed: 0
   workers: 2               # demos and evaluation worker processes (same outputs for any number)
 
-policy:                    # behaviour cloning (REFERENCE.md section 6), one policy per (encoder, task)
+policy:                    # behaviour cloning (REFERENCE.md section 6), one policy per (encoder, task, seed)
   encoder_mode: frozen     # frozen (CPU default, CortexBench: embeddings cached) | finetune (the paper)
   steps: 2000
   batch_size: 64
@@ -193,3 +193,4 @@ policy:                    # behaviour cloning (REFERENCE.md section 6), one pol
   embed_bf16: true         # frozen mode: demos and live frames embedded with bfloat16 weights
   log_every: 100
   checkpoint_every: 1000
+  workers: 2               # processes training one stage's task policies at once (same policies for any number)

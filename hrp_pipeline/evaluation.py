@@ -197,8 +197,9 @@ def write_gif(frames: list[np.ndarray], path: Path, every: int = 4, fps: int = 1
 
 
 def policy_dir(policies_root: Path, encoder: str, task: str, seed: int) -> Path:
-    """Where ``train_policy`` writes the policy of (encoder, task, seed) (dvc.yaml's matrix)."""
-    return Path(policies_root) / encoder / task / f"seed-{seed}"
+    """Where ``train_policy`` writes the policy of (encoder, task, seed): one stage per (encoder,
+    seed) in dvc.yaml's matrix, one folder per task inside."""
+    return Path(policies_root) / encoder / f"seed-{seed}" / task
 
 
 def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path | None],

@@ -14,7 +14,7 @@ def main(
     params: ParamsOption = Path("params.yaml"),
     encoder: Annotated[list[str], typer.Option(help="name=path of an encoder; repeat (default base, hrp).")] = [
         "base=models/base", "hrp=models/hrp"],  # noqa: B006
-    policies: Annotated[Path, typer.Option(help="Folder of <encoder>/<task>/seed-<seed> policies.")] = Path(
+    policies: Annotated[Path, typer.Option(help="Folder of <encoder>/seed-<seed>/<task> policies.")] = Path(
         "models/policies"),
     metrics: Annotated[Path, typer.Option(help="The success table (JSON).")] = Path("metrics/eval.json"),
     plot_rows: Annotated[Path, typer.Option(help="Per-episode rows for dvc plots.")] = Path("metrics/eval_episodes.json"),

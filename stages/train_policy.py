@@ -1,4 +1,4 @@
-"""``hrp-pipeline train-policy``: a behaviour-cloning policy for one (encoder, task)."""
+"""``hrp-pipeline train-policy``: the behaviour-cloning policies of one (encoder, seed), one per task."""
 
 from __future__ import annotations
 
@@ -13,33 +13,30 @@ from stages.common import ParamsOption, user_errors
 
 def main(
     encoder: Annotated[Path, typer.Option(help="An encoder in the native format (models/base, models/hrp).")],
-    task: Annotated[str, typer.Option(help="A MetaWorld task, e.g. drawer-open-v3.")],
-    out: Annotated[Path, typer.Option(help="Output directory for the policy.")],
+    out: Annotated[Path, typer.Option(help="Output directory: one <task> policy folder each.")],
+    task: Annotated[list[str] | None, typer.Option(
+        help="A MetaWorld task, e.g. drawer-open-v3 (repeat for several; default: every task of sim.tasks).")] = None,
     seed: Annotated[int, typer.Option(help="Training seed (one of params.yaml's `seeds` in dvc.yaml).")] = 0,
     params: ParamsOption = Path("params.yaml"),
     demos: Annotated[Path, typer.Option(help="The demos output.")] = DEMOS_DIR,
-    plots: Annotated[Path | None, typer.Option(help="dvclive directory for the loss curve.")] = None,
+    plots: Annotated[Path | None, typer.Option(help="dvclive directory: one <task> loss curve each.")] = None,
     reference: Annotated[str | None, typer.Option(
         help="A reference policy instead: proprio (no image) or random (a random encoder of --encoder's "
              "architecture).")] = None,
 ) -> None:
-    """Embed the task's demos with the encoder (frozen) or fine-tune it (finetune), train a GMM policy."""
+    """Embed each task's demos with the encoder (frozen) or fine-tune it (finetune) and train a GMM
+    policy per task, policy.workers tasks at a time (the same policies for any number)."""
     from hrp_pipeline.config import load_params
     from hrp_pipeline.encoders.checkpoints import CheckpointError
-    from hrp_pipeline.policy.train import PolicyConfig, run_train_policy
-    from hrp_pipeline.pretrain.run import DvcLiveLogger
+    from hrp_pipeline.policy.train import PolicyConfig, train_policies
+    from hrp_pipeline.sim.config import SimConfig
 
     with user_errors(CheckpointError):
-        config = PolicyConfig.from_params(load_params(params))
-        if config.encoder_mode == "frozen" or reference == "proprio":
-            import torch
-
-            # Only small MLP steps: one thread is as fast, and two spin badly on a busy machine
-            # (measured under load: 24 ms vs 437 ms per step).
-            torch.set_num_threads(1)
-        logger = DvcLiveLogger(plots)
-        meta = run_train_policy(config, encoder, demos, task, out, seed=seed, log=logger, reference=reference)
-        logger.close()
+        values = load_params(params)
+        config = PolicyConfig.from_params(values)
+        tasks = list(task) if task else list(SimConfig.from_params(values).tasks)
+        metas = train_policies(config, encoder, demos, tasks, out, seed=seed, reference=reference, plots=plots)
     what = {"proprio": "no image", "random": "random encoder"}.get(reference or "", f"{config.encoder_mode} encoder")
-    typer.echo(f"{task} on {reference or encoder}, seed {seed}: policy trained on {meta['n_frames']} frames "
-               f"({meta['n_episodes']} demos, {what}), written to {out}")
+    for meta in metas:
+        typer.echo(f"{meta['task']} on {reference or encoder}, seed {seed}: policy trained on {meta['n_frames']} "
+                   f"frames ({meta['n_episodes']} demos, {what}), written to {out / meta['task']}")

@@ -79,8 +79,8 @@ def ran(out: str) -> set[str]:
 
 def test_repro_runs_every_stage_and_writes_the_report(project):
     root, _, out = project
-    assert {"ingest", "detect", "extract", "base_encoder", "pretrain", "demos", f"train_policy@base-{TASK}-0",
-            f"train_policy@hrp-{TASK}-0", "evaluate", "report"} <= ran(out)
+    assert {"ingest", "detect", "extract", "base_encoder", "pretrain", "demos", "train_policy@base-0",
+            "train_policy@hrp-0", "evaluate", "report"} <= ran(out)
     text = (root / "reports" / "results.md").read_text()
     assert "| Initial representation | Method |" in text and "+ HRP (Ours)" in text
     assert "pooled over policy seeds and evaluation episodes" in text
@@ -95,7 +95,7 @@ def test_repro_runs_every_stage_and_writes_the_report(project):
 def test_ablations_rerun_only_what_they_change_and_the_report_agrees_with_exp_show(project):
     root, run, _ = project
     out = dvc(run, "exp", "run", "-n", "no-hand", "-S", "lambda_hand=0")
-    assert ran(out) == {"pretrain", f"train_policy@hrp-{TASK}-0", "evaluate", "report"}, out
+    assert ran(out) == {"pretrain", "train_policy@hrp-0", "evaluate", "report"}, out
     rows = report_rows(root)
     assert set(rows) == {"main", "no-hand"}
     shown = exp_show(run)
@@ -114,9 +114,9 @@ def test_ablations_rerun_only_what_they_change_and_the_report_agrees_with_exp_sh
         out = dvc(run, "repro", "--dry")
     finally:
         params.write_text(saved)
-    references = {f"train_reference@{ref}-{TASK}-1" for ref in yaml.safe_load(saved)["sim"]["references"]}
+    references = {f"train_reference@{ref}-1" for ref in yaml.safe_load(saved)["sim"]["references"]}
     assert references, "the default trains at least one reference policy"
-    assert ran(out) == {f"train_policy@base-{TASK}-1", f"train_policy@hrp-{TASK}-1", *references,
+    assert ran(out) == {"train_policy@base-1", "train_policy@hrp-1", *references,
                         "evaluate", "report"}, out
 
 

@@ -1,4 +1,4 @@
-"""The ``train_policy`` stage: a GMM behaviour-cloning policy on one encoder for one task.
+"""The ``train_policy`` stage: GMM behaviour-cloning policies on one encoder, one per task.
 
 ``frozen`` (the CPU default, as in CortexBench): the encoder embeds every demo frame once, through
 the same :meth:`BCPolicy.embed_frozen` that embeds the live frames at evaluation (bfloat16 weights
@@ -10,6 +10,10 @@ Reference policies (the evaluation's rows that show what any encoder adds), one 
 each in :data:`REFERENCES`: ``proprio``, the same policy with no image at all (proprioception
 only); ``random``, the same policy on a frozen encoder of the base's architecture with random
 weights (seeded by the policy seed), saved inside the policy directory.
+
+One stage trains every task's policy of one (encoder, seed) (:func:`train_policies`), in
+``policy.workers`` processes: each policy depends only on its own (encoder, task, seed), so the
+policies are the same for any number of workers and in any order.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import numpy as np
@@ -27,6 +32,7 @@ from hrp_pipeline import contract
 from hrp_pipeline.config import from_mapping
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer
+from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, IMAGE, PROPRIO, BCPolicy, augment_seeds, bc_loss
 from hrp_pipeline.training import LoopConfig, train_loop
 
@@ -52,13 +58,16 @@ class PolicyConfig:
     embed_bf16: bool = True  # frozen mode: the encoder embeds demos and live frames in bfloat16
     log_every: int = 100
     checkpoint_every: int = 1000
+    workers: int = 2  # processes training the tasks' policies at once (the policies do not depend on it)
 
     PARAMS: ClassVar[tuple[str, ...]] = ("policy",)
+    #: Fields that change how the stage runs, not the policy: left out of the policy's metadata.
+    RUN_ONLY: ClassVar[tuple[str, ...]] = ("workers",)
 
     def __post_init__(self) -> None:
         if self.encoder_mode not in ENCODER_MODES:
             raise ValueError(f"encoder_mode must be one of {', '.join(ENCODER_MODES)}, got {self.encoder_mode!r}")
-        for name in ("steps", "batch_size", "modes"):
+        for name in ("steps", "batch_size", "modes", "workers"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
@@ -137,13 +146,44 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     if reference == "random":
         save_native(encoder, out / RANDOM_ENCODER_DIR, source={"init": "random", "like": str(encoder_dir),
                                                                 "seed": seed + RANDOM_ENCODER_SEED_OFFSET})
+    recorded = {k: v for k, v in asdict(config).items() if k not in config.RUN_ONLY}
     meta = {"task": task, "seed": seed, "encoder_dir": str(encoder_dir), "reference": reference,
-            "config": asdict(config), "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
+            "config": recorded, "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
             "embed_dim": encoder.embed_dim if encoder else 0, "proprio_dim": int(proprio.shape[1]),
             "action_dim": int(actions.shape[1])}
     text = json.dumps(meta, indent=2) + "\n"
     contract.replace_atomically(out / POLICY_METADATA, lambda tmp: tmp.write_text(text))
     return meta
+
+
+def _train_one(job: tuple) -> dict:
+    """One task of :func:`train_policies` (module level: runs in a worker process)."""
+    from hrp_pipeline.pretrain.run import DvcLiveLogger
+
+    config, encoder_dir, demos_dir, task, out_dir, seed, reference, plots = job
+    if config.encoder_mode == "frozen" or reference == "proprio":
+        # Only small MLP steps: one thread is as fast, and two spin badly on a busy machine
+        # (measured under load: 24 ms vs 437 ms per step). Workers run one thread anyway.
+        torch.set_num_threads(1)
+    logger = DvcLiveLogger(Path(plots) if plots else None)
+    try:
+        return run_train_policy(config, Path(encoder_dir), Path(demos_dir), task, Path(out_dir), seed=seed,
+                                log=logger, reference=reference)
+    finally:
+        logger.close()
+
+
+def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tasks: Sequence[str], out_dir: Path,
+                   seed: int = 0, reference: str | None = None, plots: Path | None = None) -> list[dict]:
+    """The policy of every task in ``tasks`` on (encoder, ``seed``), written to ``out_dir/<task>``
+    (loss curves to ``plots/<task>``), ``config.workers`` tasks at a time; the tasks' metadata,
+    in the order of ``tasks``."""
+    if not tasks or len(set(tasks)) != len(tasks):
+        raise ValueError(f"tasks must be distinct and at least one, got {list(tasks)}")
+    jobs = [(config, str(encoder_dir), str(demos_dir), task, str(Path(out_dir) / task), seed, reference,
+             str(Path(plots) / task) if plots else None) for task in tasks]
+    name = reference or Path(encoder_dir).name
+    return list(map_in_workers(_train_one, jobs, config.workers, f"policies of {name}, seed {seed}", unit="policy"))
 
 
 def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy:

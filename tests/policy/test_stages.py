@@ -34,7 +34,7 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
         for seed in (0, 1):
             result = runner.invoke(app, ["train-policy", "--params", params, "--encoder", str(tmp_path / name),
                                          "--task", TASK, "--seed", str(seed), "--demos", str(tmp_path / "demos"),
-                                         "--out", str(tmp_path / "policies" / name / TASK / f"seed-{seed}")])
+                                         "--out", str(tmp_path / "policies" / name / f"seed-{seed}")])
             assert result.exit_code == 0, result.output
             assert f"seed {seed}: policy trained on" in result.output
         for seed in (0, 1):
@@ -42,10 +42,10 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
             result = runner.invoke(app, ["train-policy", "--params", params, "--encoder", str(tmp_path / "base"),
                                          "--reference", reference, "--task", TASK, "--seed", str(seed), "--demos",
                                          str(tmp_path / "demos"), "--out",
-                                         str(tmp_path / "policies" / reference / TASK / f"seed-{seed}")])
+                                         str(tmp_path / "policies" / reference / f"seed-{seed}")])
             assert result.exit_code == 0, result.output
-    assert (tmp_path / "policies" / "random" / TASK / "seed-0" / "encoder" / "encoder.safetensors").exists()
-    weights = [safetensors.torch.load_file(tmp_path / "policies" / "hrp" / TASK / f"seed-{s}" / "policy.safetensors")
+    assert (tmp_path / "policies" / "random" / "seed-0" / TASK / "encoder" / "encoder.safetensors").exists()
+    weights = [safetensors.torch.load_file(tmp_path / "policies" / "hrp" / f"seed-{s}" / TASK / "policy.safetensors")
                for s in (0, 1)]
     assert any(not torch.equal(weights[0][k], weights[1][k]) for k in weights[0]), "seeds must differ"
     out = tmp_path / "out"
@@ -81,3 +81,29 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     result = runner.invoke(app, ["show-results", "--metrics", str(out / "eval.json"), "--paired", str(out / "paired.json")])
     assert result.exit_code == 0 and "button-press-topdown" in result.output and "hrp" in result.output
     assert "exact McNemar" in result.output and "proprio" in result.output
+
+
+def test_one_stage_trains_every_tasks_policy_the_same_in_any_number_of_workers(tmp_path):
+    """train_policies: a policy folder per task, byte for byte the same in 1 or 2 worker processes
+    (dvc.yaml's train_policy stage is one (encoder, seed), policy.workers tasks at a time)."""
+    from hrp_pipeline.policy.train import PolicyConfig, train_policies
+    from hrp_pipeline.sim.config import SimConfig
+    from hrp_pipeline.sim.demos import run_demos
+
+    tasks = (TASK, "drawer-open-v3")
+    run_demos(SimConfig(tasks=tasks, image_size=32, demos_per_task=1, workers=1), tmp_path / "demos")
+    torch.manual_seed(0)
+    save_native(VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32), tmp_path / "base")
+    outputs = {}
+    for workers in (1, 2):
+        config = PolicyConfig(steps=30, batch_size=8, hidden=(32, 32), bf16=False, log_every=10, workers=workers)
+        metas = train_policies(config, tmp_path / "base", tmp_path / "demos", tasks, tmp_path / f"w{workers}",
+                               seed=3, reference="random")  # embeds, and draws its own encoder
+        assert [m["task"] for m in metas] == list(tasks) and {m["seed"] for m in metas} == {3}
+        assert "workers" not in metas[0]["config"]  # how it ran is not part of the policy
+        outputs[workers] = {p.relative_to(tmp_path / f"w{workers}"): p.read_bytes()
+                            for p in sorted((tmp_path / f"w{workers}").rglob("*")) if p.is_file()}
+    assert {p.parts[0] for p in outputs[1]} == set(tasks)
+    assert any(p.name == "policy.safetensors" for p in outputs[1]) and outputs[1] == outputs[2]
+    weights = [outputs[1][p] for p in outputs[1] if p.name == "policy.safetensors"]
+    assert weights[0] != weights[1], "each task trains its own policy"
