@@ -11,6 +11,12 @@ one-env rollout, all of them in turn for the batched one (switching between envs
 costs the raw loop too). Both use one core (torch threads 1, Mesa ``LP_NUM_THREADS=1``, as
 evaluation workers do). Raw and rollout rates are measured in turn ``--rounds`` times; the
 printed ratios are the medians of the rounds' ratios.
+
+Each round also times the encoder alone on one chunk of the envs' frames (``embed_frozen``, as
+the rollout calls it), so that the batched rollout's time per step splits into the env step +
+render, the embedding, and the rest (policy MLP, GMM draws, harness). The ceiling printed last,
+raw / (raw + embedding) per step, is the ratio a harness with no other cost at all would reach
+with this encoder on this machine.
 """
 
 from __future__ import annotations
@@ -49,6 +55,17 @@ def raw_rate(envs: list, steps: int) -> float:
     return steps * len(envs) / (time.perf_counter() - start)
 
 
+def embed_ms_per_frame(envs: list, policy: BCPolicy, repeats: int = 20) -> float:
+    """The frozen encoder on one chunk of the envs' frames, as a rollout step embeds them."""
+    frames = [env.reset(seed=i + 1)["image"] for i, env in enumerate(envs)]
+    x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2)
+    policy.embed_frozen(x)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        policy.embed_frozen(x)
+    return (time.perf_counter() - start) / repeats / len(frames) * 1e3
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="drawer-open-v3")
@@ -66,7 +83,7 @@ def main() -> None:
     policy.fit_normaliser(np.random.default_rng(0).normal(size=(16, 4)), np.random.default_rng(1).uniform(-1, 1, (16, 4)))
     policy.eval()
     envs = [make_env(args.task, seed=0, image_size=args.image_size) for _ in range(args.batch)]
-    rates: dict[str, list[float]] = {"raw 1": [], "single": [], "raw n": [], "batched": []}
+    rates: dict[str, list[float]] = {"raw 1": [], "single": [], "raw n": [], "batched": [], "embed": []}
     try:
         policy.act_batch([envs[0].reset(seed=0)], [None])  # warm up (and make the bf16 copy)
         # Each round measures a raw rate right before the rollout it is compared with, so that
@@ -76,6 +93,7 @@ def main() -> None:
             rates["single"].append(rollout_rate(envs[:1], policy, args.steps))
             rates["raw n"].append(raw_rate(envs, args.steps))
             rates["batched"].append(rollout_rate(envs, policy, args.steps))
+            rates["embed"].append(embed_ms_per_frame(envs, policy))
     finally:
         close_envs(envs)
     median = {k: float(np.median(v)) for k, v in rates.items()}
@@ -88,6 +106,10 @@ def main() -> None:
     print(f"raw env step + render, {args.batch} envs in turn:     {median['raw n']:7.1f} steps/s")
     print(f"evaluation rollout, {args.batch} envs batched:        {median['batched']:7.1f} steps/s = "
           f"{ratio_batched:.2f} x the raw rate of the same {args.batch} envs")
+    raw_ms, rollout_ms, embed_ms = 1e3 / median["raw n"], 1e3 / median["batched"], median["embed"]
+    print(f"per batched step: env step + render {raw_ms:.2f} ms, rollout {rollout_ms:.2f} ms = embedding "
+          f"{embed_ms:.2f} ms ({args.batch}-frame chunks) + the rest {rollout_ms - raw_ms - embed_ms:.2f} ms")
+    print(f"ceiling with this encoder, raw / (raw + embedding): {raw_ms / (raw_ms + embed_ms):.2f} x the raw rate")
 
 
 if __name__ == "__main__":

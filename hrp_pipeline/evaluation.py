@@ -219,7 +219,7 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
                     record if seed == seeds[0] else "")
             for task in tasks for seed in seeds for n in names]
     return [row for rows in map_in_workers(_run_job, jobs, config.workers, "evaluate: policy rollouts", _init,
-                                           (config,)) for row in rows]
+                                           (config,), unit="policy") for row in rows]
 
 
 def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path], policies_root: Path,
