@@ -62,6 +62,16 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     PolicyConfig.from_params(params)
 
 
+def test_dvc_lock_records_only_stages_dvc_yaml_has():
+    """`dvc repro` keeps the lock entries of stages that dvc.yaml no longer has (the 15 one-policy
+    stages stayed after train_policy became one stage per encoder and seed): none may be committed."""
+    dvc = Path(sys.executable).with_name("dvc")
+    listed = subprocess.run([str(dvc), "stage", "list", "--name-only"], capture_output=True, text=True, check=True,
+                            cwd=REPO).stdout.split()
+    locked = yaml.safe_load((REPO / "dvc.lock").read_text())["stages"]
+    assert listed and set(locked) == set(listed), sorted(set(locked) ^ set(listed))
+
+
 def _leaves(mapping: dict, prefix: str = "") -> list[str]:
     return [leaf for key, value in mapping.items()
             for leaf in (_leaves(value, f"{prefix}{key}.") if isinstance(value, dict) else [f"{prefix}{key}"])]

@@ -60,7 +60,8 @@ class PolicyConfig:
     checkpoint_every: int = 1000
     workers: int = 2  # processes training the tasks' policies at once (the policies do not depend on it)
 
-    PARAMS: ClassVar[tuple[str, ...]] = ("policy",)
+    #: What the train_policy stages read: this section, and which tasks' policies to train.
+    PARAMS: ClassVar[tuple[str, ...]] = ("policy", "sim.tasks")
     #: Fields that change how the stage runs, not the policy: left out of the policy's metadata.
     RUN_ONLY: ClassVar[tuple[str, ...]] = ("workers",)
 
