@@ -63,6 +63,13 @@ def _convert(value: Any, annotation: Any, where: str) -> Any:
     return value
 
 
+def result_fields(config: Any, *run_only: str) -> dict[str, Any]:
+    """A config dataclass as a dict without the ``run_only`` fields: those that change how a stage
+    runs (worker processes, loaders), not what it writes. Fingerprints, run keys and recorded
+    metadata are made from this, so that those fields never change them."""
+    return {k: v for k, v in dataclasses.asdict(config).items() if k not in run_only}
+
+
 def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None, where: str) -> T:
     """Build dataclass ``cls`` from a params mapping; missing keys take the field default."""
     mapping = dict(mapping or {})

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 from collections import Counter
 from dataclasses import dataclass, field
@@ -12,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from hrp_pipeline import contract
+from hrp_pipeline.config import result_fields
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.detect.metrics import by_group, with_source
 from hrp_pipeline.detect.pipeline import read_detections
@@ -187,10 +187,9 @@ class _Inputs:
 
 
 def _fingerprint(config: ExtractConfig, inputs: _Inputs, detections_dir: Path) -> str:
-    params = {k: v for k, v in dataclasses.asdict(config).items() if k != "workers"}
     detections = [hashlib.sha256(p.read_bytes()).hexdigest()
                   for p in contract.DetectionsLayout(Path(detections_dir)).parts()]
-    return fingerprint("extract", params, list(zip(inputs.store.manifest.clip_id, inputs.store.manifest.content_hash)),
+    return fingerprint("extract", result_fields(config, "workers"), list(zip(inputs.store.manifest.clip_id, inputs.store.manifest.content_hash)),
                        detections)
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from hrp_pipeline import contract
+from hrp_pipeline.config import result_fields
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.sources import ClipSpec, ListingReject, list_ego4d, list_video_dir
 from hrp_pipeline.ingest.synthetic import ClipTruth, generate_clip
@@ -288,8 +289,7 @@ def _events(config: IngestConfig, candidates: list[_Candidate], listing_rejects:
 
 
 def _fingerprint(config: IngestConfig, candidates: list[_Candidate], listing_rejects: list) -> str:
-    params = {k: v for k, v in dataclasses.asdict(config).items() if k != "workers"}
-    return fingerprint("ingest", params, [c.describe() for c in candidates], listing_rejects)
+    return fingerprint("ingest", result_fields(config, "workers"), [c.describe() for c in candidates], listing_rejects)
 
 
 def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path("."), shard_index: int = 0,

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -29,7 +29,7 @@ import safetensors.torch
 import torch
 
 from hrp_pipeline import contract
-from hrp_pipeline.config import from_mapping
+from hrp_pipeline.config import from_mapping, result_fields
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer
 from hrp_pipeline.parallel import map_in_workers
@@ -62,8 +62,6 @@ class PolicyConfig:
 
     #: What the train_policy stages read: this section, and which tasks' policies to train.
     PARAMS: ClassVar[tuple[str, ...]] = ("policy", "sim.tasks")
-    #: Fields that change how the stage runs, not the policy: left out of the policy's metadata.
-    RUN_ONLY: ClassVar[tuple[str, ...]] = ("workers",)
 
     def __post_init__(self) -> None:
         if self.encoder_mode not in ENCODER_MODES:
@@ -147,9 +145,9 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     if reference == "random":
         save_native(encoder, out / RANDOM_ENCODER_DIR, source={"init": "random", "like": str(encoder_dir),
                                                                 "seed": seed + RANDOM_ENCODER_SEED_OFFSET})
-    recorded = {k: v for k, v in asdict(config).items() if k not in config.RUN_ONLY}
+    # workers changes how the stage runs, not the policy: it is not part of the policy's record.
     meta = {"task": task, "seed": seed, "encoder_dir": str(encoder_dir), "reference": reference,
-            "config": recorded, "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
+            "config": result_fields(config, "workers"), "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
             "embed_dim": encoder.embed_dim if encoder else 0, "proprio_dim": int(proprio.shape[1]),
             "action_dim": int(actions.shape[1])}
     text = json.dumps(meta, indent=2) + "\n"

@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from hrp_pipeline import contract
+from hrp_pipeline.config import result_fields
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer, vit
@@ -228,8 +229,7 @@ def run_pretrain(config: PretrainConfig, base_dir_model: Path, labels_dir: Path,
     optimizer = torch.optim.Adam([*trainable, *model.heads.parameters()], lr=config.lr)
     inputs = file_digest([*Path(base_dir_model).glob("encoder.*"), *contract.LabelsLayout(Path(labels_dir)).shards()])
     # loader_workers changes how the batches are read, not what they are: the same run either way.
-    result_config = {k: v for k, v in asdict(config).items() if k != "loader_workers"}
-    checkpoint = Path(cache_root) / f"hrp-{run_key('hrp', result_config, inputs)}.pt"
+    checkpoint = Path(cache_root) / f"hrp-{run_key('hrp', result_fields(config, 'loader_workers'), inputs)}.pt"
     logger = DvcLiveLogger(plots_dir if dist.is_main else None)
     bar = tqdm(total=config.steps, desc="pretrain: HRP fine-tuning", unit="step", disable=not dist.is_main)
     batches = LabelBatches(dataset, config.batch_size, config.augment, config.loader_workers, config.seed, config.steps)
