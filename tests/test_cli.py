@@ -12,9 +12,9 @@ import yaml
 from tests.conftest import REPO
 
 
-def console_script() -> str:
-    script = Path(sys.executable).with_name("hrp-pipeline")
-    assert script.exists(), "the hrp-pipeline console script is not installed in this environment"
+def console_script(name: str = "hrp-pipeline") -> str:
+    script = Path(sys.executable).with_name(name)
+    assert script.exists(), f"the {name} console script is not installed in this environment"
     return str(script)
 
 
@@ -65,8 +65,7 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
 def test_dvc_lock_records_only_stages_dvc_yaml_has():
     """`dvc repro` keeps the lock entries of stages that dvc.yaml no longer has (the 15 one-policy
     stages stayed after train_policy became one stage per encoder and seed): none may be committed."""
-    dvc = Path(sys.executable).with_name("dvc")
-    listed = subprocess.run([str(dvc), "stage", "list", "--name-only"], capture_output=True, text=True, check=True,
+    listed = subprocess.run([console_script("dvc"), "stage", "list", "--name-only"], capture_output=True, text=True, check=True,
                             cwd=REPO).stdout.split()
     locked = yaml.safe_load((REPO / "dvc.lock").read_text())["stages"]
     assert listed and set(locked) == set(listed), sorted(set(locked) ^ set(listed))
