@@ -13,7 +13,8 @@ What it gives each trainer:
 - **Checkpoints** (model, optimizer, step, and the values logged so far) written atomically
   every ``checkpoint_every`` steps to a path outside the DVC outputs; a run that finds one
   resumes from it and first logs again what was logged up to it, so that its curves are whole
-  (a rerun that finds a finished run's checkpoint writes the whole curve, not an empty one).
+  (a rerun that finds a finished run's checkpoint writes the whole curve, not an empty one); a
+  checkpoint without that record (written before it was kept) is not resumed.
 - **bf16 autocast** where asked (CPUs with AMX, GPUs), losses computed in fp32.
 - **Logging** of every loss term through a callback (dvclive in the stages).
 """
@@ -114,11 +115,15 @@ def train_loop(
     ``stop_at`` ends the run early without a final checkpoint, as a kill would (for tests).
     """
     start, logged = 0, []
-    if checkpoint is not None and checkpoint.exists():
-        state = torch.load(checkpoint, map_location=dist.device, weights_only=True)
+    state = torch.load(checkpoint, map_location=dist.device, weights_only=True) if (
+        checkpoint is not None and checkpoint.exists()) else None
+    # A checkpoint written before checkpoints kept what was logged cannot give the whole curve
+    # (a resumed finished run would log nothing, and dvclive would write no curve for DVC to
+    # track): the run starts over instead, to the same result.
+    if state is not None and "logged" in state:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
-        start, logged = int(state["step"]), list(state.get("logged", []))
+        start, logged = int(state["step"]), list(state["logged"])
         if log is not None and dist.is_main:
             for step, values in logged:
                 log(int(step), dict(values))

@@ -126,6 +126,15 @@ def test_killed_run_resumes_to_the_same_result(tmp_path):
     # A rerun that finds the finished run's checkpoint trains nothing and still logs the whole curve.
     again, again_log = run(tmp_path / "a.pt")
     assert again_log == straight_log
+    # A finished checkpoint from before checkpoints kept the log: trained again, to the same
+    # model and the whole curve (resumed, it would log nothing and leave dvclive no curve).
+    state = torch.load(tmp_path / "a.pt", weights_only=True)
+    del state["logged"]
+    torch.save(state, tmp_path / "old.pt")
+    old, old_log = run(tmp_path / "old.pt")
+    assert old_log == straight_log
+    for (name, a), b in zip(straight.state_dict().items(), old.state_dict().values()):
+        assert torch.equal(a, b), name
 
 
 def _free_port() -> int:
