@@ -113,6 +113,8 @@ extract:                   # affordance labels; future_offset (top level) is the
     max_features: 0        # SIFT features per frame (0: all)
     mask_margin_px: 4      # margin around masked boxes
     max_chain: 60          # longest chain of frame-to-frame homographies composed
+    low_texture_contrast: 0.01  # a pair without a homography at SIFT's contrast 0.04 tries again at this (0: off):
+                           #   plain tables (MetaWorld's wood: 44% -> 97% of sim_play's pairs, docs/data.md)
   coverage:                # when labels degrade (docs/data.md): per-clip table data/labels/clips.parquet
     min_homography_share: 0.9  # of all consecutive frame pairs: below, a warning (`extract --strict`: error)
     min_hand_coverage: 0.5     # hand labels / frames that could have one: below, a warning

@@ -8,7 +8,9 @@ is projected back with ``H_{t+k->t}``, and the active-object box at ``j`` is pro
 1. :func:`background_mask` blanks the hands and active objects (they move on their own and
    would pull the fit away from the camera motion), grown by a margin because a SIFT
    descriptor sees a patch around its keypoint;
-2. :func:`sift_features` finds grayscale SIFT keypoints outside the mask, once per frame;
+2. :func:`sift_features` finds grayscale SIFT keypoints outside the mask, once per frame
+   (OpenCV's contrast threshold, 0.04; a pair left without a homography tries again with a
+   lower one, ``low_texture_contrast``, below);
 3. :func:`estimate_homography` matches two frames (k=2 nearest neighbours, Lowe's ratio test)
    and fits a homography with RANSAC; a fit with too few matches or inliers, or a degenerate
    one (:func:`is_plausible`, or inliers that all lie on one line), is *rejected* (``H=None``),
@@ -52,6 +54,8 @@ _AREA_RATIO = (0.25, 4.0)
 #: RANSAC inliers whose spread across their principal direction (standard deviation, in
 #: pixels, in either frame) is below this lie on one line: the fit is then undetermined.
 _MIN_INLIER_SPREAD_PX = 2.0
+#: OpenCV's default SIFT contrast threshold, the first try of every frame pair.
+SIFT_CONTRAST = 0.04
 #: RANSAC iterations and confidence for :func:`cv2.findHomography`.
 _RANSAC_MAX_ITERS = 2000
 _RANSAC_CONFIDENCE = 0.995
@@ -71,6 +75,12 @@ class HomographyConfig:
     max_features: int = 0  # cv2.SIFT_create nfeatures (0 = all)
     mask_margin_px: int = 4  # how far around masked boxes features are also dropped
     max_chain: int = 60  # longest chain of consecutive homographies composed
+    #: SIFT contrast threshold of the last try of a frame pair the standard one (0.04) leaves
+    #: without a homography (0: no such try). On a plain or codec-flattened table (MetaWorld's
+    #: wood at 128 px) 0.04 finds too few keypoints; measured on 10 sim_play clips, 280 of 630
+    #: pairs failed at 0.04 and 6 at 0.01, with a lower error against the true camera motion
+    #: (median 0.55 against 0.70 px). Pairs that succeed at 0.04 are left as they are.
+    low_texture_contrast: float = 0.01
 
     def __post_init__(self) -> None:
         if not (_is_number(self.ratio) and 0.0 < self.ratio < 1.0):
@@ -82,8 +92,12 @@ class HomographyConfig:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
             object.__setattr__(self, name, int(value))
+        if not (_is_number(self.low_texture_contrast) and 0.0 <= self.low_texture_contrast < SIFT_CONTRAST):
+            raise ValueError(f"low_texture_contrast must be a number in [0, {SIFT_CONTRAST}) (0: off), "
+                             f"got {self.low_texture_contrast!r}")
         object.__setattr__(self, "ratio", float(self.ratio))
         object.__setattr__(self, "ransac_px", float(self.ransac_px))
+        object.__setattr__(self, "low_texture_contrast", float(self.low_texture_contrast))
 
 
 @dataclass(frozen=True)
@@ -263,8 +277,9 @@ def _empty_features(frame_hw: tuple[int, int]) -> Features:
 
 
 def sift_features(frame_rgb: np.ndarray, mask: np.ndarray | None = None,
-                  config: HomographyConfig = HomographyConfig()) -> Features:
-    """Grayscale SIFT keypoints and descriptors of an RGB frame, outside ``mask`` (0 = unused).
+                  config: HomographyConfig = HomographyConfig(), contrast: float = SIFT_CONTRAST) -> Features:
+    """Grayscale SIFT keypoints and descriptors of an RGB frame, outside ``mask`` (0 = unused),
+    at SIFT contrast threshold ``contrast`` (lower: more, fainter keypoints).
 
     A blank or textureless frame gives 0 features, not an exception.
     """
@@ -280,7 +295,7 @@ def sift_features(frame_rgb: np.ndarray, mask: np.ndarray | None = None,
             raise ValueError(f"mask shape {mask.shape} does not match the frame's {frame_hw}")
         mask = mask.astype(np.uint8, copy=False)
     gray = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2GRAY)
-    sift = cv2.SIFT_create(nfeatures=config.max_features)
+    sift = cv2.SIFT_create(nfeatures=config.max_features, contrastThreshold=contrast)
     keypoints, descriptors = sift.detectAndCompute(gray, mask)
     if not keypoints or descriptors is None:
         return _empty_features(frame_hw)
@@ -347,6 +362,29 @@ def estimate_homography(a: Features, b: Features, config: HomographyConfig = Hom
 
 # --------------------------------------------------------------------------------------------
 # Chaining
+
+
+def _mask_of(masks: Sequence[np.ndarray | None] | None, t: int) -> np.ndarray | None:
+    return None if masks is None else masks[t]
+
+
+def _retry_failed(pairs: list[PairEstimate], frames: np.ndarray | Sequence[np.ndarray],
+                  masks: Sequence[np.ndarray | None] | None, config: HomographyConfig, contrast: float) -> None:
+    """Match again, with features outside ``masks`` at SIFT ``contrast``, the pairs without a
+    homography (``pairs[t]`` maps frame t to t + 1); replace those that now find one, in place.
+    Each frame's features are computed once, and only for frames next to a failed pair."""
+    features: dict[int, Features] = {}
+
+    def of(t: int) -> Features:
+        if t not in features:
+            features[t] = sift_features(frames[t], _mask_of(masks, t), config, contrast)
+        return features[t]
+
+    for t, pair in enumerate(pairs):
+        if pair.H is None:
+            retried = estimate_homography(of(t), of(t + 1), config)
+            if retried.H is not None:
+                pairs[t] = retried
 
 
 class HomographyChain:
@@ -416,29 +454,25 @@ class HomographyChain:
         masks (e.g. a smaller margin around the same boxes) for a second try of the pairs the
         first masks leave without a homography: on a low-texture table the margin around the
         hand can take most of the few features there are, and one missing link cuts every chain
-        across it. A retried pair passes the same checks (:func:`estimate_homography`).
+        across it. A pair still without one tries once more with fainter keypoints
+        (``config.low_texture_contrast``, outside the tightest masks given): a plain table gives
+        too few at SIFT's standard threshold. Every try passes the same checks
+        (:func:`estimate_homography`); a pair found by an earlier try is kept as it is.
         """
         for name, given in (("masks", masks), ("retry_masks", retry_masks)):
             if given is not None and len(given) != len(frames):
                 raise ValueError(f"{len(frames)} frames but {len(given)} {name}")
         if len(frames) == 0:
             raise ValueError("a clip needs at least one frame")
-        features = [sift_features(frame, None if masks is None else masks[t], config)
-                    for t, frame in enumerate(frames)]
+
+        features = [sift_features(frame, _mask_of(masks, t), config) for t, frame in enumerate(frames)]
         pairs = [estimate_homography(features[t], features[t + 1], config) for t in range(len(frames) - 1)]
-        if retry_masks is not None:
-            retried: dict[int, Features] = {}
-
-            def tight(t: int) -> Features:
-                if t not in retried:
-                    retried[t] = sift_features(frames[t], retry_masks[t], config)
-                return retried[t]
-
-            for t, pair in enumerate(pairs):
-                if pair.H is None:
-                    again = estimate_homography(tight(t), tight(t + 1), config)
-                    if again.H is not None:
-                        pairs[t] = again
+        tightest = masks if retry_masks is None else retry_masks
+        tries = [] if retry_masks is None else [(retry_masks, SIFT_CONTRAST)]
+        if config.low_texture_contrast:
+            tries.append((tightest, config.low_texture_contrast))
+        for try_masks, contrast in tries:
+            _retry_failed(pairs, frames, try_masks, config, contrast)
         return cls(pairs, max_chain=config.max_chain)
 
     def _check_frame(self, t: int) -> int:

@@ -358,3 +358,42 @@ def test_max_chain_limits_composition(clips):
     for a, b in ((0, 5), (3, 8), (11, 6)):  # across the block anchor at frame 5 and 10
         H, _ = chain.between(a, b)
         assert _median_error(H, _true_h(clip, a, b)) < 1.5
+
+
+# --------------------------------------------------------------------------------------------
+# A low-texture table: MetaWorld's wood at 128 px after a codec round trip (sim_play)
+
+
+@pytest.fixture(scope="module")
+def wood_clips():
+    from hrp_pipeline.ingest.sim_play import SimPlayConfig, generate_clip
+
+    config = SimPlayConfig(n_clips=2, frames_per_clip=40)  # 128 px, mp4v round trip: hammer, drawer
+    return [generate_clip(config, k) for k in range(config.n_clips)]
+
+
+def test_faint_keypoints_find_the_camera_motion_on_plain_wood(wood_clips):
+    # Measured (these 2 clips, hand and object boxes masked): at SIFT's standard contrast no pair
+    # finds a homography; with the low-texture retry 90 and 95 % do, median error 0.84 and
+    # 0.77 px against the table plane's true motion (worst link 5.5 px: the scene is not flat).
+    # What this cannot show: real wood, real blur, a real head's motion.
+    for clip in wood_clips:
+        truth = clip.truth
+        masks = [background_mask(FRAME_HW, [truth.hand_box[t], truth.object_box[t]], 4) for t in range(len(clip.frames))]
+        standard = HomographyChain.from_frames(clip.frames, masks, HomographyConfig(low_texture_contrast=0))
+        chain = HomographyChain.from_frames(clip.frames, masks, HomographyConfig())
+        found = [t for t, pair in enumerate(chain.pairs) if pair.H is not None]
+        assert sum(pair.H is not None for pair in standard.pairs) < 0.2 * len(standard.pairs), clip.task
+        assert len(found) >= 0.85 * len(chain.pairs), clip.task
+        for t, pair in enumerate(standard.pairs):  # a pair the standard try finds is kept as it is
+            if pair.H is not None:
+                np.testing.assert_array_equal(chain.pairs[t].H, pair.H)
+        errors = [_median_error(chain.pairs[t].H, _true_h(clip, t, t + 1)) for t in found]
+        assert np.median(errors) < 1.5, (clip.task, np.median(errors))
+
+
+def test_low_texture_contrast_must_lie_below_the_standard_threshold():
+    for value in (-0.01, 0.04, True, "0.01"):
+        with pytest.raises(ValueError, match="low_texture_contrast"):
+            HomographyConfig(low_texture_contrast=value)
+    assert HomographyConfig(low_texture_contrast=0).low_texture_contrast == 0.0
