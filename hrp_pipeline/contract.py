@@ -505,7 +505,8 @@ DEMO_ARRAYS = ("images", "proprio", "actions", "episode_ends")
 def demos_path(root: Path, task: str) -> Path:
     """``data/demos/<task>.zarr``: a group with the arrays of ``DEMO_ARRAYS``.
 
-    ``images`` (N, S, S, 3) uint8 RGB (one chunk per frame), ``proprio`` (N, 4) float32,
+    ``images`` (N, S, S, 3) uint8 RGB (one chunk per frame, :data:`FRAMES_PER_SHARD` chunks per
+    file, as the clips' frames: a few hundred files per run, not one per frame), ``proprio`` (N, 4) float32,
     ``actions`` (N, A) float32, ``episode_ends`` (E,) int64: episode e is rows
     ``episode_ends[e-1]:episode_ends[e]``. Attributes: task, camera, image_size, the episode seeds,
     success steps and the count of discarded (failed) expert rollouts.
@@ -517,7 +518,7 @@ def write_demos(path: Path, images: np.ndarray, proprio: np.ndarray, actions: np
                 episode_ends: np.ndarray, attrs: dict) -> None:
     group = zarr.open_group(str(path), mode="w")
     s = images.shape[1:]
-    group.create_array("images", data=images, chunks=(1, *s), **frames_codecs())
+    group.create_array("images", data=images, chunks=(1, *s), shards=(FRAMES_PER_SHARD, *s), **frames_codecs())
     group.create_array("proprio", data=proprio.astype(np.float32))
     group.create_array("actions", data=actions.astype(np.float32))
     group.create_array("episode_ends", data=episode_ends.astype(np.int64))

@@ -19,6 +19,10 @@ def test_demos_stage_writes_successful_episodes_through_the_contract(write_param
     ends = group["episode_ends"][:]
     assert len(ends) == 2 and ends[-1] == group["images"].shape[0] == group["actions"].shape[0]
     assert group["images"].shape[1:] == (48, 48, 3) and group["images"].chunks == (1, 48, 48, 3)
+    # One file per contract.FRAMES_PER_SHARD frames, not one per frame.
+    assert group["images"].shards == (contract.FRAMES_PER_SHARD, 48, 48, 3)
+    files = [f for f in (tmp_path / "demos" / "button-press-topdown-v3.zarr" / "images").rglob("*") if f.is_file()]
+    assert len(files) == 1 + -(-ends[-1] // contract.FRAMES_PER_SHARD)  # zarr.json + the shards
     assert group["proprio"].shape[1] == 4 and np.abs(group["actions"][:]).max() <= 1
     assert len(group.attrs["seeds"]) == 2 and all(s is not None for s in group.attrs["success_steps"])
     assert group["images"][:].std() > 5  # rendered, not blank
