@@ -7,8 +7,10 @@ OSMesa when only that is installed. A value the user set explicitly always wins.
 
 from __future__ import annotations
 
+import atexit
 import ctypes.util
 import os
+import weakref
 
 #: Debian packages that provide each backend (REFERENCE.md section 8); scripts/ensure-system-deps.sh
 #: installs the EGL set.
@@ -50,6 +52,31 @@ def single_threaded_rasteriser() -> None:
     every core. Call before the process creates its first renderer.
     """
     os.environ.setdefault("LP_NUM_THREADS", "1")
+
+
+_OPEN_RENDERERS: weakref.WeakSet = weakref.WeakSet()
+_CLOSE_AT_EXIT_REGISTERED = False
+
+
+def _close_open_renderers() -> None:
+    for renderer in list(_OPEN_RENDERERS):
+        renderer.close()
+
+
+def close_at_exit(renderer) -> None:
+    """Close ``renderer`` (a :class:`mujoco.Renderer`) at interpreter exit if it is still open.
+
+    MuJoCo's EGL module terminates its display at exit; a renderer freed after that (a cached
+    one, garbage-collected at shutdown) prints "Exception ignored in Renderer.__del__ ...
+    EGLError". ``atexit`` runs the last-registered first, and this registers after the first
+    context exists, so these renderers are closed while the display is still there. Closing
+    twice is harmless, and a renderer closed or collected earlier is simply skipped.
+    """
+    global _CLOSE_AT_EXIT_REGISTERED
+    _OPEN_RENDERERS.add(renderer)
+    if not _CLOSE_AT_EXIT_REGISTERED:
+        atexit.register(_close_open_renderers)
+        _CLOSE_AT_EXIT_REGISTERED = True
 
 
 def missing_backend_message() -> str:

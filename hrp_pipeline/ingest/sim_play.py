@@ -58,7 +58,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from hrp_pipeline.rendering import configure_mujoco_gl
+from hrp_pipeline.rendering import close_at_exit, configure_mujoco_gl
 
 configure_mujoco_gl()  # before the first `import mujoco`
 
@@ -333,6 +333,7 @@ class SimPlayScene:
         self._skin = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "hrp_skin")
         model.vis.quality.offsamples = 0  # before the context exists (REFERENCE.md section 8)
         self.renderer = mujoco.Renderer(model, height, width)
+        close_at_exit(self.renderer)  # kept for the process (scene_for): closed before EGL goes at exit
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         self.options = {key: self._option(groups) for key, groups in

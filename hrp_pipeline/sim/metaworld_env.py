@@ -33,15 +33,13 @@ How the pieces fit (REFERENCE.md sections 7 and 8):
 
 from __future__ import annotations
 
-import atexit
 import gc
 import os
-import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hrp_pipeline.rendering import configure_mujoco_gl, missing_backend_message
+from hrp_pipeline.rendering import close_at_exit, configure_mujoco_gl, missing_backend_message
 
 configure_mujoco_gl()  # before the first `import mujoco` (idempotent)
 
@@ -154,17 +152,6 @@ def _no_renderer_hint() -> str:
     return missing_backend_message()
 
 
-_LIVE_RENDERERS: weakref.WeakSet[SimEnv] = weakref.WeakSet()
-_ATEXIT_REGISTERED = False
-
-
-def _close_live_renderers() -> None:
-    # MuJoCo's EGL module terminates the display at exit; close our contexts first (atexit runs
-    # last-registered first, and this is registered after the first context exists).
-    for env in list(_LIVE_RENDERERS):
-        env._close_renderer()
-
-
 class SimEnv:
     """A goal-observable MetaWorld v3 task that returns image + proprio + state observations.
 
@@ -225,11 +212,7 @@ class SimEnv:
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         self._renderer = renderer
-        _LIVE_RENDERERS.add(self)
-        global _ATEXIT_REGISTERED
-        if not _ATEXIT_REGISTERED:
-            atexit.register(_close_live_renderers)
-            _ATEXIT_REGISTERED = True
+        close_at_exit(renderer)  # before MuJoCo's EGL display goes, at exit
 
     # -- the env API -------------------------------------------------------------------------
     @property
@@ -282,7 +265,6 @@ class SimEnv:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-        _LIVE_RENDERERS.discard(self)
 
     def close(self) -> None:
         """Free the renderer and the env. Drop your references and ``gc.collect()`` afterwards."""
