@@ -1,6 +1,7 @@
 """Benchmark of evaluation rollouts: policy steps/s against the raw env step + render rate.
 
     .venv/bin/python benchmarks/bench_eval.py [--task drawer-open-v3] [--steps 100] [--rounds 3] [--batch 8]
+                                              [--device cpu|cuda]
 
 A policy on the default encoder architecture (ViT-Ti/16 at 112 px, random weights: speed does
 not depend on training; bfloat16 embedding as the default ``policy.embed_bf16``) acts on every
@@ -16,7 +17,12 @@ Each round also times the encoder alone on one chunk of the envs' frames (``embe
 the rollout calls it), so that the batched rollout's time per step splits into the env step +
 render, the embedding, and the rest (policy MLP, GMM draws, harness). The ceiling printed last,
 raw / (raw + embedding) per step, is the ratio a harness with no other cost at all would reach
-with this encoder on this machine.
+with this encoder on this machine, and rollout / ceiling how close the harness comes to it.
+
+``--device cuda`` puts the policy (encoder included) on the GPU, frames going up as uint8 each
+step; the envs step and render as always (MuJoCo on the CPU, EGL on the GPU's driver where
+there is one). On the project's 2-core CPUs the ViT-Ti forward alone costs a quarter to a third
+of an env step + render, so the ceiling there is about 0.75x.
 """
 
 from __future__ import annotations
@@ -55,14 +61,22 @@ def raw_rate(envs: list, steps: int) -> float:
     return steps * len(envs) / (time.perf_counter() - start)
 
 
+def _synchronise(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 def embed_ms_per_frame(envs: list, policy: BCPolicy, repeats: int = 20) -> float:
     """The frozen encoder on one chunk of the envs' frames, as a rollout step embeds them."""
     frames = [env.reset(seed=i + 1)["image"] for i, env in enumerate(envs)]
-    x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2)
+    device = policy.action_low.device
+    x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).to(device)
     policy.embed_frozen(x)
+    _synchronise(device)
     start = time.perf_counter()
     for _ in range(repeats):
         policy.embed_frozen(x)
+    _synchronise(device)
     return (time.perf_counter() - start) / repeats / len(frames) * 1e3
 
 
@@ -75,13 +89,17 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=8, help="envs stepping together (sim.eval_batch)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (evaluation workers use 1)")
     parser.add_argument("--fp32", action="store_true", help="embed in float32 (policy.embed_bf16: false)")
+    parser.add_argument("--device", default="cpu", help="where the policy runs: cpu | cuda")
     args = parser.parse_args()
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        parser.error("--device cuda: this torch build or machine has no CUDA device")
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     encoder = vit("tiny", image_size=112)
     policy = BCPolicy(encoder.embed_dim, 4, 4, encoder=encoder, embed_bf16=not args.fp32)
     policy.fit_normaliser(np.random.default_rng(0).normal(size=(16, 4)), np.random.default_rng(1).uniform(-1, 1, (16, 4)))
-    policy.eval()
+    policy.to(device).eval()
     envs = [make_env(args.task, seed=0, image_size=args.image_size) for _ in range(args.batch)]
     rates: dict[str, list[float]] = {"raw 1": [], "single": [], "raw n": [], "batched": [], "embed": []}
     try:
@@ -100,7 +118,7 @@ def main() -> None:
     ratio_single = float(np.median(np.divide(rates["single"], rates["raw 1"])))
     ratio_batched = float(np.median(np.divide(rates["batched"], rates["raw n"])))
     print(f"{args.task}, {args.image_size}x{args.image_size} frames, torch threads {args.threads}, "
-          f"{'fp32' if args.fp32 else 'bf16'} embedding; medians of {args.rounds} rounds")
+          f"{'fp32' if args.fp32 else 'bf16'} embedding on {device}; medians of {args.rounds} rounds")
     print(f"raw env step + render, 1 env:               {median['raw 1']:7.1f} steps/s")
     print(f"evaluation rollout, 1 env:                  {median['single']:7.1f} steps/s = {ratio_single:.2f} x the raw rate")
     print(f"raw env step + render, {args.batch} envs in turn:     {median['raw n']:7.1f} steps/s")
@@ -109,7 +127,9 @@ def main() -> None:
     raw_ms, rollout_ms, embed_ms = 1e3 / median["raw n"], 1e3 / median["batched"], median["embed"]
     print(f"per batched step: env step + render {raw_ms:.2f} ms, rollout {rollout_ms:.2f} ms = embedding "
           f"{embed_ms:.2f} ms ({args.batch}-frame chunks) + the rest {rollout_ms - raw_ms - embed_ms:.2f} ms")
-    print(f"ceiling with this encoder, raw / (raw + embedding): {raw_ms / (raw_ms + embed_ms):.2f} x the raw rate")
+    ceiling = raw_ms / (raw_ms + embed_ms)
+    print(f"ceiling with this encoder, raw / (raw + embedding): {ceiling:.2f} x the raw rate; "
+          f"the harness reaches {ratio_batched / ceiling:.2f} of it")
 
 
 if __name__ == "__main__":
