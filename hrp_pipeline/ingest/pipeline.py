@@ -19,7 +19,8 @@ from hrp_pipeline import contract
 from hrp_pipeline.config import result_fields
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.sources import ClipSpec, ListingReject, list_ego4d, list_video_dir
-from hrp_pipeline.ingest.synthetic import ClipTruth, generate_clip
+from hrp_pipeline.ingest.synthetic import generate_clip
+from hrp_pipeline.ingest.truth import ClipTruth
 from hrp_pipeline.ingest.video import ClipRejected, decode_interval
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.shards import check_partition, fingerprint, read_records, shard_of, write_record

@@ -21,7 +21,7 @@ part's pose, written to ``mocap_pos``/``mocap_quat``; nothing is
 simulated after the env's reset: each frame is ``mj_forward`` on the scripted poses (carried
 objects follow the hand rigidly through their free joint). So a clip is fixed by its seed.
 
-Ground truth (the :class:`~hrp_pipeline.ingest.synthetic.ClipTruth` contract, frame pixels, pixel
+Ground truth (the :class:`~hrp_pipeline.ingest.truth.ClipTruth` contract, frame pixels, pixel
 centres at integers):
 
 * ``plane_to_frame[t]``: the homography from the table plane ``z = 0`` (plane coordinates are
@@ -78,7 +78,7 @@ from hrp_pipeline.ingest.sim_play_scene import (
     scene_for,
     unit,
 )
-from hrp_pipeline.ingest.synthetic import CONTACT_NONE, CONTACT_PORTABLE, ClipTruth
+from hrp_pipeline.ingest.truth import CONTACT_NONE, CONTACT_PORTABLE, ClipTruth
 from hrp_pipeline.sim.metaworld_env import TASKS
 
 __all__ = ["ARM_GROUP", "CONTACT_DIST", "TASK_OBJECTS", "SimPlayClip", "SimPlayConfig", "SimPlayScene",

@@ -25,7 +25,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # noqa: E402
 
-from hrp_pipeline.ingest.synthetic import CONTACT_FIXED, CONTACT_PORTABLE  # noqa: E402
+from hrp_pipeline.ingest.truth import CONTACT_FIXED, CONTACT_PORTABLE  # noqa: E402
 from hrp_pipeline.sim.metaworld_env import ADDED_CAMERAS, assert_not_blank  # noqa: E402
 
 __all__ = ["ARM_GROUP", "CAMERA_POS", "CONTACT_DIST", "HAND_GROUP", "PLAY_CAMERA", "TASK_OBJECTS", "TOUCH_LOCAL",
