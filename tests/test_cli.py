@@ -71,6 +71,18 @@ def test_dvc_lock_records_only_stages_dvc_yaml_has():
     assert listed and set(locked) == set(listed), sorted(set(locked) ^ set(listed))
 
 
+def test_files_python_writes_beside_the_code_do_not_change_a_stage():
+    """Byte-code caches are not code: without .dvcignore's lines, importing the package anywhere
+    (on a machine without PYTHONDONTWRITEBYTECODE, i.e. most) made `dvc status` report every
+    stage's code folders as modified."""
+    written = ["hrp_pipeline/ingest/__pycache__/synthetic.cpython-311.pyc", "hrp_pipeline/vision/skin.pyc",
+               "hrp_pipeline/ingest/.ruff_cache/0.1/123", "hrp_pipeline/.pytest_cache/v/cache/nodeids"]
+    code = ["hrp_pipeline/ingest/synthetic.py", "stages/ingest.py"]
+    check = subprocess.run([console_script("dvc"), "check-ignore", *written, *code], capture_output=True, text=True,
+                           cwd=REPO)
+    assert sorted(check.stdout.split()) == sorted(written), check.stdout + check.stderr
+
+
 def _leaves(mapping: dict, prefix: str = "") -> list[str]:
     return [leaf for key, value in mapping.items()
             for leaf in (_leaves(value, f"{prefix}{key}.") if isinstance(value, dict) else [f"{prefix}{key}"])]
