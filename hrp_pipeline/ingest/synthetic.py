@@ -115,10 +115,12 @@ from hrp_pipeline.ingest.truth import (
     ClipTruth,
 )
 
+# The truth names stay importable from here (they lived here before truth.py).
 __all__ = [
     "CONTACT_FIXED", "CONTACT_NONE", "CONTACT_PORTABLE", "SEG_ARM", "SEG_HAND", "SEG_OBJECT", "SEG_TABLE",
     "STYLES", "ClipTruth", "SyntheticClip", "SyntheticConfig", "generate_clip", "iter_clips",
 ]
+
 _MAX_LAYOUT_TRIES = 50
 #: Registered worlds (module docstring): ``realistic`` and ``procedural``.
 STYLES = ("realistic", "procedural")
