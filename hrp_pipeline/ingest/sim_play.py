@@ -37,7 +37,7 @@ centres at integers):
   the object hides it; ``object_box``: the bounds of the object's pixels in a segmentation render
   without the hand (the object as the scene shows it, also where the hand covers it).
 * ``contact_state``: the clip's kind in frames where MuJoCo's contact list (after
-  ``mj_forward``) has a hand geom within :data:`CONTACT_DIST` of an object geom, else 0;
+  ``mj_forward``) has a hand geom within :data:`~hrp_pipeline.ingest.sim_play_scene.CONTACT_DIST` of an object geom, else 0;
   ``contact_points``: those contacts' positions projected into the frame (a few points, not a
   dense patch as in the synthetic source). Every clip is checked before rendering (wrist,
   fingertip and object in view in every frame; contact never ends once begun; none at all in
@@ -64,16 +64,13 @@ import numpy as np
 from hrp_pipeline.ingest import looks, realism
 from hrp_pipeline.ingest.realism import CODECS
 from hrp_pipeline.ingest.sim_play_scene import (
-    ARM_GROUP,
     CAMERA_POS,
-    CONTACT_DIST,
     TASK_OBJECTS,
     TOUCH_LOCAL,
     SimPlayScene,
     box_of,
     hand_parts,
     mat_quat,
-    mujoco,
     project,
     scene_for,
     unit,
@@ -81,8 +78,8 @@ from hrp_pipeline.ingest.sim_play_scene import (
 from hrp_pipeline.ingest.truth import CONTACT_NONE, CONTACT_PORTABLE, ClipTruth
 from hrp_pipeline.sim.metaworld_env import TASKS
 
-__all__ = ["ARM_GROUP", "CONTACT_DIST", "TASK_OBJECTS", "SimPlayClip", "SimPlayConfig", "SimPlayScene",
-           "generate_clip", "generate_clip_and_script", "mujoco", "pose_frame", "project", "scene_for"]
+__all__ = ["TASK_OBJECTS", "SimPlayClip", "SimPlayConfig", "SimPlayScene", "generate_clip",
+           "generate_clip_and_script", "pose_frame", "project", "scene_for"]
 
 
 _MAX_TRIES = 30

@@ -104,22 +104,10 @@ from hrp_pipeline.ingest.synthetic_render import (
     table_texture,
 )
 from hrp_pipeline.ingest.synthetic_scene import camera_path, layout_fits, sample_layout
-from hrp_pipeline.ingest.truth import (
-    CONTACT_FIXED,
-    CONTACT_NONE,
-    CONTACT_PORTABLE,
-    SEG_ARM,
-    SEG_HAND,
-    SEG_OBJECT,
-    SEG_TABLE,
-    ClipTruth,
-)
+from hrp_pipeline.ingest.truth import CONTACT_FIXED, CONTACT_NONE, CONTACT_PORTABLE, ClipTruth
 
-# The truth names stay importable from here (they lived here before truth.py).
-__all__ = [
-    "CONTACT_FIXED", "CONTACT_NONE", "CONTACT_PORTABLE", "SEG_ARM", "SEG_HAND", "SEG_OBJECT", "SEG_TABLE",
-    "STYLES", "ClipTruth", "SyntheticClip", "SyntheticConfig", "generate_clip", "iter_clips",
-]
+# The ground truth (ClipTruth, the contact codes, the segmentation layers): hrp_pipeline.ingest.truth.
+__all__ = ["STYLES", "SyntheticClip", "SyntheticConfig", "generate_clip", "iter_clips"]
 
 _MAX_LAYOUT_TRIES = 50
 #: Registered worlds (module docstring): ``realistic`` and ``procedural``.

@@ -8,18 +8,13 @@ from typer.testing import CliRunner
 
 from hrp_pipeline import load_clips, read_ground_truth, read_rejects
 from hrp_pipeline.config import ConfigError
-from hrp_pipeline.ingest import sim_play
+from hrp_pipeline.ingest import sim_play, sim_play_scene
 from hrp_pipeline.ingest.config import IngestConfig, split_counts
-from hrp_pipeline.ingest.sim_play import (
-    ARM_GROUP,
-    CONTACT_DIST,
-    SimPlayConfig,
-    pose_frame,
-    scene_for,
-)
+from hrp_pipeline.ingest.sim_play import SimPlayConfig, pose_frame, scene_for
+from hrp_pipeline.ingest.sim_play_scene import ARM_GROUP, CONTACT_DIST
 from stages.cli import app
 
-mujoco = sim_play.mujoco  # not imported directly: hrp_pipeline picks MUJOCO_GL before mujoco loads
+mujoco = sim_play_scene.mujoco  # not imported directly: hrp_pipeline picks MUJOCO_GL before mujoco loads
 
 SMALL = SimPlayConfig(n_clips=2, frames_per_clip=40, frame_size=(96, 96))
 

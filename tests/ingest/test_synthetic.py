@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from hrp_pipeline.ingest.synthetic import (
+from hrp_pipeline.ingest.synthetic import SyntheticClip, SyntheticConfig, generate_clip, iter_clips
+from hrp_pipeline.ingest.truth import (
     CONTACT_FIXED,
     CONTACT_NONE,
     CONTACT_PORTABLE,
@@ -21,10 +22,6 @@ from hrp_pipeline.ingest.synthetic import (
     SEG_HAND,
     SEG_OBJECT,
     SEG_TABLE,
-    SyntheticClip,
-    SyntheticConfig,
-    generate_clip,
-    iter_clips,
 )
 from hrp_pipeline.vision.skin import skin_mask
 
