@@ -68,6 +68,7 @@ stages:
       - hrp_pipeline/encoders
       - hrp_pipeline/pretrain
       - hrp_pipeline/training.py
+      - hrp_pipeline/precision.py
       - hrp_pipeline/images.py
       - hrp_pipeline/hashing.py
       - hrp_pipeline/contract.py
@@ -91,6 +92,7 @@ stages:
       - hrp_pipeline/encoders
       - hrp_pipeline/pretrain
       - hrp_pipeline/training.py
+      - hrp_pipeline/precision.py
       - hrp_pipeline/images.py
       - hrp_pipeline/extract/dataset.py
       - hrp_pipeline/hashing.py
@@ -140,6 +142,7 @@ stages:
       - hrp_pipeline/policy
       - hrp_pipeline/encoders
       - hrp_pipeline/training.py
+      - hrp_pipeline/precision.py
       - hrp_pipeline/images.py
       - hrp_pipeline/parallel.py
       - hrp_pipeline/contract.py
@@ -161,6 +164,7 @@ stages:
       - hrp_pipeline/policy
       - hrp_pipeline/encoders
       - hrp_pipeline/training.py
+      - hrp_pipeline/precision.py
       - hrp_pipeline/images.py
       - hrp_pipeline/parallel.py
       - hrp_pipeline/contract.py
@@ -179,6 +183,7 @@ stages:
       - hrp_pipeline/evaluation.py
       - hrp_pipeline/sim
       - hrp_pipeline/policy
+      - hrp_pipeline/precision.py
       - hrp_pipeline/images.py
       - hrp_pipeline/parallel.py
     params:

@@ -139,7 +139,8 @@ encoder:                   # the base encoder HRP starts from (stage base_encode
   checkpoint: ""           # init checkpoint: a public checkpoint file ...
   format: ""               # ... and its layout: mae | vc1 | mvp | dino | hrp | clip | timm | hf | native
   seed: 0
-  bf16: true               # bf16 autocast (pays on CPUs with AMX and on GPUs)
+  bf16: auto               # bf16 autocast: auto (where the device has native bf16: AMX, AVX512-BF16, CUDA;
+                           #   fp32 elsewhere, 5-20x faster there) | true | false (hrp_pipeline/precision.py)
   mae:                     # the standard MAE recipe, at small scale
     steps: 200
     batch_size: 32
@@ -161,7 +162,7 @@ pretrain:                  # HRP fine-tuning (stage pretrain -> models/hrp)
   lr: 0.001                # Adam
   image_size: 0            # 0: the base encoder's
   seed: 0
-  bf16: true
+  bf16: auto               # auto | true | false, as encoder.bf16
   head_hidden: 256
   augment: true            # brightness/contrast jitter and blur (labels are positions: no crops)
   loader_workers: 0        # processes reading the next batches' frames ahead (0: in the training process;
@@ -191,8 +192,8 @@ policy:                    # behaviour cloning (REFERENCE.md section 6), one pol
   dropout: 0.2
   modes: 5                 # GMM modes
   augment: true            # random resized crop + blur (finetune mode)
-  bf16: true               # finetune mode
-  embed_bf16: true         # frozen mode: demos and live frames embedded with bfloat16 weights
+  bf16: auto               # finetune mode: autocast; auto | true | false, as encoder.bf16
+  embed_bf16: auto         # frozen mode: demos and live frames embedded with bfloat16 weights (auto | true | false)
   log_every: 100
   checkpoint_every: 1000
   workers: 2               # processes training one stage's task policies at once (same policies for any number)

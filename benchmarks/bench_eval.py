@@ -1,10 +1,11 @@
 """Benchmark of evaluation rollouts: policy steps/s against the raw env step + render rate.
 
     .venv/bin/python benchmarks/bench_eval.py [--task drawer-open-v3] [--steps 100] [--rounds 3] [--batch 8]
+                                              [--precision auto|bf16|fp32]
                                               [--device cpu|cuda]
 
 A policy on the default encoder architecture (ViT-Ti/16 at 112 px, random weights: speed does
-not depend on training; bfloat16 embedding as the default ``policy.embed_bf16``) acts on every
+not depend on training; ``--precision auto`` as the default ``policy.embed_bf16``) acts on every
 rendered frame through the evaluation harness (:func:`run_episodes`, ``--batch`` envs stepping
 together, as an evaluation worker does with ``sim.eval_batch``). The raw rate steps the same
 envs with zero actions and renders, without any policy, in the same process: one env for the
@@ -39,6 +40,7 @@ import torch  # noqa: E402
 import hrp_pipeline  # noqa: E402,F401  (headless GL before mujoco)
 from hrp_pipeline.encoders.vit import vit  # noqa: E402
 from hrp_pipeline.policy.policy import BCPolicy  # noqa: E402
+from hrp_pipeline.precision import describe, resolve_bf16  # noqa: E402
 from hrp_pipeline.sim.evaluate import close_envs, run_episodes  # noqa: E402
 from hrp_pipeline.sim.metaworld_env import make_env  # noqa: E402
 
@@ -88,7 +90,8 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--batch", type=int, default=8, help="envs stepping together (sim.eval_batch)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (evaluation workers use 1)")
-    parser.add_argument("--fp32", action="store_true", help="embed in float32 (policy.embed_bf16: false)")
+    parser.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
+                        help="embedding precision, as policy.embed_bf16 (auto: bf16 where the device has it natively)")
     parser.add_argument("--device", default="cpu", help="where the policy runs: cpu | cuda")
     args = parser.parse_args()
     device = torch.device(args.device)
@@ -97,7 +100,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     encoder = vit("tiny", image_size=112)
-    policy = BCPolicy(encoder.embed_dim, 4, 4, encoder=encoder, embed_bf16=not args.fp32)
+    bf16 = resolve_bf16({"auto": "auto", "bf16": True, "fp32": False}[args.precision], device)
+    policy = BCPolicy(encoder.embed_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
     policy.fit_normaliser(np.random.default_rng(0).normal(size=(16, 4)), np.random.default_rng(1).uniform(-1, 1, (16, 4)))
     policy.to(device).eval()
     envs = [make_env(args.task, seed=0, image_size=args.image_size) for _ in range(args.batch)]
@@ -118,7 +122,7 @@ def main() -> None:
     ratio_single = float(np.median(np.divide(rates["single"], rates["raw 1"])))
     ratio_batched = float(np.median(np.divide(rates["batched"], rates["raw n"])))
     print(f"{args.task}, {args.image_size}x{args.image_size} frames, torch threads {args.threads}, "
-          f"{'fp32' if args.fp32 else 'bf16'} embedding on {device}; medians of {args.rounds} rounds")
+          f"embedding in {describe(bf16, device)}; medians of {args.rounds} rounds")
     print(f"raw env step + render, 1 env:               {median['raw 1']:7.1f} steps/s")
     print(f"evaluation rollout, 1 env:                  {median['single']:7.1f} steps/s = {ratio_single:.2f} x the raw rate")
     print(f"raw env step + render, {args.batch} envs in turn:     {median['raw n']:7.1f} steps/s")

@@ -52,8 +52,14 @@ def _convert(value: Any, annotation: Any, where: str) -> Any:
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in typing.get_args(annotation):
             return None
-        (inner,) = [a for a in typing.get_args(annotation) if a is not type(None)]
-        return _convert(value, inner, where)
+        inner = [a for a in typing.get_args(annotation) if a is not type(None)]
+        if len(inner) == 1:
+            return _convert(value, inner[0], where)
+        # Plain alternatives such as ``bool | str`` (true, false or auto): the value's own type.
+        if any(type(value) is a for a in inner):
+            return value
+        names = " or ".join(getattr(a, "__name__", str(a)) for a in inner)
+        raise ConfigError(f"{where} must be of type {names}, got {value!r}")
     if annotation is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if annotation is int and isinstance(value, bool):

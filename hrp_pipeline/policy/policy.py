@@ -37,8 +37,9 @@ is its batch of one) gives every row the same action whatever the batch: the fro
 on fixed chunks of :data:`EMBED_CHUNK` frames (a short chunk padded by repeating its last frame),
 because a matrix product's rounding depends on how many rows it has, not on which rows; the MLP
 and the GMM's parameters likewise; then each row draws its mode and noise with its own generator. With ``embed_bf16``
-(the frozen default) the frozen encoder runs on a bfloat16 copy of its weights, 2-3x faster on
-these CPUs (REFERENCE.md section 8); :meth:`BCPolicy.embed_frozen` is also what embeds the demos,
+(``policy.embed_bf16`` resolved by :mod:`hrp_pipeline.precision`: where the CPU has AMX or
+AVX512-BF16) the frozen encoder runs on a bfloat16 copy of its weights, 2-3x faster on such CPUs
+and 5x slower on the others; :meth:`BCPolicy.embed_frozen` is also what embeds the demos,
 so training and evaluation embeddings come from the same computation.
 
 No image at all (a reference row, proprioception only): ``embed_dim=0`` and no encoder.

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -33,6 +33,7 @@ from hrp_pipeline.config import from_mapping, result_fields
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer
 from hrp_pipeline.parallel import map_in_workers
+from hrp_pipeline.precision import AUTO, announce, check_bf16, resolve_bf16
 from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, IMAGE, PROPRIO, BCPolicy, augment_seeds, bc_loss
 from hrp_pipeline.training import LoopConfig, train_loop
 
@@ -54,8 +55,8 @@ class PolicyConfig:
     dropout: float = 0.2
     modes: int = 5
     augment: bool = True  # random resized crop + blur (finetune mode; frozen embeddings are fixed)
-    bf16: bool = True
-    embed_bf16: bool = True  # frozen mode: the encoder embeds demos and live frames in bfloat16
+    bf16: bool | str = AUTO  # finetune mode: autocast; auto | true | false (hrp_pipeline.precision)
+    embed_bf16: bool | str = AUTO  # frozen mode: the encoder embeds demos and live frames in bfloat16
     log_every: int = 100
     checkpoint_every: int = 1000
     workers: int = 2  # processes training the tasks' policies at once (the policies do not depend on it)
@@ -64,6 +65,8 @@ class PolicyConfig:
     PARAMS: ClassVar[tuple[str, ...]] = ("policy", "sim.tasks")
 
     def __post_init__(self) -> None:
+        check_bf16(self.bf16, "bf16")
+        check_bf16(self.embed_bf16, "embed_bf16")
         if self.encoder_mode not in ENCODER_MODES:
             raise ValueError(f"encoder_mode must be one of {', '.join(ENCODER_MODES)}, got {self.encoder_mode!r}")
         for name in ("steps", "batch_size", "modes", "workers"):
@@ -73,6 +76,12 @@ class PolicyConfig:
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> PolicyConfig:
         return from_mapping(cls, params.get("policy"), "policy")
+
+
+def resolved_precision(config: PolicyConfig) -> PolicyConfig:
+    """``config`` with ``bf16`` and ``embed_bf16`` decided for this CPU (``auto`` resolved): what
+    a policy trains with and records, so that its evaluation embeds as its training did."""
+    return replace(config, bf16=resolve_bf16(config.bf16), embed_bf16=resolve_bf16(config.embed_bf16))
 
 
 def random_encoder_like(encoder: VisionTransformer, seed: int) -> VisionTransformer:
@@ -102,6 +111,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     if reference is not None and reference not in REFERENCES:
         raise ValueError(f"reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
     torch.manual_seed(seed)
+    config = resolved_precision(config)
     demos = contract.open_demos(contract.demos_path(demos_dir, task))
     images, proprio, actions = demos["images"][:], demos["proprio"][:], demos["actions"][:]
     encoder: VisionTransformer | None = load_encoder(encoder_dir, "native")
@@ -182,6 +192,12 @@ def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tas
     jobs = [(config, str(encoder_dir), str(demos_dir), task, str(Path(out_dir) / task), seed, reference,
              str(Path(plots) / task) if plots else None) for task in tasks]
     name = reference or Path(encoder_dir).name
+    if reference != "proprio":
+        resolved = resolved_precision(config)
+        if config.encoder_mode == "frozen":
+            announce(f"policies of {name}: frozen embedding", resolved.embed_bf16)
+        else:
+            announce(f"policies of {name}: fine-tuning", resolved.bf16)
     return list(map_in_workers(_train_one, jobs, config.workers, f"policies of {name}, seed {seed}", unit="policy"))
 
 

@@ -8,6 +8,7 @@ from typing import Any, ClassVar
 from hrp_pipeline.config import from_mapping
 from hrp_pipeline.encoders.checkpoints import FORMATS
 from hrp_pipeline.encoders.vit import VIT_SIZES
+from hrp_pipeline.precision import AUTO, check_bf16
 from hrp_pipeline.pretrain.hrp import FINETUNE_SCHEMES, Lambdas
 
 INITS = ("mae", "random", "checkpoint")
@@ -47,12 +48,13 @@ class EncoderConfig:
     checkpoint: str = ""  # for init: checkpoint, a public checkpoint file
     format: str = ""  # its layout: mae | vc1 | mvp | dino | hrp | clip | timm | hf | native
     seed: int = 0
-    bf16: bool = True
+    bf16: bool | str = AUTO  # auto | true | false (hrp_pipeline.precision)
     mae: MAEConfig = field(default_factory=MAEConfig)
 
     PARAMS: ClassVar[tuple[str, ...]] = ("encoder",)
 
     def __post_init__(self) -> None:
+        check_bf16(self.bf16)
         if self.init not in INITS:
             raise ValueError(f"init must be one of {', '.join(INITS)}, got {self.init!r}")
         if self.arch not in VIT_SIZES:
@@ -77,7 +79,7 @@ class PretrainConfig:
     lr: float = 1e-3  # Adam
     image_size: int = 0  # 0: the base encoder's image size
     seed: int = 0
-    bf16: bool = True
+    bf16: bool | str = AUTO  # auto | true | false (hrp_pipeline.precision)
     head_hidden: int = 256
     augment: bool = True  # photometric jitter and blur (geometric ones would move the labels)
     loader_workers: int = 0  # processes reading the next batches' frames ahead (0: in the training process)
@@ -90,6 +92,7 @@ class PretrainConfig:
     PARAMS: ClassVar[tuple[str, ...]] = ("pretrain", "lambda_ct", "lambda_hand", "lambda_obj", "finetune_scheme")
 
     def __post_init__(self) -> None:
+        check_bf16(self.bf16)
         if self.finetune_scheme not in FINETUNE_SCHEMES:
             raise ValueError(f"finetune_scheme must be one of {', '.join(FINETUNE_SCHEMES)}, got {self.finetune_scheme!r}")
         if self.image_size and self.image_size % 16:

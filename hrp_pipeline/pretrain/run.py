@@ -5,7 +5,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
@@ -20,6 +20,7 @@ from hrp_pipeline.encoders.vit import VisionTransformer, vit
 from hrp_pipeline.extract.dataset import AffordanceDataset, PrefetchedBatches, read_frames
 from hrp_pipeline.hashing import file_sha256
 from hrp_pipeline.images import resize_square
+from hrp_pipeline.precision import announce, precision_name, resolve_bf16
 from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
 from hrp_pipeline.pretrain.hrp import AffordanceHeads, HRPModel, hrp_loss, select_trainable
 from hrp_pipeline.pretrain.mae import MAE, random_masking, warmup_cosine
@@ -136,7 +137,8 @@ def run_base_encoder(config: EncoderConfig, clips_dir: Path, out_dir: Path, base
             layout = contract.ClipsLayout(Path(clips_dir))
             inputs = file_digest([layout.manifest])
             source.update(mae=asdict(config.mae), clips_manifest_sha256=inputs)
-            train_mae(encoder, config, clips_dir, plots_dir, cache_root or Path(base_dir) / TRAIN_CACHE, inputs, stop_at)
+            source["precision"] = train_mae(encoder, config, clips_dir, plots_dir,
+                                            cache_root or Path(base_dir) / TRAIN_CACHE, inputs, stop_at)
     if plots_dir is not None and Distributed.from_env().is_main:
         ensure_plots_dir(plots_dir)
     if Distributed.from_env().is_main:  # under torchrun, one rank writes the result
@@ -145,9 +147,15 @@ def run_base_encoder(config: EncoderConfig, clips_dir: Path, out_dir: Path, base
 
 
 def train_mae(encoder: VisionTransformer, config: EncoderConfig, clips_dir: Path, plots_dir: Path | None,
-              cache_root: Path, inputs: str, stop_at: int | None = None) -> None:
+              cache_root: Path, inputs: str, stop_at: int | None = None) -> str:
+    """MAE pre-training of ``encoder`` in place; returns the precision it ran in (``float32`` or
+    ``bfloat16``: ``encoder.bf16`` resolved for this device)."""
     m = config.mae
     dist = Distributed.from_env()
+    bf16 = resolve_bf16(config.bf16, dist.device)
+    precision = (announce("base_encoder: MAE pre-training", bf16, dist.device) if dist.is_main
+                 else precision_name(bf16))
+    config = replace(config, bf16=bf16)  # the run key names the precision that ran, not "auto"
     model = MAE(encoder, m.decoder_dim, m.decoder_depth, m.decoder_heads, m.norm_pix_loss).to(dist.device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=m.lr, betas=(0.9, 0.95), weight_decay=m.weight_decay)
     checkpoint = cache_root / f"mae-{run_key('mae', asdict(config), inputs)}.pt"
@@ -161,6 +169,7 @@ def train_mae(encoder: VisionTransformer, config: EncoderConfig, clips_dir: Path
                stop_at=stop_at, progress=lambda step: bar.update(step - bar.n))
     bar.close()
     logger.close()
+    return precision
 
 
 # ---------------------------------------------------------------------------------------------
@@ -220,6 +229,10 @@ def run_pretrain(config: PretrainConfig, base_dir_model: Path, labels_dir: Path,
     """HRP fine-tuning of the base encoder on the affordance labels; writes ``out_dir`` (native)."""
     torch.manual_seed(config.seed)
     dist = Distributed.from_env()
+    bf16 = resolve_bf16(config.bf16, dist.device)
+    precision = (announce("pretrain: HRP fine-tuning", bf16, dist.device) if dist.is_main
+                 else precision_name(bf16))
+    config = replace(config, bf16=bf16)  # the run key names the precision that ran, not "auto"
     encoder = load_encoder(base_dir_model, "native")
     image_size = config.image_size or encoder.image_size
     dataset = AffordanceDataset(labels_dir, clips_dir, image_size=image_size)
@@ -244,7 +257,7 @@ def run_pretrain(config: PretrainConfig, base_dir_model: Path, labels_dir: Path,
     logger.close()
     source = {"init": "hrp", "base": json.loads((Path(base_dir_model) / "encoder.json").read_text()).get("source"),
               "inputs_sha256": inputs, "finetune_scheme": config.finetune_scheme,
-              "lambdas": asdict(config.lambdas), "steps": config.steps}
+              "lambdas": asdict(config.lambdas), "steps": config.steps, "precision": precision}
     if dist.is_main:
         save_native(model.encoder, out_dir, source=source)
         out = Path(out_dir)

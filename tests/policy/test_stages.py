@@ -87,6 +87,7 @@ def test_one_stage_trains_every_tasks_policy_the_same_in_any_number_of_workers(t
     """train_policies: a policy folder per task, byte for byte the same in 1 or 2 worker processes
     (dvc.yaml's train_policy stage is one (encoder, seed), policy.workers tasks at a time)."""
     from hrp_pipeline.policy.train import PolicyConfig, train_policies
+    from hrp_pipeline.precision import native_bf16
     from hrp_pipeline.sim.config import SimConfig
     from hrp_pipeline.sim.demos import run_demos
 
@@ -101,6 +102,8 @@ def test_one_stage_trains_every_tasks_policy_the_same_in_any_number_of_workers(t
                                seed=3, reference="random")  # embeds, and draws its own encoder
         assert [m["task"] for m in metas] == list(tasks) and {m["seed"] for m in metas} == {3}
         assert "workers" not in metas[0]["config"]  # how it ran is not part of the policy
+        # embed_bf16 "auto" is recorded as what this CPU ran: evaluation embeds the same way.
+        assert metas[0]["config"]["embed_bf16"] is native_bf16("cpu")
         outputs[workers] = {p.relative_to(tmp_path / f"w{workers}"): p.read_bytes()
                             for p in sorted((tmp_path / f"w{workers}").rglob("*")) if p.is_file()}
     assert {p.parts[0] for p in outputs[1]} == set(tasks)

@@ -55,6 +55,9 @@ def test_mae_base_encoder_then_hrp_pretrain(labelled, tmp_path):
     assert result.exit_code == 0, result.output
     meta = read_native_metadata(tmp_path / "base")
     assert meta["source"]["init"] == "mae" and meta["arch"]["image_size"] == 32
+    # The precision is printed before the work and recorded with the output.
+    assert "base_encoder: MAE pre-training in float32 (cpu: " in result.output
+    assert meta["source"]["precision"] == "float32"
     assert (tmp_path / "live-base" / "plots" / "metrics" / "train" / "mae.tsv").exists()
     result = runner.invoke(app, ["pretrain", "--params", p, "--base", str(tmp_path / "base"), "--labels",
                                  str(root / "labels"), "--clips", str(root / "clips"), "--out", str(tmp_path / "hrp"),
@@ -65,7 +68,9 @@ def test_mae_base_encoder_then_hrp_pretrain(labelled, tmp_path):
     assert changed and all(".norm" in k or k.startswith("norm") for k in changed)  # LayerNorms only
     curves = (tmp_path / "live-hrp" / "plots" / "metrics" / "train")
     assert {p.name for p in curves.iterdir()} >= {"loss.tsv", "contact_l2.tsv", "hand_l2.tsv", "object_l2.tsv"}
-    assert json.loads((tmp_path / "hrp" / "encoder.json").read_text())["source"]["finetune_scheme"] == "layernorm"
+    source = json.loads((tmp_path / "hrp" / "encoder.json").read_text())["source"]
+    assert source["finetune_scheme"] == "layernorm" and source["precision"] == "float32"
+    assert "pretrain: HRP fine-tuning in float32" in result.output
 
 
 @pytest.mark.slow
