@@ -211,6 +211,29 @@ stages:
       - reports/eval.png:
           cache: false
       - reports/rollouts
+  # What each frozen embedding knows about where things are: ridge read-outs, folded by episode.
+  probe:
+    cmd: hrp-pipeline probe --params params.yaml --encoder base=models/base --encoder hrp=models/hrp --demos data/demos --metrics metrics/probe.json
+    deps:
+      - models/base
+      - models/hrp
+      - data/demos
+      - stages/probe.py
+      - hrp_pipeline/probe.py
+      - hrp_pipeline/sim/state.py
+      - hrp_pipeline/policy
+      - hrp_pipeline/encoders
+      - hrp_pipeline/precision.py
+      - hrp_pipeline/images.py
+      - hrp_pipeline/contract.py
+      - hrp_pipeline/config.py
+    params:
+      - probe
+      - policy.embed_bf16
+      - sim.tasks
+    metrics:
+      - metrics/probe.json:
+          cache: false
   # The experiments of this baseline side by side (rows as `dvc exp show` lists them, read from
   # git), in the paper's layout. It prints every param of every row, so it lists them all.
   report:
@@ -219,6 +242,7 @@ stages:
       - metrics/eval.json
       - metrics/eval_paired.json
       - metrics/labels_qa.json
+      - metrics/probe.json
       - reports/eval.png
       - data/labels
       - data/clips
@@ -241,6 +265,7 @@ stages:
       - pretrain
       - sim
       - policy
+      - probe
     outs:
       - reports/results.md:
           cache: false

@@ -177,10 +177,16 @@ sim:                       # MetaWorld v3 (CortexBench protocol, REFERENCE.md se
   demos_per_task: 10       # successful scripted-expert demos kept per task
   eval_episodes: 10        # evaluation rollouts per (encoder, task, seed), horizon 500
   eval_batch: 8            # envs stepping together per evaluation worker (same outcomes for any value)
-  references: [proprio]    # reference policies from the same starts: proprio (no image) | random (random-init
-                           # encoder; in the study preset, docs/experiments.md: it does not fit make run's budget)
+  references: [proprio, pose]  # reference policies from the same starts: proprio (no image: the floor) | pose
+                           # (the true object and goal pose from the MuJoCo state, privileged: the ceiling) |
+                           # random (random-init encoder; in the study preset, docs/experiments.md)
   seed: 0
   workers: 2               # demos and evaluation worker processes (same outputs for any number)
+
+probe:                     # what each embedding knows: ridge read-outs of object, goal and hand position
+  folds: 5                 # cross-validated by episode (never by frame), penalty chosen inside each split
+  alphas: [0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0]
+  frame_stride: 2          # every n-th demo frame
 
 policy:                    # behaviour cloning (REFERENCE.md section 6), one policy per (encoder, task, seed)
   encoder_mode: frozen     # frozen (CPU default, CortexBench: embeddings cached) | finetune (the paper)

@@ -499,7 +499,7 @@ def open_frames(path: Path) -> zarr.Array:
 # ---------------------------------------------------------------------------------------------
 # Demonstrations: one Zarr group per task.
 # ---------------------------------------------------------------------------------------------
-DEMO_ARRAYS = ("images", "proprio", "actions", "episode_ends")
+DEMO_ARRAYS = ("images", "proprio", "actions", "episode_ends", "states")
 
 
 def demos_path(root: Path, task: str) -> Path:
@@ -508,20 +508,23 @@ def demos_path(root: Path, task: str) -> Path:
     ``images`` (N, S, S, 3) uint8 RGB (one chunk per frame, :data:`FRAMES_PER_SHARD` chunks per
     file, as the clips' frames: a few hundred files per run, not one per frame), ``proprio`` (N, 4) float32,
     ``actions`` (N, A) float32, ``episode_ends`` (E,) int64: episode e is rows
-    ``episode_ends[e-1]:episode_ends[e]``. Attributes: task, camera, image_size, the episode seeds,
+    ``episode_ends[e-1]:episode_ends[e]``; ``states`` (N, 39) float64, MetaWorld's state vector
+    of each frame (hrp_pipeline/sim/state.py: object and goal poses, for the ``pose`` reference
+    and the probe). Attributes: task, camera, image_size, the episode seeds,
     success steps and the count of discarded (failed) expert rollouts.
     """
     return Path(root) / f"{task}.zarr"
 
 
 def write_demos(path: Path, images: np.ndarray, proprio: np.ndarray, actions: np.ndarray,
-                episode_ends: np.ndarray, attrs: dict) -> None:
+                episode_ends: np.ndarray, states: np.ndarray, attrs: dict) -> None:
     group = zarr.open_group(str(path), mode="w")
     s = images.shape[1:]
     group.create_array("images", data=images, chunks=(1, *s), shards=(FRAMES_PER_SHARD, *s), **frames_codecs())
     group.create_array("proprio", data=proprio.astype(np.float32))
     group.create_array("actions", data=actions.astype(np.float32))
     group.create_array("episode_ends", data=episode_ends.astype(np.int64))
+    group.create_array("states", data=np.asarray(states, np.float64))
     group.attrs.update({VERSION_KEY: SCHEMA_VERSION, ARTIFACT_KEY: "demos", **attrs})
 
 

@@ -86,16 +86,23 @@ def _init(config: SimConfig) -> None:
     _WORKER["envs"] = {}
 
 
+#: The comparisons evaluate makes where both rows exist: the method against its base, and what
+#: the image adds against the controls (no image; a random-init encoder).
+COMPARISONS = (("hrp", "base"), ("base", "proprio"), ("base", "random"), ("hrp", "proprio"))
+
+
 def paired_table(rows: list[dict], tasks: list[str], first: str = "hrp", second: str = "base") -> dict:
     """``first`` minus ``second`` per task and pooled over tasks, over (seed, start) pairs:
-    :func:`hrp_pipeline.sim.paired.paired_difference` (exact McNemar, Newcombe interval)."""
-    from hrp_pipeline.sim.paired import paired_difference
+    :func:`hrp_pipeline.sim.paired.paired_difference` (exact McNemar, Newcombe interval); the
+    pooled cell also holds ``clustered``, the seed-aware test over (task, seed) clusters
+    (:func:`hrp_pipeline.sim.paired.cluster_test`), whose verdict is the pooled verdict."""
+    from hrp_pipeline.sim.paired import cluster_test, paired_difference
 
     def outcomes(name: str, task: str) -> dict[tuple[int, int], bool]:
         return {(r["seed"], start): s for r in rows if r["encoder"] == name and r["task"] == task
                 for start, s in zip(r["seeds"], r["successes"])}
 
-    table, pooled_a, pooled_b = {}, [], []
+    table, pooled_a, pooled_b, clusters = {}, [], [], []
     for task in tasks:
         a, b = outcomes(first, task), outcomes(second, task)
         if set(a) != set(b):
@@ -104,25 +111,49 @@ def paired_table(rows: list[dict], tasks: list[str], first: str = "hrp", second:
         table[task] = paired_difference([a[k] for k in keys], [b[k] for k in keys])
         pooled_a += [a[k] for k in keys]
         pooled_b += [b[k] for k in keys]
+        for seed in sorted({k[0] for k in keys}):
+            mine = [k for k in keys if k[0] == seed]
+            clusters.append(([a[k] for k in mine], [b[k] for k in mine]))
     table["average"] = paired_difference(pooled_a, pooled_b)
+    table["average"]["clustered"] = cluster_test(clusters)
+    table["average"]["mcnemar_verdict"] = table["average"]["verdict"]
+    table["average"]["verdict"] = table["average"]["clustered"]["verdict"]
     return {f"{first}-{second}": table}
 
 
+def paired_tables(rows: list[dict], tasks: list[str]) -> dict:
+    """:func:`paired_table` for every pair of :data:`COMPARISONS` whose two rows were evaluated."""
+    names = {r["encoder"] for r in rows}
+    out: dict = {}
+    for first, second in COMPARISONS:
+        if {first, second} <= names:
+            out.update(paired_table(rows, tasks, first, second))
+    return out
+
+
 def format_paired(paired: dict, tasks: list[str]) -> str:
-    """The paired differences as lines of text (one per task, then the pooled one)."""
-    from hrp_pipeline.sim.paired import describe
+    """The paired differences as lines of text: per comparison, one line per task (exact McNemar
+    over these policies' pairs), the pooled one, and the pooled seed-aware test."""
+    from hrp_pipeline.sim.paired import describe, describe_clustered
 
     lines = []
     for key, table in paired.items():
         first, second = key.split("-", 1)
+        words = METHOD_WORDS.get(first, first), METHOD_WORDS.get(second, second)
+        lines.append(f"{words[0]} minus {words[1]}:")
         for task in [*tasks, "average"]:
             label = "all tasks" if task == "average" else task.removesuffix("-v3")
-            lines.append(f"{label:>22}: {describe(table[task], METHOD_WORDS.get(first, first), METHOD_WORDS.get(second, second))}")
+            stats = table[task] if task != "average" or "mcnemar_verdict" not in table[task] else {
+                **table[task], "verdict": table[task]["mcnemar_verdict"]}
+            lines.append(f"{label:>22}: {describe(stats, *words)}")
+        if "clustered" in table["average"]:
+            lines.append(f"{'seed-aware':>22}: {describe_clustered(table['average']['clustered'], *words)}")
     return "\n".join(lines)
 
 
 #: How the text names each evaluated policy (the reference rows first in :data:`REFERENCE_ROWS`).
-METHOD_WORDS = {"hrp": "HRP", "base": "base", "proprio": "no image", "random": "random encoder"}
+METHOD_WORDS = {"hrp": "HRP", "base": "base", "proprio": "no image", "random": "random encoder",
+                "pose": "true pose"}
 
 
 def eval_table(rows: list[dict], encoders: list[str], tasks: list[str]) -> dict:
@@ -141,14 +172,43 @@ def eval_table(rows: list[dict], encoders: list[str], tasks: list[str]) -> dict:
     return table
 
 
+#: The floor and the ceiling of every run: no image at all, and the true object and goal pose.
+FLOOR, CEILING = "proprio", "pose"
+
+
+def add_gap_closed(table: dict) -> dict:
+    """Give every cell of ``table`` its ``gap_closed``: ``(mean - floor) / (ceiling - floor)``,
+    the share of the way from the no-image floor to the true-pose ceiling that a policy goes
+    (0: sees nothing useful, 1: as good as knowing the pose; ``None`` where the ceiling is not above
+    the floor: nothing to close). Without both reference rows the table is returned as it is."""
+    if not {FLOOR, CEILING} <= set(table):
+        return table
+    for row in table.values():
+        for key, cell in row.items():
+            floor, ceiling = table[FLOOR][key]["mean"], table[CEILING][key]["mean"]
+            cell["gap_closed"] = round((cell["mean"] - floor) / (ceiling - floor), 4) if ceiling > floor else None
+    return table
+
+
 def format_table(table: dict, tasks: list[str]) -> str:
+    """The success table as text; with the floor and ceiling rows, a second block gives each
+    row's share of the gap closed (:func:`add_gap_closed`)."""
     short = [t.removesuffix("-v3") for t in tasks]
     width = max(12, *(len(s) for s in short))
-    lines = ["encoder  " + "  ".join(f"{s:>{width}}" for s in short) + f"  {'average':>{width}}"]
+    header = "  ".join(f"{s:>{width}}" for s in short) + f"  {'average':>{width}}"
+    lines = ["encoder  " + header]
     for encoder, row in table.items():
         cells = [f"{row[t]['mean']:.2f} ± {row[t]['stderr']:.2f}" for t in tasks]
         cells.append(f"{row['average']['mean']:.2f} ± {row['average']['stderr']:.2f}")
         lines.append(f"{encoder:<8} " + "  ".join(f"{c:>{width}}" for c in cells))
+    if any("gap_closed" in cell for row in table.values() for cell in row.values()):
+        lines.append(f"share of the gap closed, (row - {FLOOR}) / ({CEILING} - {FLOOR}):")
+        for encoder, row in table.items():
+            if encoder in (FLOOR, CEILING):
+                continue
+            cells = ["-" if row[k].get("gap_closed") is None else f"{row[k]['gap_closed']:+.2f}"
+                     for k in [*tasks, "average"]]
+            lines.append(f"{encoder:<8} " + "  ".join(f"{c:>{width}}" for c in cells))
     return "\n".join(lines)
 
 
@@ -232,8 +292,8 @@ def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, 
     names = list(encoders)
     everything: dict[str, Path | None] = {**encoders, **{r: None for r in config.references}}
     rows = evaluate_rows(config, seeds, everything, policies_root, record=names[-1])
-    table = eval_table(rows, list(everything), tasks)
-    paired = paired_table(rows, tasks) if {"hrp", "base"} <= set(names) else {}
+    table = add_gap_closed(eval_table(rows, list(everything), tasks))
+    paired = paired_tables(rows, tasks)
     metrics_path = Path(metrics_path)
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     metrics_path.write_text(json.dumps(table, indent=2) + "\n")

@@ -31,13 +31,14 @@ from hrp_pipeline.sim.paired import describe
 
 #: The report prints every param of every row: dvc.yaml lists all of params.yaml for it.
 PARAMS = ("future_offset", "lambda_ct", "lambda_hand", "lambda_obj", "finetune_scheme", "seeds", "ingest", "detect",
-          "extract", "encoder", "pretrain", "sim", "policy")
+          "extract", "encoder", "pretrain", "sim", "policy", "probe")
 #: The paper's loss weights (Eq. 1): the "Ours" condition of its loss ablation.
 PAPER_LAMBDAS = {"lambda_ct": 0.005, "lambda_hand": 0.5, "lambda_obj": 0.05}
 DROPPED = {"lambda_ct": "No Contact", "lambda_hand": "No Hand", "lambda_obj": "No Object"}
 FORMAT_NAMES = {"mae": "MAE", "vc1": "VC-1", "mvp": "MVP", "dino": "DINO", "clip": "CLIP", "hrp": "HRP (released)",
                 "timm": "timm ViT", "native": "native"}
-METHODS = {"proprio": "Reference: no image (proprio only)", "random": "Reference: random-init encoder",
+METHODS = {"proprio": "Reference: no image (proprio only)", "pose": "Reference: true object and goal pose (privileged)",
+           "random": "Reference: random-init encoder",
            "base": "Baseline", "hrp": "+ HRP (Ours)"}
 PAIRED_NOTE = ("The paired difference: every (policy seed, episode start) is evaluated with both the base and the "
                "HRP policy, so each start is a pair of 0/1 outcomes. The p-value is the exact McNemar test "
@@ -46,8 +47,14 @@ PAIRED_NOTE = ("The paired difference: every (policy seed, episode start) is eva
                "approximation is not. The 95% interval of HRP − base is Newcombe's hybrid score interval for "
                "paired proportions (good coverage at small n and rates near 0 or 1). Verdict: better or worse "
                "when p < 0.05, else not distinguishable at that sample size; tasks are not corrected for "
-               "multiplicity, the pooled row (all tasks) is the primary comparison.")
+               "multiplicity, the pooled row (all tasks) is the primary comparison. McNemar treats the pairs as "
+               "independent: it compares these trained policies. The experiments table's pooled Δ, interval, p "
+               "and verdict are the seed-aware test instead: a sign-flip permutation test over (task, policy "
+               "seed) clusters, the unit trained once, with a cluster-bootstrap interval; one seed of five "
+               "tasks is 5 clusters, whose smallest possible p (0.0625) cannot reach 0.05 (\"too few "
+               "clusters\").")
 SCHEMES = {"layernorm": "LayerNorm (Ours)", "all": "All Weights"}
+PAIR_WORDS = {"hrp": "HRP", "base": "base", "proprio": "no image", "random": "random encoder", "pose": "true pose"}
 QA_KEYS = ("wrist_error_frac_median", "object_iou_median", "contact_error_frac_median",
            "homography_error_px_median", "n_samples")
 STDERR_NOTE = ("± is the standard error of the mean success over every rollout of the cell, pooled over policy "
@@ -68,6 +75,7 @@ class Revision:
     lock: dict[str, Any] = field(default_factory=dict)
     also: list[str] = field(default_factory=list)  # other names of the same results
     paired: dict[str, Any] = field(default_factory=dict)  # metrics/eval_paired.json ({} for older revisions)
+    probe: dict[str, Any] = field(default_factory=dict)  # metrics/probe.json ({} for older revisions)
 
     @property
     def tasks(self) -> list[str]:
@@ -95,7 +103,8 @@ def _read_revision(root: Path, rev: str, name: str) -> Revision | None:
         return None
     return Revision(name, rev, yaml.safe_load(params) or {}, json.loads(evaluation),
                     json.loads(read("metrics/labels_qa.json") or "{}"), yaml.safe_load(read("dvc.lock") or "{}") or {},
-                    paired=json.loads(read("metrics/eval_paired.json") or "{}"))
+                    paired=json.loads(read("metrics/eval_paired.json") or "{}"),
+                    probe=json.loads(read("metrics/probe.json") or "{}"))
 
 
 def collect_revisions(root: str | Path = ".") -> list[Revision]:
@@ -195,6 +204,15 @@ def _paired_cells(stats: dict) -> list[str]:
             stats["verdict"]]
 
 
+def _pooled_cells(stats: dict) -> list[str]:
+    """The pooled comparison's cells: the seed-aware test where the revision has it."""
+    clustered = stats.get("clustered")
+    if clustered is None:
+        return _paired_cells(stats)
+    return [f"{clustered['delta']:+.2f}", f"[{clustered['ci_low']:+.2f}, {clustered['ci_high']:+.2f}]",
+            f"{clustered['p_value']:.3g}", clustered["verdict"]]
+
+
 def _cell(stats: dict) -> str:
     return f"{stats['mean']:.2f} ± {stats['stderr']:.2f}"
 
@@ -271,11 +289,11 @@ def render(revisions: list[Revision], figures: dict[str, str]) -> str:
         base, hrp = r.eval["base"]["average"], r.eval["hrp"]["average"]
         pooled = r.paired.get("hrp-base", {}).get("average")
         rows.append([names, shown, f"{len(seeds)} x {episodes}", *(_cell(r.eval[k]["average"]) if k in r.eval
-                                                                   else "—" for k in ("proprio", "random")),
-                     _cell(base), _cell(hrp), *(_paired_cells(pooled) if pooled else
+                                                                   else "—" for k in ("proprio", "pose", "random")),
+                     _cell(base), _cell(hrp), *(_pooled_cells(pooled) if pooled else
                                                  [f"{hrp['mean'] - base['mean']:+.2f}", "—", "—", "—"])])
     lines += _table(["Experiment", "Params changed vs the baseline", "Seeds x episodes", "No image avg.",
-                     "Random enc. avg.", "Baseline avg.", "+ HRP avg.", "Δ (HRP − base)", "95% CI", "p",
+                     "True pose avg.", "Random enc. avg.", "Baseline avg.", "+ HRP avg.", "Δ (HRP − base)", "95% CI", "p",
                      "HRP vs base"], rows)
     lines += ["", PAIRED_NOTE]
     if "experiments" in figures:
@@ -293,15 +311,36 @@ def render(revisions: list[Revision], figures: dict[str, str]) -> str:
         lines += _table(["Initial representation", "Method", *_task_header(r.tasks)],
                         [[rep if i == 0 else "", METHODS.get(enc, enc), *_success_cells(r.eval[enc], r.tasks)]
                          for i, enc in enumerate(order)])
-        if "hrp-base" in r.paired:
-            paired = r.paired["hrp-base"]
-            lines += ["", "Paired over (seed, start), HRP − base:", "",
-                      *_table(["Task", "Δ (HRP − base)", "95% CI", "p (exact McNemar)", "Verdict", "only HRP / only base",
-                               "pairs"],
-                              [[t.removesuffix("-v3") if t != "average" else "all tasks", *_paired_cells(paired[t]),
-                                f"{paired[t]['only_first']} / {paired[t]['only_second']}", str(paired[t]["n"])]
-                               for t in [*r.tasks, "average"]]),
-                      "", f"In words: {describe(paired['average'])}"]
+        gap_rows = [[METHODS.get(enc, enc), *(_gap(r.eval[enc][k]) for k in [*r.tasks, "average"])]
+                    for enc in order if enc not in ("proprio", "pose") and "gap_closed" in r.eval[enc]["average"]]
+        if gap_rows:
+            lines += ["", "Share of the gap from no image to the true pose that each row closes, "
+                          "(row − no image) / (true pose − no image) (— where the true pose is not above no image):", "",
+                      *_table(["Method", *_task_header(r.tasks)], gap_rows)]
+        if r.probe:
+            lines += ["", "Probe: cross-validated (by episode) R² of a ridge read-out of each position from the "
+                          "frozen embedding of the demo frames (`metrics/probe.json`; 1 = exact, 0 = no better than "
+                          "the mean):", "",
+                      *_table(["Encoder", "Position", *_task_header(r.tasks)],
+                              [[name if i == 0 else "", target, *(_r2(r.probe[name].get(k, {}).get(target))
+                                                                  for k in [*r.tasks, "average"])]
+                               for name in r.probe for i, target in enumerate(PROBE_TARGETS)])]
+        for key, paired in r.paired.items():
+            first, second = (PAIR_WORDS.get(n, n) for n in key.split("-", 1))
+            mcnemar = {t: paired[t] if "mcnemar_verdict" not in paired[t] else {
+                **paired[t], "verdict": paired[t]["mcnemar_verdict"]} for t in [*r.tasks, "average"]}
+            rows = [[t.removesuffix("-v3") if t != "average" else "all tasks", *_paired_cells(mcnemar[t]),
+                     f"{mcnemar[t]['only_first']} / {mcnemar[t]['only_second']}", str(mcnemar[t]["n"])]
+                    for t in [*r.tasks, "average"]]
+            clustered = paired["average"].get("clustered")
+            if clustered:
+                rows.append(["all tasks, seed-aware", *_pooled_cells(paired["average"]), "—",
+                             f"{clustered['clusters']} clusters"])
+            lines += ["", f"Paired over (seed, start), {first} − {second} (p: exact McNemar; the seed-aware row: "
+                          "sign-flip permutation over (task, seed) clusters):", "",
+                      *_table(["Task", f"Δ ({first} − {second})", "95% CI", "p", "Verdict",
+                               f"only {first} / only {second}", "pairs"], rows),
+                      "", f"In words: {describe(mcnemar['average'], first, second)}"]
         lines += ["", f"HRP: {condition(r.params)} ({', '.join(f'{k}={r.params.get(k)}' for k in PAPER_LAMBDAS)}), "
                       f"{SCHEMES.get(r.params.get('finetune_scheme'), '?')}; seeds {r.params.get('seeds', [0])}.",
                   "", f"Rerun: `{_rerun(r, baseline)}`", ""]
@@ -321,6 +360,17 @@ def render(revisions: list[Revision], figures: dict[str, str]) -> str:
         lines += ["", f"![labels drawn on sample frames, this run]({figures['labels']})",
                   "", "Yellow: the 5 contact GMM means; red: the future wrist; blue: the active-object box."]
     return "\n".join(lines) + "\n"
+
+
+PROBE_TARGETS = ("object", "goal", "hand")  # hrp_pipeline.probe.TARGETS (not imported: no torch here)
+
+
+def _gap(cell: dict) -> str:
+    return "—" if cell.get("gap_closed") is None else f"{cell['gap_closed']:+.2f}"
+
+
+def _r2(value: float | None) -> str:
+    return "—" if value is None else f"{value:+.2f}"
 
 
 def _qa(value: Any) -> str:

@@ -12,6 +12,7 @@ from stages import (
     extract,
     ingest,
     pretrain,
+    probe,
     report,
     show_cameras,
     show_clips,
@@ -35,6 +36,7 @@ app.command("pretrain")(pretrain.main)
 app.command("demos")(demos.main)
 app.command("train-policy")(train_policy.main)
 app.command("evaluate")(evaluate.main)
+app.command("probe")(probe.main)
 app.command("report")(report.main)
 app.command("show-clips")(show_clips.main)
 app.command("show-labels")(show_labels.main)

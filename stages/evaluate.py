@@ -39,5 +39,5 @@ def main(
                f"{config.eval_episodes} episodes:")
     typer.echo(format_table(table, list(config.tasks)))
     if pairs:
-        typer.echo("Paired over (seed, start), HRP minus base:")
+        typer.echo("Paired over (seed, start): exact McNemar per task and pooled, then the seed-aware test:")
         typer.echo(format_paired(pairs, list(config.tasks)))

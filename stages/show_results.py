@@ -1,4 +1,4 @@
-"""``hrp-pipeline show-results``: the base-vs-HRP success table from metrics/eval.json."""
+"""``hrp-pipeline show-results``: the base-vs-HRP success table from metrics/eval.json, and the probe."""
 
 from __future__ import annotations
 
@@ -13,9 +13,12 @@ def main(
     metrics: Annotated[Path, typer.Option(help="The evaluate stage's success table.")] = Path("metrics/eval.json"),
     paired: Annotated[Path, typer.Option(help="The evaluate stage's paired test (HRP minus base).")] = Path(
         "metrics/eval_paired.json"),
+    probe: Annotated[Path, typer.Option(help="The probe stage's R^2 table.")] = Path("metrics/probe.json"),
 ) -> None:
-    """Print success rates per encoder and task, mean ± standard error, and the paired HRP-minus-base test."""
+    """Print success rates per encoder and task, mean ± standard error, the share of the gap from no
+    image to the true pose each row closes, the paired HRP-minus-base test and the probe's R^2."""
     from hrp_pipeline.evaluation import format_paired, format_table
+    from hrp_pipeline.probe import format_probe
 
     if not metrics.exists():
         typer.secho(f"error: {metrics} does not exist (run `dvc repro` first)", fg=typer.colors.RED, err=True)
@@ -26,5 +29,8 @@ def main(
     typer.echo(f"MetaWorld success rate, mean ± standard error over {n} rollouts (seeds x episodes) per task:")
     typer.echo(format_table(table, tasks))
     if paired.exists() and (pairs := json.loads(paired.read_text())):
-        typer.echo("Paired over (seed, start) pairs, HRP minus base (exact McNemar test, Newcombe 95% interval):")
+        typer.echo("Paired over (seed, start) pairs (exact McNemar, Newcombe 95% interval), then the seed-aware test:")
         typer.echo(format_paired(pairs, tasks))
+    if probe.exists() and (probes := json.loads(probe.read_text())):
+        typer.echo("Probe: R^2 of a ridge read-out of each position from the frozen embedding, on held-out episodes:")
+        typer.echo(format_probe(probes, tasks))

@@ -21,8 +21,8 @@ def main(
     demos: Annotated[Path, typer.Option(help="The demos output.")] = DEMOS_DIR,
     plots: Annotated[Path | None, typer.Option(help="dvclive directory: one <task> loss curve each.")] = None,
     reference: Annotated[str | None, typer.Option(
-        help="A reference policy instead: proprio (no image) or random (a random encoder of --encoder's "
-             "architecture).")] = None,
+        help="A reference policy instead: proprio (no image), pose (the true object and goal pose from the "
+             "simulator, no image) or random (a random encoder of --encoder's architecture).")] = None,
 ) -> None:
     """Embed each task's demos with the encoder (frozen) or fine-tune it (finetune) and train a GMM
     policy per task, policy.workers tasks at a time (the same policies for any number)."""
@@ -36,7 +36,8 @@ def main(
         config = PolicyConfig.from_params(values)
         tasks = list(task) if task else list(SimConfig.from_params(values).tasks)
         metas = train_policies(config, encoder, demos, tasks, out, seed=seed, reference=reference, plots=plots)
-    what = {"proprio": "no image", "random": "random encoder"}.get(reference or "", f"{config.encoder_mode} encoder")
+    what = {"proprio": "no image", "random": "random encoder", "pose": "true object and goal pose, no image"
+            }.get(reference or "", f"{config.encoder_mode} encoder")
     for meta in metas:
         typer.echo(f"{meta['task']} on {reference or encoder}, seed {seed}: policy trained on {meta['n_frames']} "
                    f"frames ({meta['n_episodes']} demos, {what}), written to {out / meta['task']}")

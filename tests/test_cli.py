@@ -43,12 +43,13 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     from hrp_pipeline.sim.config import SimConfig
 
     stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    from hrp_pipeline.probe import ProbeConfig
     from hrp_pipeline.report import PARAMS as REPORT_PARAMS
 
     reads = {"ingest": IngestConfig.PARAMS, "detect": DetectConfig.PARAMS, "extract": ExtractConfig.PARAMS,
              "base_encoder": EncoderConfig.PARAMS, "pretrain": PretrainConfig.PARAMS, "demos": SimConfig.DEMOS_PARAMS,
              "train_policy": PolicyConfig.PARAMS, "train_reference": PolicyConfig.PARAMS,
-             "evaluate": SimConfig.EVAL_PARAMS, "report": REPORT_PARAMS}
+             "evaluate": SimConfig.EVAL_PARAMS, "probe": ProbeConfig.PARAMS, "report": REPORT_PARAMS}
     assert set(stages) == set(reads), "every stage's params must be checked here"
     for name, keys in reads.items():
         assert sorted(stages[name]["params"]) == sorted(keys), name
@@ -60,6 +61,7 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     PretrainConfig.from_params(params)
     SimConfig.from_params(params)
     PolicyConfig.from_params(params)
+    ProbeConfig.from_params(params)
 
 
 def test_dvc_lock_records_only_stages_dvc_yaml_has():

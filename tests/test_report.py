@@ -109,10 +109,10 @@ def test_the_report_puts_each_number_in_its_row_in_the_paper_layout():
     text = render(revisions, {"experiments": "x.png"})
     summary = text.split("## Experiments", 1)[1].split("\n## ", 1)[0]
     # Revisions without reference rows or a paired test (older ones) show dashes there.
-    assert "| main | (baseline) | 1 x 3 | — | — | 0.40 ± 0.10 | 0.50 ± 0.10 | +0.10 | — | — | — |" in summary
-    assert "| no-hand | lambda_hand=0 | 1 x 3 | — | — | 0.40 ± 0.10 | 0.30 ± 0.10 | -0.10 |" in summary
+    assert "| main | (baseline) | 1 x 3 | — | — | — | 0.40 ± 0.10 | 0.50 ± 0.10 | +0.10 | — | — | — |" in summary
+    assert "| no-hand | lambda_hand=0 | 1 x 3 | — | — | — | 0.40 ± 0.10 | 0.30 ± 0.10 | -0.10 |" in summary
     assert "| all-weights | finetune_scheme=all |" in summary
-    assert "| other | lambda_ct=0, sim.eval_episodes=9 | 1 x 9 | — | — | 0.10 ± 0.10 | 0.20 ± 0.10 | +0.10 |" in summary
+    assert "| other | lambda_ct=0, sim.eval_episodes=9 | 1 x 9 | — | — | — | 0.10 ± 0.10 | 0.20 ± 0.10 | +0.10 |" in summary
     loss = text.split("## Loss ablation", 1)[1].split("\n## ", 1)[0]
     assert "| No Hand | no-hand | 0.30 ± 0.10 | 0.30 ± 0.10 | 0.30 ± 0.10 |" in loss
     assert "| Ours | main |" in loss and "other" not in loss and "all-weights" not in loss
@@ -137,17 +137,22 @@ def test_the_paired_test_and_the_reference_rows_land_in_the_report():
     paired = paired_table(rows, TASKS)
     pooled = paired["hrp-base"]["average"]
     assert (pooled["only_first"], pooled["only_second"], pooled["n"]) == (16, 0, 20)
-    assert pooled["p_value"] == pytest.approx(2 * 0.5**16) and pooled["verdict"] == "better"
+    assert pooled["p_value"] == pytest.approx(2 * 0.5**16) and pooled["mcnemar_verdict"] == "better"
+    # These policies differ (McNemar), but one seed of two tasks is 2 clusters: the method cannot be tested.
+    assert pooled["clustered"]["clusters"] == len(TASKS) and pooled["verdict"] == "too few clusters"
     r = revision("main", "a" * 40, 0.10, 0.90)
-    r.eval = {**r.eval, "proprio": eval_table(0.05, 0.05)["base"], "random": eval_table(0.02, 0.02)["base"]}
+    r.eval = {**r.eval, "proprio": eval_table(0.05, 0.05)["base"], "random": eval_table(0.02, 0.02)["base"],
+              "pose": eval_table(0.95, 0.95)["base"]}
     r.paired = paired
     text = render([r], {})
     summary = text.split("## Experiments", 1)[1].split("\n## ", 1)[0]
-    assert "| main | (baseline) | 1 x 3 | 0.05 ± 0.10 | 0.02 ± 0.10 | 0.10 ± 0.10 | 0.90 ± 0.10 | +0.80 |" in summary
-    assert "exact McNemar" in summary and "| better |" in summary
+    assert ("| main | (baseline) | 1 x 3 | 0.05 ± 0.10 | 0.95 ± 0.10 | 0.02 ± 0.10 | 0.10 ± 0.10 | 0.90 ± 0.10 | +0.80 |"
+            in summary)
+    assert "exact McNemar" in summary and "| too few clusters |" in summary
     section = text.split("## main\n", 1)[1].split("\n## ", 1)[0]
     methods = [line.split(" | ")[1] for line in section.splitlines() if line.startswith("| ") and "±" in line]
-    assert methods == ["Reference: no image (proprio only)", "Reference: random-init encoder", "Baseline",
-                       "+ HRP (Ours)"]  # what any encoder adds, before what HRP adds
+    assert methods == ["Reference: no image (proprio only)", "Reference: true object and goal pose (privileged)",
+                       "Reference: random-init encoder", "Baseline", "+ HRP (Ours)"]  # the controls first
     assert "| drawer-open | +0.80 |" in section and "| 8 / 0 | 10 |" in section
     assert "In words: HRP − base = +0.80" in section and "HRP is better than base" in section
+    assert "| all tasks, seed-aware | +0.80 |" in section and "| 2 clusters |" in section

@@ -8,8 +8,10 @@ training loop of :mod:`hrp_pipeline.training` runs it, seeded and resumable.
 
 Reference policies (the evaluation's rows that show what any encoder adds), one registered name
 each in :data:`REFERENCES`: ``proprio``, the same policy with no image at all (proprioception
-only); ``random``, the same policy on a frozen encoder of the base's architecture with random
-weights (seeded by the policy seed), saved inside the policy directory.
+only: the floor); ``random``, the same policy on a frozen encoder of the base's architecture with
+random weights (seeded by the policy seed), saved inside the policy directory; ``pose``, the same
+policy given the true object and goal pose from the MuJoCo state instead of an image
+(privileged: the ceiling of what seeing the scene can give this BC head; no rendering).
 
 One stage trains every task's policy of one (encoder, seed) (:func:`train_policies`), in
 ``policy.workers`` processes: each policy depends only on its own (encoder, task, seed), so the
@@ -35,10 +37,11 @@ from hrp_pipeline.encoders.vit import VisionTransformer
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.precision import AUTO, announce, check_bf16, resolve_bf16
 from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, IMAGE, PROPRIO, BCPolicy, augment_seeds, bc_loss
+from hrp_pipeline.sim.state import POSE_DIM, pose_features
 from hrp_pipeline.training import LoopConfig, train_loop
 
 ENCODER_MODES = ("frozen", "finetune")
-REFERENCES = ("proprio", "random")
+REFERENCES = ("proprio", "random", "pose")
 POLICY_WEIGHTS, POLICY_METADATA = "policy.safetensors", "policy.json"
 RANDOM_ENCODER_DIR = "encoder"  # inside a ``random`` reference policy's directory
 RANDOM_ENCODER_SEED_OFFSET = 7_919  # its weights' seed: policy seed + this
@@ -115,18 +118,21 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     demos = contract.open_demos(contract.demos_path(demos_dir, task))
     images, proprio, actions = demos["images"][:], demos["proprio"][:], demos["actions"][:]
     encoder: VisionTransformer | None = load_encoder(encoder_dir, "native")
-    if reference == "proprio":
+    if reference in ("proprio", "pose"):
         encoder = None
     elif reference == "random":
         encoder = random_encoder_like(encoder, seed + RANDOM_ENCODER_SEED_OFFSET)
     finetune = config.encoder_mode == "finetune" and encoder is not None
-    policy = BCPolicy(encoder.embed_dim if encoder else 0, proprio.shape[1], actions.shape[1], config.hidden,
+    embed_dim = POSE_DIM if reference == "pose" else encoder.embed_dim if encoder else 0
+    policy = BCPolicy(embed_dim, proprio.shape[1], actions.shape[1], config.hidden,
                       config.dropout, config.modes, encoder=encoder, finetune_encoder=finetune,
                       augment=config.augment and finetune, embed_bf16=config.embed_bf16)
     policy.fit_normaliser(proprio, actions)
     data = {PROPRIO: torch.from_numpy(proprio), ACTION: torch.from_numpy(actions)}
     if finetune:
         data[IMAGE] = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)
+    elif reference == "pose":
+        data[EMBEDDING] = torch.from_numpy(pose_features(demos["states"][:]))
     elif encoder is not None:
         # Once per frame, cached for all steps; computed as act_batch() computes it at evaluation.
         data[EMBEDDING] = _embed_demos(policy, images)
@@ -158,7 +164,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     # workers changes how the stage runs, not the policy: it is not part of the policy's record.
     meta = {"task": task, "seed": seed, "encoder_dir": str(encoder_dir), "reference": reference,
             "config": result_fields(config, "workers"), "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
-            "embed_dim": encoder.embed_dim if encoder else 0, "proprio_dim": int(proprio.shape[1]),
+            "embed_dim": embed_dim, "proprio_dim": int(proprio.shape[1]),
             "action_dim": int(actions.shape[1])}
     text = json.dumps(meta, indent=2) + "\n"
     contract.replace_atomically(out / POLICY_METADATA, lambda tmp: tmp.write_text(text))
@@ -192,7 +198,7 @@ def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tas
     jobs = [(config, str(encoder_dir), str(demos_dir), task, str(Path(out_dir) / task), seed, reference,
              str(Path(plots) / task) if plots else None) for task in tasks]
     name = reference or Path(encoder_dir).name
-    if reference != "proprio":
+    if reference not in ("proprio", "pose"):
         resolved = resolved_precision(config)
         if config.encoder_mode == "frozen":
             announce(f"policies of {name}: frozen embedding", resolved.embed_bf16)
@@ -201,13 +207,36 @@ def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tas
     return list(map_in_workers(_train_one, jobs, config.workers, f"policies of {name}, seed {seed}", unit="policy"))
 
 
-def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy:
-    """A trained policy with its encoder, ready to ``act`` (a reference policy brings its own, or none)."""
+class PoseReference:
+    """The ``pose`` reference policy as an agent of the evaluation harness: its embedding is the
+    true object and goal pose of each observation's ``state`` (it renders nothing)."""
+
+    needs_image = False
+
+    def __init__(self, policy: BCPolicy) -> None:
+        self.policy = policy
+
+    def _with_pose(self, obs: dict) -> dict:
+        return {**obs, EMBEDDING: pose_features(obs["state"])}
+
+    def act_batch(self, observations: Sequence[dict], generators: Sequence, mode: str = "sample") -> np.ndarray:
+        return self.policy.act_batch([self._with_pose(o) for o in observations], generators, mode)
+
+    def reset(self, seed: int | None = None) -> None:
+        self.policy.reset(seed)
+
+    def act(self, obs: dict, generator=None, mode: str = "sample") -> np.ndarray:
+        return self.policy.act(self._with_pose(obs), generator, mode)
+
+
+def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy | PoseReference:
+    """A trained policy with its encoder, ready to ``act`` (a reference policy brings its own, or
+    none; the ``pose`` reference reads the pose from the observation's state)."""
     policy_dir = Path(policy_dir)
     meta = json.loads((policy_dir / POLICY_METADATA).read_text())
     config = PolicyConfig(**{"embed_bf16": False, **meta["config"], "hidden": tuple(meta["config"]["hidden"])})
     reference = meta.get("reference")
-    if reference == "proprio":
+    if reference in ("proprio", "pose"):
         encoder = None
     elif reference == "random":
         encoder = load_encoder(policy_dir / RANDOM_ENCODER_DIR, "native")
@@ -222,4 +251,4 @@ def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy:
     assert not unexpected, unexpected
     assert all(k.startswith("encoder.") for k in missing) and (finetune is False or not missing), missing
     policy.eval()
-    return policy
+    return PoseReference(policy) if reference == "pose" else policy

@@ -17,7 +17,7 @@ class SimConfig:
     demos_per_task: int = 10
     eval_episodes: int = 10
     eval_batch: int = 8  # envs stepping together in each evaluation worker (outcomes do not depend on it)
-    references: tuple[str, ...] = ("proprio",)  # reference policies evaluated beside base and HRP
+    references: tuple[str, ...] = ("proprio", "pose")  # reference policies evaluated beside base and HRP
     seed: int = 0
     workers: int = 2
 
@@ -28,7 +28,7 @@ class SimConfig:
                                               "sim.eval_batch", "sim.references", "sim.seed", "sim.workers",
                                               "seeds")
     #: Reference policies (hrp_pipeline.policy.train.REFERENCES; not imported: no torch here).
-    REFERENCES: ClassVar[tuple[str, ...]] = ("proprio", "random")
+    REFERENCES: ClassVar[tuple[str, ...]] = ("proprio", "random", "pose")
 
     def __post_init__(self) -> None:
         unknown = [t for t in self.tasks if t not in TASKS]

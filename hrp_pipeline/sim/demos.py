@@ -37,6 +37,7 @@ def run_demos(config: SimConfig, out_dir: Path) -> dict:
                 np.concatenate([e.proprio for e in episodes]),
                 np.concatenate([e.actions for e in episodes]),
                 ends,
+                np.concatenate([e.states for e in episodes]),
                 {"task": task, "camera": config.camera, "image_size": config.image_size,
                  "seeds": [int(e.seed) for e in episodes], "success_steps": [int(e.success_step) for e in episodes],
                  "n_failed": int(failed)},

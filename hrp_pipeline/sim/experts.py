@@ -24,7 +24,7 @@ STEPS_AFTER_SUCCESS = 10
 
 @dataclass(frozen=True)
 class Episode:
-    """One rollout: observation t (image, proprio) and the action taken from it, for t < T."""
+    """One rollout: observation t (image, proprio, state) and the action taken from it, for t < T."""
 
     images: np.ndarray  # (T, S, S, 3) uint8 RGB
     proprio: np.ndarray  # (T, 4) float32
@@ -32,10 +32,11 @@ class Episode:
     success: bool
     success_step: int | None  # the first t whose action made the env report success
     seed: int  # env.reset(seed) reproduces the episode
+    states: np.ndarray | None = None  # (T, 39) float64 MetaWorld states (hrp_pipeline.sim.state)
 
     def __post_init__(self) -> None:
         t = len(self.actions)
-        if not (len(self.images) == len(self.proprio) == t):
+        if not (len(self.images) == len(self.proprio) == t) or (self.states is not None and len(self.states) != t):
             lengths = f"{len(self.images)}, {len(self.proprio)}, {t}"
             raise ValueError(f"images, proprio and actions differ in length: {lengths}")
         if self.success != (self.success_step is not None):
@@ -69,7 +70,7 @@ def rollout_expert(
     policy = expert_policy(env.task)
     max_steps = min(max_steps, env.max_episode_steps)
     obs = env.reset(seed=seed)
-    images, proprio, actions = [], [], []
+    images, proprio, actions, states = [], [], [], []
     success_step = None
     with warnings.catch_warnings():
         # The experts' proportional controllers warn whenever they saturate; it is expected.
@@ -78,6 +79,7 @@ def rollout_expert(
             action = np.clip(policy.get_action(obs["state"]), -1.0, 1.0).astype(np.float32)
             images.append(obs["image"])
             proprio.append(obs["proprio"])
+            states.append(obs["state"])
             actions.append(action)
             obs, _, success, truncated, _ = env.step(action)
             if success and success_step is None:
@@ -91,6 +93,7 @@ def rollout_expert(
         success=success_step is not None,
         success_step=success_step,
         seed=int(seed),
+        states=np.stack(states),
     )
 
 

@@ -15,9 +15,20 @@ second (``"base"``) and ``d`` neither. The difference of the success rates is ``
   few lines are written here (tested against the Wilson intervals they are built from, by hand).
 - **Verdict**: ``better`` / ``worse`` when the exact test rejects at 5% (in the direction of the
   difference), else ``not distinguishable`` at that ``n``. The verdict follows the test; the
-  interval shows the size. Pairs within one policy seed share that policy, so the test treats
-  (seed, start) pairs as independent draws, as the evaluation's design intends; per-task tests
-  are not corrected for multiplicity (the pooled "average" is the primary comparison).
+  interval shows the size. McNemar treats the (seed, start) pairs as independent draws: it says
+  whether *these trained policies* differ. Per-task tests are not corrected for multiplicity
+  (the pooled "average" is the primary comparison).
+- **Seed-aware test of the pooled difference** (:func:`cluster_test`): the episodes of one
+  trained policy are not independent draws of the method (they share its training seed). The
+  pairs are grouped in clusters, one per (task, policy seed), the unit that is trained once;
+  under the null hypothesis that the two training procedures are exchangeable, swapping which
+  policy is which flips the sign of a cluster's difference. The p-value is that sign-flip
+  permutation test of the pooled difference (exact over all 2^k flips up to k = 16 clusters,
+  else 20,000 seeded random flips), the interval a percentile bootstrap over clusters, and the
+  power is that of a two-sided 5% test against a true difference of 0.05 with the clusters'
+  standard error (normal approximation). With k clusters the smallest p-value possible is
+  2 / 2^k: one seed of five tasks (k = 5) can never reach 0.05, so the verdict says "too few
+  clusters" instead; three seeds (k = 15) can. The pooled verdict follows this test.
 """
 
 from __future__ import annotations
@@ -25,9 +36,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
 from scipy.stats import binomtest, norm
 
 ALPHA = 0.05
+EFFECT = 0.05  # the difference whose power each comparison reports
+EXACT_UP_TO = 16  # clusters: all 2^k sign flips; beyond, random flips
+RANDOM_FLIPS = 20_000
+BOOTSTRAP_ROUNDS = 10_000
 
 
 def wilson(successes: int, n: int, z: float) -> tuple[float, float]:
@@ -90,6 +106,64 @@ def describe(stats: dict, first: str = "HRP", second: str = "base") -> str:
     head = (f"{first} − {second} = {stats['delta']:+.2f} (95% CI {stats['ci_low']:+.2f} to {stats['ci_high']:+.2f}; "
             f"exact McNemar p = {stats['p_value']:.3g}; {stats['only_first']} pairs only {first} succeeds, "
             f"{stats['only_second']} only {second}, n = {stats['n']} pairs)")
+    if stats["verdict"] == "not distinguishable":
+        return f"{head}: not distinguishable at this sample size."
+    return f"{head}: {first} is {stats['verdict']} than {second} (p < {ALPHA:g})."
+
+
+def cluster_test(clusters: Sequence[tuple[Sequence[bool], Sequence[bool]]], seed: int = 0) -> dict:
+    """The seed-aware test of ``first`` minus ``second`` pooled over ``clusters`` (one ``(first
+    outcomes, second outcomes)`` per (task, policy seed), aligned by start): the pooled
+    difference, the sign-flip permutation p-value, a cluster-bootstrap 95% interval, the number of
+    clusters, the smallest p-value they allow and the power against :data:`EFFECT` (module
+    docstring)."""
+    sums, sizes = [], []
+    for first, second in clusters:
+        if len(first) != len(second) or not len(first):
+            raise ValueError(f"a cluster's outcomes must align and be non-empty: {len(first)} vs {len(second)}")
+        sums.append(sum(int(x) - int(y) for x, y in zip(first, second)))
+        sizes.append(len(first))
+    k = len(sums)
+    if k == 0:
+        raise ValueError("cluster_test needs at least one cluster")
+    d, n = np.asarray(sums, float), np.asarray(sizes, float)
+    delta = float(d.sum() / n.sum())
+    rng = np.random.default_rng(seed)
+    if k <= EXACT_UP_TO:
+        signs = 1 - 2 * ((np.arange(2**k)[:, None] >> np.arange(k)) & 1)
+    else:
+        signs = rng.choice([-1, 1], size=(RANDOM_FLIPS, k))
+    flipped = np.abs(signs @ d) / n.sum()
+    p_value = float(np.mean(flipped >= abs(delta) - 1e-12))
+    picks = rng.integers(0, k, size=(BOOTSTRAP_ROUNDS, k))
+    boot = d[picks].sum(1) / n[picks].sum(1)
+    low, high = (float(v) for v in np.quantile(boot, [0.025, 0.975]))
+    per_cluster = d / n
+    se = float(per_cluster.std(ddof=1) / math.sqrt(k)) if k > 1 else float("nan")
+    z = float(norm.ppf(1 - ALPHA / 2))
+    if k < 2 or not math.isfinite(se):
+        power = None
+    elif se == 0:
+        power = 1.0
+    else:
+        power = float(norm.cdf(EFFECT / se - z) + norm.cdf(-EFFECT / se - z))
+    smallest = 2.0 / 2**k if k <= EXACT_UP_TO else 1.0 / RANDOM_FLIPS
+    if smallest >= ALPHA:
+        call = "too few clusters"
+    else:
+        call = verdict(delta, p_value)
+    return {"delta": delta, "p_value": p_value, "ci_low": low, "ci_high": high, "clusters": k,
+            "smallest_p": smallest, "power_at_0.05": None if power is None else round(power, 4), "verdict": call}
+
+
+def describe_clustered(stats: dict, first: str = "HRP", second: str = "base") -> str:
+    """One sentence for :func:`cluster_test`'s result."""
+    power = "—" if stats["power_at_0.05"] is None else f"{stats['power_at_0.05']:.2f}"
+    head = (f"{first} − {second} = {stats['delta']:+.2f} (cluster bootstrap 95% CI {stats['ci_low']:+.2f} to "
+            f"{stats['ci_high']:+.2f}; seed-aware permutation p = {stats['p_value']:.3g} over {stats['clusters']} "
+            f"(task, seed) clusters; power for a 0.05 difference {power})")
+    if stats["verdict"] == "too few clusters":
+        return f"{head}: too few clusters to test (smallest possible p = {stats['smallest_p']:.3g}; add seeds)."
     if stats["verdict"] == "not distinguishable":
         return f"{head}: not distinguishable at this sample size."
     return f"{head}: {first} is {stats['verdict']} than {second} (p < {ALPHA:g})."

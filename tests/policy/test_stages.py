@@ -20,7 +20,7 @@ TASK = "button-press-topdown-v3"
 def test_robot_stages_end_to_end(write_params, tmp_path):
     runner = CliRunner()
     sim = {"tasks": [TASK], "camera": "top_cap2", "image_size": 48, "demos_per_task": 2, "eval_episodes": 1,
-           "eval_batch": 2, "references": ["proprio", "random"], "seed": 0, "workers": 1}
+           "eval_batch": 2, "references": ["proprio", "random", "pose"], "seed": 0, "workers": 1}
     policy = {"encoder_mode": "frozen", "steps": 40, "batch_size": 16, "lr": 1e-3, "weight_decay": 1e-4,
               "hidden": [32, 32], "dropout": 0.2, "modes": 5, "augment": True, "bf16": False,
               "log_every": 10, "checkpoint_every": 1000}
@@ -44,6 +44,13 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
                                          str(tmp_path / "demos"), "--out",
                                          str(tmp_path / "policies" / reference / f"seed-{seed}")])
             assert result.exit_code == 0, result.output
+    for seed in (0, 1):  # the privileged ceiling: the true object and goal pose, no image
+        result = runner.invoke(app, ["train-policy", "--params", params, "--encoder", str(tmp_path / "base"),
+                                     "--reference", "pose", "--task", TASK, "--seed", str(seed), "--demos",
+                                     str(tmp_path / "demos"), "--out", str(tmp_path / "policies" / "pose" / f"seed-{seed}")])
+        assert result.exit_code == 0 and "true object and goal pose" in result.output, result.output
+    meta = json.loads((tmp_path / "policies" / "pose" / "seed-0" / TASK / "policy.json").read_text())
+    assert meta["reference"] == "pose" and meta["embed_dim"] == 17
     assert (tmp_path / "policies" / "random" / "seed-0" / TASK / "encoder" / "encoder.safetensors").exists()
     weights = [safetensors.torch.load_file(tmp_path / "policies" / "hrp" / f"seed-{s}" / TASK / "policy.safetensors")
                for s in (0, 1)]
@@ -61,17 +68,21 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     assert result.exit_code == 0, result.output
     assert "over 2 seed(s) x 1 episodes" in result.output
     table = json.loads((out / "eval.json").read_text())
-    assert set(table) == {"base", "hrp", "proprio", "random"}
+    assert set(table) == {"base", "hrp", "proprio", "random", "pose"}
     paired = json.loads((out / "paired.json").read_text())["hrp-base"]
     assert paired["average"]["n"] == 2 and "p_value" in paired[TASK] and "Paired over (seed, start)" in result.output
     for row in table.values():
         assert set(row) == {TASK, "average"} and row[TASK]["n"] == 2  # 2 seeds x 1 episode, pooled
         assert 0 <= row[TASK]["mean"] <= 1 and row["average"]["n"] == 2
+        floor, ceiling = table["proprio"][TASK]["mean"], table["pose"][TASK]["mean"]
+        expected = (row[TASK]["mean"] - floor) / (ceiling - floor) if ceiling > floor else None
+        assert row[TASK]["gap_closed"] == (expected if expected is None else pytest.approx(expected, abs=1e-4))
     rows = json.loads((out / "rows.json").read_text())
-    assert len(rows) == 8 and {r["encoder"] for r in rows} == {"base", "hrp", "proprio", "random"}
+    assert len(rows) == 10 and {r["encoder"] for r in rows} == {"base", "hrp", "proprio", "random", "pose"}
     assert {r["policy_seed"] for r in rows} == {0, 1}
     starts = {(r["encoder"], r["policy_seed"]): r["start_seed"] for r in rows}
-    assert starts["base", 0] == starts["hrp", 0] == starts["proprio", 0] == starts["random", 0] != starts["hrp", 1]
+    assert starts["base", 0] == starts["hrp", 0] == starts["proprio", 0] == starts["random", 0] == starts["pose", 0]
+    assert starts["hrp", 0] != starts["hrp", 1]
     # A seed without its trained policies: one clear error, no traceback.
     (tmp_path / "more").mkdir()
     missing = write_params(sim=sim, policy=policy, seeds=[0, 1, 2], folder=tmp_path / "more")

@@ -64,3 +64,23 @@ def test_each_episode_seeds_the_agent_with_its_start_so_outcomes_do_not_depend_o
     (a, results_a), (b, results_b) = runs
     assert a.seeds == b.seeds == eval_starts(0, 2) == [r.seed for r in results_a]
     assert all(np.array_equal(x, y) for x, y in zip(a.actions, b.actions, strict=True))
+
+
+def test_gap_closed_by_hand():
+    """(row - proprio) / (pose - proprio) per cell; no gap to close: None; no ceiling row: untouched."""
+    from hrp_pipeline.evaluation import add_gap_closed, format_table
+
+    def cell(mean):
+        return {"mean": mean, "stderr": 0.0, "n": 10}
+
+    table = {"base": {"t": cell(0.5), "u": cell(0.3), "average": cell(0.4)},
+             "proprio": {"t": cell(0.2), "u": cell(0.3), "average": cell(0.25)},
+             "pose": {"t": cell(0.8), "u": cell(0.3), "average": cell(0.55)}}
+    add_gap_closed(table)
+    assert table["base"]["t"]["gap_closed"] == 0.5  # 0.3 of a 0.6 gap
+    assert table["base"]["u"]["gap_closed"] is None  # pose no better than no image: nothing to close
+    assert table["base"]["average"]["gap_closed"] == 0.5
+    assert table["proprio"]["t"]["gap_closed"] == 0 and table["pose"]["t"]["gap_closed"] == 1
+    text = format_table(table, ["t", "u"])
+    assert "share of the gap closed" in text and "+0.50" in text
+    assert add_gap_closed({"base": {"t": cell(0.5)}}) == {"base": {"t": cell(0.5)}}

@@ -49,6 +49,10 @@ def test_expert_solves_the_task(task):
     assert episode.proprio.shape == (len(episode), 4) and episode.proprio.dtype == np.float32
     assert episode.actions.shape == (len(episode), 4) and episode.actions.dtype == np.float32
     assert np.abs(episode.actions).max() <= 1.0
+    # The state's first entries are the proprioception; the goal is observable (not zeros).
+    assert episode.states.shape == (len(episode), 39)
+    np.testing.assert_allclose(episode.states[:, :4], episode.proprio, rtol=1e-6)
+    assert np.abs(episode.states[:, 36:39]).max() > 0
     assert episode.images[0].std() > 10 and episode.images[-1].std() > 10
     # The hand moves during the episode, and the images show it.
     assert np.linalg.norm(episode.proprio[-1, :3] - episode.proprio[0, :3]) > 0.02

@@ -43,3 +43,25 @@ def test_the_interval_covers_the_true_difference_about_95_percent_of_the_time_at
         low, high = newcombe_paired(int(a), int(b), int(c), int(d))
         covered += low <= 0.15 <= high
     assert 0.92 <= covered / reps <= 0.99
+
+
+def test_cluster_test_by_hand():
+    """Sign flips of per-cluster sums: (+2, +1, -1) of 4 pairs each is +2/12; |sum| >= 2 in 6 of
+    the 8 flips, p = 0.75; 3 clusters cannot reach 0.05 (smallest p 2/8)."""
+    from hrp_pipeline.sim.paired import cluster_test
+
+    def cluster(only_first: int, only_second: int, n: int = 4):
+        first = [True] * only_first + [False] * only_second + [True] * (n - only_first - only_second)
+        second = [False] * only_first + [True] * only_second + [True] * (n - only_first - only_second)
+        return first, second
+
+    stats = cluster_test([cluster(2, 0), cluster(1, 0), cluster(0, 1)])
+    assert stats["delta"] == pytest.approx(2 / 12) and stats["p_value"] == pytest.approx(0.75)
+    assert stats["clusters"] == 3 and stats["smallest_p"] == pytest.approx(0.25)
+    assert stats["verdict"] == "too few clusters"
+    # Six clusters, each +2 of 4: only the all-plus and all-minus flips reach 12: p = 2/64.
+    stats = cluster_test([cluster(2, 0)] * 6)
+    assert stats["p_value"] == pytest.approx(2 / 64) and stats["verdict"] == "better"
+    assert stats["ci_low"] == stats["ci_high"] == pytest.approx(0.5) and stats["power_at_0.05"] == 1.0
+    # The same 24 pairs as one cluster would be "significant" to McNemar, not to the seed-aware test.
+    assert cluster_test([cluster(12, 0, 24)])["verdict"] == "too few clusters"

@@ -1,0 +1,178 @@
+"""The ``probe`` stage: what a frozen embedding knows about where things are.
+
+For each encoder and task, the demo frames are embedded exactly as the policy embeds them
+(:meth:`BCPolicy.embed_frozen`, with the precision ``policy.embed_bf16`` resolves to), and a
+ridge regression reads three positions out of the embedding: the **object** (MetaWorld's first
+object), the **goal** and the **hand** (end effector), each xyz from the frame's MuJoCo state
+(:mod:`hrp_pipeline.sim.state`). Cross-validated by episode: :class:`~sklearn.model_selection.GroupKFold`
+over the demos, so frames of one episode are never both fitted and scored (neighbouring frames
+are nearly the same picture; a split by frame would score memory, not knowledge). The ridge
+penalty is chosen inside each training split, again by episode (nested), per target.
+
+Score: the cross-validated R^2 of each target, ``1 - SSE / SST`` over x, y and z together, with
+every frame predicted by the fold that did not see its episode (``None`` where the target does
+not vary over the demos). 1: the embedding says exactly where the thing is; 0: no better than
+the mean position; below 0: worse. Beside ``base`` and ``hrp``, the control ``random`` (a
+random-init encoder of the base's architecture) says what an embedding of no learned features
+scores, since a random ViT still carries some of where bright patches are.
+
+What it cannot show: a linear read-out is a lower bound on what the embedding holds, and the
+policy's MLP may use what a linear probe misses (or fail to use what it finds).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from hrp_pipeline.config import from_mapping
+
+TARGETS = ("object", "goal", "hand")
+RANDOM_PROBE_SEED = 0  # the control encoder's weights: random_encoder_like(base, this + the policies' offset)
+
+
+@dataclass(frozen=True)
+class ProbeConfig:
+    folds: int = 5  # episode folds (at most the number of demos)
+    alphas: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0)  # ridge penalties tried
+    frame_stride: int = 2  # every n-th demo frame (neighbours are nearly the same picture)
+
+    PARAMS: ClassVar[tuple[str, ...]] = ("probe", "policy.embed_bf16", "sim.tasks")
+
+    def __post_init__(self) -> None:
+        if self.folds < 2:
+            raise ValueError(f"folds must be >= 2, got {self.folds}")
+        if not self.alphas or any(a <= 0 for a in self.alphas):
+            raise ValueError(f"alphas must be positive, got {list(self.alphas)}")
+        if self.frame_stride < 1:
+            raise ValueError(f"frame_stride must be >= 1, got {self.frame_stride}")
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> ProbeConfig:
+        return from_mapping(cls, params.get("probe"), "probe")
+
+
+def _ridge_predictions(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray,
+                       alphas: tuple[float, ...]) -> list[np.ndarray]:
+    """One ridge fit per alpha (features standardised on the training rows): test predictions."""
+    from sklearn.linear_model import Ridge
+
+    mean, std = x_train.mean(0), x_train.std(0)
+    std = np.where(std < 1e-8, 1.0, std)
+    a, b = (x_train - mean) / std, (x_test - mean) / std
+    return [Ridge(alpha=alpha).fit(a, y_train).predict(b) for alpha in alphas]
+
+
+def cross_validated_r2(features: np.ndarray, targets: dict[str, np.ndarray], groups: np.ndarray,
+                       config: ProbeConfig = ProbeConfig()) -> dict[str, float | None]:
+    """Cross-validated R^2 per target (module docstring): outer folds by ``groups`` (episodes),
+    the penalty of each target chosen by inner folds of the training episodes."""
+    from sklearn.model_selection import GroupKFold
+
+    features = np.asarray(features, np.float64)
+    n_groups = len(np.unique(groups))
+    if n_groups < 3:
+        raise ValueError(f"the probe needs at least 3 episodes to fold by episode, got {n_groups}")
+    y = np.concatenate([targets[t] for t in TARGETS], axis=1)  # (N, 9): x, y, z per target
+    columns = {t: slice(3 * i, 3 * i + 3) for i, t in enumerate(TARGETS)}
+    predicted = np.zeros_like(y)
+    outer = GroupKFold(n_splits=min(config.folds, n_groups))
+    for train, test in outer.split(features, y, groups):
+        inner_groups = groups[train]
+        inner = GroupKFold(n_splits=min(config.folds, len(np.unique(inner_groups))))
+        sse = np.zeros((len(config.alphas), y.shape[1]))
+        for fit, held in inner.split(features[train], y[train], inner_groups):
+            for i, pred in enumerate(_ridge_predictions(features[train][fit], y[train][fit], features[train][held],
+                                                        config.alphas)):
+                sse[i] += ((y[train][held] - pred) ** 2).sum(0)
+        fits = _ridge_predictions(features[train], y[train], features[test], config.alphas)
+        for target, cols in columns.items():
+            best = int(np.argmin(sse[:, cols].sum(1)))
+            predicted[test, cols] = fits[best][:, cols]
+    scores: dict[str, float | None] = {}
+    for target, cols in columns.items():
+        sst = ((y[:, cols] - y[:, cols].mean(0)) ** 2).sum()
+        sse_total = ((y[:, cols] - predicted[:, cols]) ** 2).sum()
+        scores[target] = round(float(1 - sse_total / sst), 4) if sst > 1e-12 else None
+    return scores
+
+
+def _episode_of_rows(episode_ends: np.ndarray) -> np.ndarray:
+    ends = np.asarray(episode_ends, np.int64)
+    return np.repeat(np.arange(len(ends)), np.diff(np.concatenate([[0], ends])))
+
+
+def probe_task(embed, demos_path: Path, config: ProbeConfig) -> dict[str, float | None]:
+    """R^2 per target on one task's demos; ``embed`` maps ``(N, S, S, 3)`` uint8 frames to ``(N, D)``."""
+    from hrp_pipeline import contract
+    from hrp_pipeline.sim.state import probe_targets
+
+    demos = contract.open_demos(demos_path)
+    rows = np.arange(0, demos["actions"].shape[0], config.frame_stride)
+    groups = _episode_of_rows(demos["episode_ends"][:])[rows]
+    features = embed(demos["images"][:][rows])
+    return cross_validated_r2(features, probe_targets(demos["states"][:][rows]), groups, config)
+
+
+def _mean_row(rows: list[dict[str, float | None]]) -> dict[str, float | None]:
+    out = {}
+    for target in TARGETS:
+        values = [r[target] for r in rows if r[target] is not None]
+        out[target] = round(float(np.mean(values)), 4) if values else None
+    return out
+
+
+def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, tasks: list[str], out_path: Path,
+              embed_bf16: bool | str = "auto") -> dict:
+    """Probe every encoder (``name -> native encoder dir``; plus the ``random`` control of the
+    first one's architecture) on every task; write ``out_path`` as ``{encoder: {task: {target:
+    R^2}, "average": {target: mean over tasks}}}`` and return it."""
+    import torch
+    from tqdm import tqdm
+
+    from hrp_pipeline import contract
+    from hrp_pipeline.encoders.checkpoints import load_encoder
+    from hrp_pipeline.policy.policy import BCPolicy
+    from hrp_pipeline.policy.train import RANDOM_ENCODER_SEED_OFFSET, _embed_demos, random_encoder_like
+    from hrp_pipeline.precision import announce, resolve_bf16
+
+    bf16 = resolve_bf16(embed_bf16)
+    announce("probe: embedding", bf16)
+    loaded = {name: load_encoder(Path(path), "native") for name, path in encoders.items()}
+    first = next(iter(loaded.values()))
+    loaded["random"] = random_encoder_like(first, RANDOM_PROBE_SEED + RANDOM_ENCODER_SEED_OFFSET)
+    table: dict[str, dict] = {}
+    with tqdm(total=len(loaded) * len(tasks), desc="probe: ridge read-outs", unit="task") as bar:
+        for name, encoder in loaded.items():
+            policy = BCPolicy(encoder.embed_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
+
+            def embed(images: np.ndarray, policy=policy) -> np.ndarray:
+                return _embed_demos(policy, images).numpy()
+
+            table[name] = {}
+            for task in tasks:
+                torch.manual_seed(0)
+                table[name][task] = probe_task(embed, contract.demos_path(demos_dir, task), config)
+                bar.update()
+            table[name]["average"] = _mean_row([table[name][t] for t in tasks])
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(table, indent=2) + "\n"
+    contract.replace_atomically(out_path, lambda tmp: tmp.write_text(text))
+    return table
+
+
+def format_probe(table: dict, tasks: list[str]) -> str:
+    """The probe's R^2 as text: one line per (encoder, target), tasks as columns."""
+    short = [t.removesuffix("-v3") for t in tasks]
+    width = max(10, *(len(s) for s in short))
+    lines = ["probe R^2      " + "  ".join(f"{s:>{width}}" for s in short) + f"  {'average':>{width}}"]
+    for name, row in table.items():
+        for target in TARGETS:
+            cells = ["-" if row[k][target] is None else f"{row[k][target]:+.2f}" for k in [*tasks, "average"]]
+            lines.append(f"{name:<7} {target:<6} " + "  ".join(f"{c:>{width}}" for c in cells))
+    return "\n".join(lines)

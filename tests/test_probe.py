@@ -1,0 +1,81 @@
+"""The probe: cross-validated by episode (the split that matters), on hand-made features with a
+known answer, and the stage end to end on real MuJoCo demos."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from hrp_pipeline.probe import ProbeConfig, _episode_of_rows, cross_validated_r2
+
+
+def _episodes(n_episodes=8, per=30, seed=0):
+    rng = np.random.default_rng(seed)
+    groups = np.repeat(np.arange(n_episodes), per)
+    goal = rng.normal(size=(n_episodes, 3))[groups]  # constant within an episode, as a goal is
+    hand = rng.normal(size=(len(groups), 3))
+    obj = rng.normal(size=(len(groups), 3))
+    return groups, {"object": obj, "goal": goal, "hand": hand}, rng
+
+
+def test_a_linear_code_of_the_positions_scores_near_one_and_noise_near_zero():
+    groups, targets, rng = _episodes()
+    mix = rng.normal(size=(9, 40))
+    y = np.concatenate([targets[t] for t in ("object", "goal", "hand")], axis=1)
+    scores = cross_validated_r2(y @ mix + 0.01 * rng.normal(size=(len(y), 40)), targets, groups)
+    assert all(v > 0.99 for v in scores.values()), scores
+    scores = cross_validated_r2(rng.normal(size=(len(y), 40)), targets, groups)
+    assert all(v < 0.05 for v in scores.values()), scores
+
+
+def test_folds_by_episode_so_an_episode_fingerprint_does_not_count_as_knowing_the_goal():
+    """Features that only say which episode a frame is from would predict a per-episode goal
+    perfectly under a split by frame; by episode, they know nothing about an unseen episode."""
+    groups, targets, _ = _episodes()
+    fingerprint = np.eye(8)[groups]
+    by_episode = cross_validated_r2(fingerprint, targets, groups)
+    by_frame = cross_validated_r2(fingerprint, targets, np.arange(len(groups)) % 5)  # frames shuffled into folds
+    assert by_frame["goal"] > 0.95 and by_episode["goal"] < 0.05
+
+
+def test_a_constant_target_has_no_score_and_few_episodes_are_refused():
+    groups, targets, rng = _episodes()
+    targets["goal"] = np.zeros_like(targets["goal"])
+    assert cross_validated_r2(rng.normal(size=(len(groups), 5)), targets, groups)["goal"] is None
+    with pytest.raises(ValueError, match="at least 3 episodes"):
+        cross_validated_r2(rng.normal(size=(20, 5)), {k: v[:20] for k, v in targets.items()}, np.repeat([0, 1], 10))
+    assert list(_episode_of_rows(np.array([2, 5]))) == [0, 0, 1, 1, 1]
+    with pytest.raises(ValueError, match="folds"):
+        ProbeConfig(folds=1)
+
+
+@pytest.mark.render
+@pytest.mark.slow
+def test_probe_stage_on_real_demos(write_params, tmp_path):
+    from hrp_pipeline.encoders.checkpoints import save_native
+    from hrp_pipeline.encoders.vit import VisionTransformer
+    from hrp_pipeline.sim.config import SimConfig
+    from hrp_pipeline.sim.demos import run_demos
+    from stages.cli import app
+
+    task = "button-press-topdown-v3"
+    run_demos(SimConfig(tasks=(task,), image_size=32, demos_per_task=3, workers=1), tmp_path / "demos")
+    for name in ("base", "hrp"):
+        torch.manual_seed(len(name))
+        save_native(VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32), tmp_path / name)
+    params = write_params(sim={"tasks": [task]}, probe={"folds": 3, "frame_stride": 4})
+    result = CliRunner().invoke(app, ["probe", "--params", str(params), "--encoder", f"base={tmp_path / 'base'}",
+                                      "--encoder", f"hrp={tmp_path / 'hrp'}", "--demos", str(tmp_path / "demos"),
+                                      "--metrics", str(tmp_path / "probe.json")])
+    assert result.exit_code == 0, result.output
+    assert "probe: embedding in float32" in result.output or "probe: embedding in bfloat16" in result.output
+    table = json.loads((tmp_path / "probe.json").read_text())
+    assert set(table) == {"base", "hrp", "random"}
+    for row in table.values():
+        assert set(row) == {task, "average"}
+        assert set(row[task]) == {"object", "goal", "hand"}
+        # The hand moves in every demo: a score exists, at most 1 (held-out episodes can score below 0).
+        assert row[task]["hand"] is not None and row[task]["hand"] <= 1
+    assert "probe R^2" in result.output and "hand" in result.output
