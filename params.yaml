@@ -51,7 +51,7 @@ ingest:
     video_subdir: v2/full_scale
 
 detect:
-  detector: classical      # classical | doh | doh_arrays | epic_hoa
+  detector: classical      # classical | doh | doh_arrays | epic_hoa | truth (synthetic/sim_play ground truth: a reference)
   workers: 2               # worker processes
   cache_dir: .cache/detect # per-clip cache, kept across `dvc repro` runs (see docs/detections.md)
   max_hand_box_share: 0.5  # any detector: a hand box over this share of the frame is dropped (counted)

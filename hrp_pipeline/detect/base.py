@@ -26,6 +26,7 @@ class ClipInfo:
     video_path: str | None
     start_sec: float
     fps: float
+    source: str = ""  # the manifest's source: synthetic | sim_play | video_dir | ego4d
 
     @classmethod
     def from_row(cls, row: pd.Series) -> ClipInfo:
@@ -37,6 +38,7 @@ class ClipInfo:
             video_path=None if pd.isna(row.video_path) else str(row.video_path),
             start_sec=float(row.start_sec),
             fps=float(row.fps),
+            source=str(getattr(row, "source", "")),
         )
 
 

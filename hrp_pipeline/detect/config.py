@@ -14,6 +14,7 @@ from hrp_pipeline.detect.classical import ClassicalConfig, ClassicalDetector
 from hrp_pipeline.detect.doh import DetectionInputError
 from hrp_pipeline.detect.doh_arrays import DohArraysConfig
 from hrp_pipeline.detect.doh_detector import DohConfig, DohDetector
+from hrp_pipeline.detect.truth import TruthConfig, TruthDetector
 from hrp_pipeline.detect.epic_hoa import EpicHoaConfig
 from hrp_pipeline.detect.types import ClipDetections
 
@@ -73,7 +74,7 @@ class EpicHoaDetector(Detector):
                                     clip.frame_hw, self.config, clip_id=clip.clip_id)
 
 
-DETECTORS = ("classical", "doh", "doh_arrays", "epic_hoa")
+DETECTORS = ("classical", "doh", "doh_arrays", "epic_hoa", "truth")
 
 
 @dataclass(frozen=True)
@@ -110,6 +111,8 @@ class DetectConfig:
         """The configured detector; relative paths are taken from ``base_dir``."""
         if self.detector == "classical":
             return ClassicalDetector(self.classical)
+        if self.detector == "truth":
+            return TruthDetector(TruthConfig())
         if self.detector == "doh":
             return DohDetector(self.doh, Path(base_dir))
         section = getattr(self, self.detector)

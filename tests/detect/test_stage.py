@@ -189,3 +189,29 @@ def test_any_detectors_huge_hand_box_is_dropped_and_counted():
     kept = drop_implausible(ClipDetections("c", hands), (96, 128), max_hand_box_share=0.5)
     assert kept.hands == hands[1:]
     assert kept.skipped == {"implausible_hand_box": 1}
+
+
+def test_truth_detector_writes_the_ground_truth_as_detections(project):
+    """detector truth (a reference): the detections are the synthetic ground truth, so their
+    accuracy against it is perfect."""
+    root, setup, detect = project
+    result = detect(setup(detect={"detector": "truth", "workers": 1}))
+    assert result.exit_code == 0, result.output
+    metrics = json.loads((root / "metrics" / "detect.json").read_text())
+    assert metrics["hand_box_iou_median"] == pytest.approx(1.0) and metrics["contact_state_accuracy"] == 1.0
+    assert metrics["wrist_error_px_median"] == pytest.approx(0.0, abs=1e-3)
+    table = read_detections(root / "dets", root / "clips")
+    assert table.groupby("clip_id").frame_index.nunique().eq(32).all()  # one hand in every frame
+
+
+def test_truth_detector_refuses_a_video_source_in_one_line(project, write_video, write_params):
+    root, _, detect = project
+    write_video(root / "videos" / "a.mp4", n_frames=40, fps=10.0, size=(64, 64))
+    params = write_params({"source": "video_dir", "video_dir": {"path": str(root / "videos"), "clips_csv": ""},
+                           "fps": 10}, detect={"detector": "truth", "workers": 1})
+    assert run("ingest", "--params", params, "--out", root / "clips").exit_code == 0
+    result = detect(params)
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    line = result.output.strip().splitlines()[-1]
+    assert line.startswith("error: ") and "detector 'truth'" in line and "video_dir" in line
+    assert not (root / "dets").exists()
