@@ -101,7 +101,7 @@ def main() -> None:
     torch.manual_seed(0)
     encoder = vit("tiny", image_size=112)
     bf16 = resolve_bf16({"auto": "auto", "bf16": True, "fp32": False}[args.precision], device)
-    policy = BCPolicy(encoder.embed_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
+    policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
     policy.fit_normaliser(np.random.default_rng(0).normal(size=(16, 4)), np.random.default_rng(1).uniform(-1, 1, (16, 4)))
     policy.to(device).eval()
     envs = [make_env(args.task, seed=0, image_size=args.image_size) for _ in range(args.batch)]

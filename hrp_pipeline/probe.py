@@ -148,7 +148,7 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
     table: dict[str, dict] = {}
     with tqdm(total=len(loaded) * len(tasks), desc="probe: ridge read-outs", unit="task") as bar:
         for name, encoder in loaded.items():
-            policy = BCPolicy(encoder.embed_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
+            policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
 
             def embed(images: np.ndarray, policy=policy) -> np.ndarray:
                 return _embed_demos(policy, images).numpy()

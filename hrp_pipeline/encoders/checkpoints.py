@@ -65,7 +65,7 @@ import torch
 from hrp_pipeline.contract import replace_atomically
 from hrp_pipeline.encoders.files import CheckpointError, TorchScriptState, read_checkpoint
 from hrp_pipeline.encoders.hf import read_hf
-from hrp_pipeline.encoders.vit import IMAGENET_MEAN, IMAGENET_STD, VisionTransformer, resize_pos_embed
+from hrp_pipeline.encoders.vit import IMAGENET_MEAN, IMAGENET_STD, POOLS, VisionTransformer, resize_pos_embed
 
 __all__ = [
     "CLIP_MEAN", "CLIP_STD", "CheckpointError", "FORMATS", "LoadReport", "NATIVE_FORMAT",
@@ -446,6 +446,9 @@ def read_native_metadata(path: str | os.PathLike) -> dict:
         found = sorted(arch) if isinstance(arch, dict) else arch
         raise CheckpointError(f"{where}: 'arch' must have exactly the keys {list(NATIVE_ARCH_KEYS)}, got {found}")
     meta["normalisation"] = _check_normalisation(meta.get("normalisation"), where)
+    meta["pool"] = meta.get("pool", "cls")
+    if meta["pool"] not in POOLS:
+        raise CheckpointError(f"{where}: 'pool' must be one of {', '.join(POOLS)}, got {meta['pool']!r}")
     if not isinstance(meta.get("source", {}), dict):
         raise CheckpointError(f"{where}: 'source' must be a JSON object")
     return meta
@@ -472,6 +475,8 @@ def save_native(
     )
     meta = {"format": NATIVE_FORMAT, "version": NATIVE_VERSION, "arch": model.arch,
             "normalisation": norm, "source": dict(source or {})}
+    if model.pool != "cls":  # how the embedding is read (vit.POOLS); files without it read the CLS token
+        meta["pool"] = model.pool
     try:
         text = json.dumps(meta, indent=2) + "\n"
     except TypeError as error:
@@ -492,6 +497,7 @@ def _load_native(path: Path, image_size: int | None, num_heads: int | None) -> V
     state, _ = _unwrap(read_checkpoint(weights), weights, "native", wrapped=False)
     norm = meta["normalisation"]
     model = _build(state, meta["arch"], (norm["mean"], norm["std"]), where, image_size)
+    model.pool = meta["pool"]
     model.load_report = LoadReport(str(path), "native", (), model.arch, meta["arch"]["image_size"])
     return model
 

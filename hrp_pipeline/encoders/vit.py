@@ -43,7 +43,7 @@ import torch.nn.functional as F
 from torch import nn
 
 __all__ = [
-    "ACTIVATIONS", "IMAGENET_MEAN", "IMAGENET_STD", "VIT_SIZES", "VisionTransformer",
+    "ACTIVATIONS", "IMAGENET_MEAN", "IMAGENET_STD", "POOLS", "VIT_SIZES", "VisionTransformer",
     "expected_layernorm_parameters", "layernorm_parameters", "resize_pos_embed", "vit",
 ]
 
@@ -59,6 +59,12 @@ VIT_SIZES: dict[str, dict[str, int]] = {
 }
 
 ACTIVATIONS = ("gelu", "quick_gelu")
+
+#: How :meth:`VisionTransformer.forward` reads the final tokens into one embedding
+#: (:attr:`VisionTransformer.pool`): ``cls``, the CLS token (width D, the paper's); ``mean``, the
+#: mean patch token (D); ``grid2``, the patch tokens averaged over the 2 x 2 quadrants of the
+#: patch grid, concatenated (4 D), which keeps roughly where things are (docs/experiments.md).
+POOLS = ("cls", "mean", "grid2")
 
 
 class QuickGELU(nn.Module):
@@ -349,11 +355,38 @@ class VisionTransformer(nn.Module):
             x = block(x)
         return self.norm(x)
 
+    @property
+    def pool(self) -> str:
+        """How the final tokens become the embedding (:data:`POOLS`; not a weight: the native
+        format stores it beside the architecture). Default ``cls``."""
+        return getattr(self, "_pool", "cls")
+
+    @pool.setter
+    def pool(self, value: str) -> None:
+        if value not in POOLS:
+            raise ValueError(f"pool must be one of {', '.join(POOLS)}, got {value!r}")
+        self._pool = value
+
+    @property
+    def out_dim(self) -> int:
+        """Width of :meth:`forward`'s embedding: ``embed_dim``, or 4 x it for ``grid2``."""
+        return self.embed_dim * (4 if self.pool == "grid2" else 1)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Normalised ``(B, 3, H, W)`` -> ``(B, D)``: the CLS token after the final norm."""
+        """Normalised ``(B, 3, H, W)`` -> ``(B, out_dim)``: the final tokens (after the final norm)
+        read by :attr:`pool` (the CLS token by default)."""
         patches = self.patch_tokens(x)
         cls = self.cls_token_with_pos().expand(patches.shape[0], -1, -1).to(patches.dtype)
-        return self.encode_tokens(torch.cat([cls, patches], dim=1))[:, 0]
+        tokens = self.encode_tokens(torch.cat([cls, patches], dim=1))
+        if self.pool == "cls":
+            return tokens[:, 0]
+        patch_out = tokens[:, 1:]
+        if self.pool == "mean":
+            return patch_out.mean(dim=1)
+        b, _, d = patch_out.shape
+        grid = self.input_grid(x.shape[2], x.shape[3])
+        maps = patch_out.transpose(1, 2).reshape(b, d, *grid)
+        return F.adaptive_avg_pool2d(maps, 2).flatten(1)  # (B, D * 4): channels of quadrant 0..3
 
     def extra_repr(self) -> str:
         return f"image_size={self.image_size}, patch_size={self.patch_size}, grid={self.grid_size}"

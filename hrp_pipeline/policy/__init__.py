@@ -1,7 +1,7 @@
 """The behaviour-cloning policy: a GMM head, image augmentation, and the policy module.
 
     from hrp_pipeline.policy import BCPolicy, bc_loss
-    policy = BCPolicy(encoder.embed_dim, encoder=encoder, finetune_encoder=True)
+    policy = BCPolicy(encoder.out_dim, encoder=encoder, finetune_encoder=True)
     policy.fit_normaliser(proprio, actions)
     train_loop(policy, optimizer, make_batch, bc_loss, loop)     # batches: image, proprio, action
     action = policy.act({"image": frame, "proprio": proprio})    # (4,) float32 in [-1, 1]

@@ -114,7 +114,7 @@ class BCPolicy(nn.Module):
     """The paper's behaviour-cloning policy; see the module docstring for modes and batch keys.
 
     Args:
-        embed_dim: width of the embedding (the encoder's ``embed_dim`` when one is given).
+        embed_dim: width of the embedding (the encoder's ``out_dim`` when one is given).
         proprio_dim: proprioception entries concatenated to the embedding (0: none).
         action_dim: action entries.
         hidden: MLP widths; each layer is Linear, ReLU, Dropout(``dropout``).
@@ -156,8 +156,8 @@ class BCPolicy(nn.Module):
             raise ValueError(f"hidden widths must be positive, got {tuple(hidden)}")
         if finetune_encoder and encoder is None:
             raise ValueError("finetune_encoder=True needs an encoder")
-        if encoder is not None and encoder.embed_dim != embed_dim:
-            raise ValueError(f"encoder.embed_dim {encoder.embed_dim} != embed_dim {embed_dim}")
+        if encoder is not None and encoder.out_dim != embed_dim:
+            raise ValueError(f"encoder.out_dim {encoder.out_dim} (pool {encoder.pool!r}) != embed_dim {embed_dim}")
         self.embed_dim = embed_dim
         self.proprio_dim = proprio_dim
         self.action_dim = action_dim

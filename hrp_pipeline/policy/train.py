@@ -96,6 +96,7 @@ def random_encoder_like(encoder: VisionTransformer, seed: int) -> VisionTransfor
     finally:
         torch.set_rng_state(state)
     fresh.set_normalisation(**encoder.normalisation)
+    fresh.pool = encoder.pool
     return fresh
 
 
@@ -123,7 +124,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     elif reference == "random":
         encoder = random_encoder_like(encoder, seed + RANDOM_ENCODER_SEED_OFFSET)
     finetune = config.encoder_mode == "finetune" and encoder is not None
-    embed_dim = POSE_DIM if reference == "pose" else encoder.embed_dim if encoder else 0
+    embed_dim = POSE_DIM if reference == "pose" else encoder.out_dim if encoder else 0
     policy = BCPolicy(embed_dim, proprio.shape[1], actions.shape[1], config.hidden,
                       config.dropout, config.modes, encoder=encoder, finetune_encoder=finetune,
                       augment=config.augment and finetune, embed_bf16=config.embed_bf16)

@@ -7,7 +7,7 @@ from typing import Any, ClassVar
 
 from hrp_pipeline.config import from_mapping
 from hrp_pipeline.encoders.checkpoints import FORMATS
-from hrp_pipeline.encoders.vit import VIT_SIZES
+from hrp_pipeline.encoders.vit import POOLS, VIT_SIZES
 from hrp_pipeline.precision import AUTO, check_bf16
 from hrp_pipeline.pretrain.hrp import FINETUNE_SCHEMES, Lambdas
 
@@ -49,12 +49,15 @@ class EncoderConfig:
     format: str = ""  # its layout: mae | vc1 | mvp | dino | hrp | clip | timm | hf | native
     seed: int = 0
     bf16: bool | str = AUTO  # auto | true | false (hrp_pipeline.precision)
+    pool: str = "cls"  # how the embedding is read from the final tokens: cls | mean | grid2 (encoders.vit.POOLS)
     mae: MAEConfig = field(default_factory=MAEConfig)
 
     PARAMS: ClassVar[tuple[str, ...]] = ("encoder",)
 
     def __post_init__(self) -> None:
         check_bf16(self.bf16)
+        if self.pool not in POOLS:
+            raise ValueError(f"pool must be one of {', '.join(POOLS)}, got {self.pool!r}")
         if self.init not in INITS:
             raise ValueError(f"init must be one of {', '.join(INITS)}, got {self.init!r}")
         if self.arch not in VIT_SIZES:

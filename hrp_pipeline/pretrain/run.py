@@ -139,6 +139,8 @@ def run_base_encoder(config: EncoderConfig, clips_dir: Path, out_dir: Path, base
             source.update(mae=asdict(config.mae), clips_manifest_sha256=inputs)
             source["precision"] = train_mae(encoder, config, clips_dir, plots_dir,
                                             cache_root or Path(base_dir) / TRAIN_CACHE, inputs, stop_at)
+    encoder.pool = config.pool  # what HRP's heads and the policies read (not a weight: MAE trains the tokens)
+    source["pool"] = config.pool
     if plots_dir is not None and Distributed.from_env().is_main:
         ensure_plots_dir(plots_dir)
     if Distributed.from_env().is_main:  # under torchrun, one rank writes the result
@@ -237,7 +239,7 @@ def run_pretrain(config: PretrainConfig, base_dir_model: Path, labels_dir: Path,
     image_size = config.image_size or encoder.image_size
     dataset = AffordanceDataset(labels_dir, clips_dir, image_size=image_size)
     contact_modes = dataset.labels["contact"].shape[1] // 2
-    model = HRPModel(encoder, AffordanceHeads(encoder.embed_dim, contact_modes, config.head_hidden)).to(dist.device)
+    model = HRPModel(encoder, AffordanceHeads(encoder.out_dim, contact_modes, config.head_hidden)).to(dist.device)
     trainable = select_trainable(model, config.finetune_scheme)
     optimizer = torch.optim.Adam([*trainable, *model.heads.parameters()], lr=config.lr)
     inputs = file_digest([*Path(base_dir_model).glob("encoder.*"), *contract.LabelsLayout(Path(labels_dir)).shards()])

@@ -401,3 +401,32 @@ def test_layernorm_parameters_of_a_wrapper_and_training_only_them():
     model(images()).sum().backward()
     assert all(p.grad is not None for p in params)
     assert model.blocks[0].attn.qkv.weight.grad is None
+
+
+def test_pools_read_the_final_tokens_and_survive_the_native_format(tmp_path):
+    """cls: the CLS token; mean: the mean patch token; grid2: the patch tokens averaged per 2 x 2
+    quadrant of the grid (4 D). The pool travels in the native metadata (not a weight)."""
+    from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
+
+    torch.manual_seed(0)
+    model = VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=64).eval()
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        patches = model.patch_tokens(x)
+        cls = model.cls_token_with_pos().expand(2, -1, -1)
+        tokens = model.encode_tokens(torch.cat([cls, patches], 1))
+        assert torch.equal(model(x), tokens[:, 0]) and model.out_dim == 32
+        model.pool = "mean"
+        torch.testing.assert_close(model(x), tokens[:, 1:].mean(1))
+        model.pool = "grid2"
+        grid = tokens[:, 1:].reshape(2, 4, 4, 32)  # row-major 4 x 4 patch grid
+        quadrants = [grid[:, :2, :2], grid[:, :2, 2:], grid[:, 2:, :2], grid[:, 2:, 2:]]
+        expected = torch.stack([q.mean(dim=(1, 2)) for q in quadrants], dim=2).flatten(1)  # channel-major
+        out = model(x)
+        assert out.shape == (2, 128) and model.out_dim == 128
+        torch.testing.assert_close(out, expected)
+    save_native(model, tmp_path / "enc")
+    loaded = load_encoder(tmp_path / "enc", "native")
+    assert loaded.pool == "grid2" and loaded.out_dim == 128
+    with pytest.raises(ValueError, match="pool must be one of"):
+        model.pool = "max"
