@@ -141,7 +141,7 @@ encoder:                   # the base encoder HRP starts from (stage base_encode
   seed: 0
   bf16: auto               # bf16 autocast: auto (where the device has native bf16: AMX, AVX512-BF16, CUDA;
                            #   fp32 elsewhere, 5-20x faster there) | true | false (hrp_pipeline/precision.py)
-  pool: cls                # how the embedding is read from the final tokens, for HRP's heads and the policies
+  pool: grid2              # how the embedding is read from the final tokens, for HRP's heads and the policies
                            #   alike: cls (the paper's) | mean (of the patch tokens) | grid2 (patch tokens per
                            #   2x2 quadrant, 4x wider: keeps where things are; docs/experiments.md)
   mae:                     # the standard MAE recipe, at small scale

@@ -177,7 +177,7 @@ def _train_one(job: tuple) -> dict:
     from hrp_pipeline.pretrain.run import DvcLiveLogger
 
     config, encoder_dir, demos_dir, task, out_dir, seed, reference, plots = job
-    if config.encoder_mode == "frozen" or reference == "proprio":
+    if config.encoder_mode == "frozen" or reference in ("proprio", "pose"):
         # Only small MLP steps: one thread is as fast, and two spin badly on a busy machine
         # (measured under load: 24 ms vs 437 ms per step). Workers run one thread anyway.
         torch.set_num_threads(1)

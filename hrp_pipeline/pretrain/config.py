@@ -49,7 +49,7 @@ class EncoderConfig:
     format: str = ""  # its layout: mae | vc1 | mvp | dino | hrp | clip | timm | hf | native
     seed: int = 0
     bf16: bool | str = AUTO  # auto | true | false (hrp_pipeline.precision)
-    pool: str = "cls"  # how the embedding is read from the final tokens: cls | mean | grid2 (encoders.vit.POOLS)
+    pool: str = "grid2"  # how the embedding is read from the final tokens: cls | mean | grid2 (encoders.vit.POOLS)
     mae: MAEConfig = field(default_factory=MAEConfig)
 
     PARAMS: ClassVar[tuple[str, ...]] = ("encoder",)
