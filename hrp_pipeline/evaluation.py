@@ -190,6 +190,22 @@ def add_gap_closed(table: dict) -> dict:
     return table
 
 
+#: The tasks a blind policy cannot solve from the demos (no image reached at most 0.25 on each in
+#: the study), where a representation can show: the summary line pools them.
+IMAGE_TASKS = ("assembly-v3", "bin-picking-v3", "hammer-v3")
+
+
+def pooled_over(row: dict, tasks: list[str]) -> dict:
+    """One row's success pooled over ``tasks`` from its cells (each a mean over its own n):
+    ``{"mean", "stderr", "n"}`` as :func:`~hrp_pipeline.sim.evaluate.success_stats` gives for the
+    pooled rollouts."""
+    n = sum(row[t]["n"] for t in tasks)
+    successes = sum(row[t]["mean"] * row[t]["n"] for t in tasks)
+    mean = successes / n if n else 0.0
+    stderr = (mean * (1 - mean) * n / (n - 1)) ** 0.5 / n ** 0.5 if n > 1 else 0.0
+    return {"mean": mean, "stderr": stderr, "n": n}
+
+
 def format_table(table: dict, tasks: list[str]) -> str:
     """The success table as text; with the floor and ceiling rows, a second block gives each
     row's share of the gap closed (:func:`add_gap_closed`)."""
@@ -209,6 +225,17 @@ def format_table(table: dict, tasks: list[str]) -> str:
             cells = ["-" if row[k].get("gap_closed") is None else f"{row[k]['gap_closed']:+.2f}"
                      for k in [*tasks, "average"]]
             lines.append(f"{encoder:<8} " + "  ".join(f"{c:>{width}}" for c in cells))
+    image_tasks = [t for t in IMAGE_TASKS if t in tasks]
+    if len(image_tasks) > 1:
+        pooled = {name: pooled_over(row, image_tasks) for name, row in table.items()}
+        cells = [f"{name} {p['mean']:.2f} ± {p['stderr']:.2f}" for name, p in pooled.items()]
+        lines.append(f"pooled over the tasks that need the image ({', '.join(t.removesuffix('-v3') for t in image_tasks)}): "
+                     + ", ".join(cells))
+        if {FLOOR, CEILING} <= set(pooled) and pooled[CEILING]["mean"] > pooled[FLOOR]["mean"]:
+            floor, ceiling = pooled[FLOOR]["mean"], pooled[CEILING]["mean"]
+            lines.append("  gap closed there: " + ", ".join(
+                f"{name} {(p['mean'] - floor) / (ceiling - floor):+.2f}" for name, p in pooled.items()
+                if name not in (FLOOR, CEILING)))
     return "\n".join(lines)
 
 

@@ -84,3 +84,21 @@ def test_gap_closed_by_hand():
     text = format_table(table, ["t", "u"])
     assert "share of the gap closed" in text and "+0.50" in text
     assert add_gap_closed({"base": {"t": cell(0.5)}}) == {"base": {"t": cell(0.5)}}
+
+
+def test_pooled_over_the_image_tasks_by_hand():
+    from hrp_pipeline.evaluation import format_table, pooled_over
+
+    def cell(mean, n=10):
+        return {"mean": mean, "stderr": 0.0, "n": n}
+
+    tasks = ["assembly-v3", "bin-picking-v3", "hammer-v3", "drawer-open-v3"]
+    row = {"assembly-v3": cell(0.2), "bin-picking-v3": cell(0.3), "hammer-v3": cell(0.4), "drawer-open-v3": cell(1.0)}
+    pooled = pooled_over(row, tasks[:3])
+    assert pooled["n"] == 30 and pooled["mean"] == pytest.approx(0.3)
+    # the standard error of 9 successes in 30 rollouts (sample std / sqrt(n))
+    assert pooled["stderr"] == pytest.approx(np.std([1] * 9 + [0] * 21, ddof=1) / np.sqrt(30))
+    rows = {"base": row, "proprio": {t: cell(0.1) for t in tasks}, "pose": {t: cell(0.6) for t in tasks}}
+    text = format_table({name: {**r, "average": cell(0.5, 40)} for name, r in rows.items()}, tasks)
+    assert "pooled over the tasks that need the image (assembly, bin-picking, hammer): base 0.30" in text
+    assert "gap closed there: base +0.40" in text
