@@ -23,6 +23,7 @@ policy's MLP may use what a linear probe misses (or fail to use what it finds).
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -32,6 +33,7 @@ import numpy as np
 from hrp_pipeline.config import from_mapping
 
 TARGETS = ("object", "goal", "hand")
+MIN_EPISODES = 3  # folds by episode need at least this many demos
 RANDOM_PROBE_SEED = 0  # the control encoder's weights: random_encoder_like(base, this + the policies' offset)
 
 
@@ -75,8 +77,8 @@ def cross_validated_r2(features: np.ndarray, targets: dict[str, np.ndarray], gro
 
     features = np.asarray(features, np.float64)
     n_groups = len(np.unique(groups))
-    if n_groups < 3:
-        raise ValueError(f"the probe needs at least 3 episodes to fold by episode, got {n_groups}")
+    if n_groups < MIN_EPISODES:
+        raise ValueError(f"the probe needs at least {MIN_EPISODES} episodes to fold by episode, got {n_groups}")
     y = np.concatenate([targets[t] for t in TARGETS], axis=1)  # (N, 9): x, y, z per target
     columns = {t: slice(3 * i, 3 * i + 3) for i, t in enumerate(TARGETS)}
     predicted = np.zeros_like(y)
@@ -114,6 +116,11 @@ def probe_task(embed, demos_path: Path, config: ProbeConfig) -> dict[str, float 
     demos = contract.open_demos(demos_path)
     rows = np.arange(0, demos["actions"].shape[0], config.frame_stride)
     groups = _episode_of_rows(demos["episode_ends"][:])[rows]
+    if len(np.unique(groups)) < MIN_EPISODES:
+        # Too few demos to hold one out by episode (a tiny test config): no score, said so.
+        print(f"probe: {demos_path.name} has {len(np.unique(groups))} demos, fewer than {MIN_EPISODES}: "
+              f"no R^2 (sim.demos_per_task >= {MIN_EPISODES} to probe)", file=sys.stderr)
+        return {target: None for target in TARGETS}
     features = embed(demos["images"][:][rows])
     return cross_validated_r2(features, probe_targets(demos["states"][:][rows]), groups, config)
 

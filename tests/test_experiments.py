@@ -44,10 +44,10 @@ def report_rows(root: Path, name: str = "results.md") -> dict[str, tuple[float, 
     rows = {}
     for line in summary.splitlines():
         cells = [c.strip() for c in line.strip("|").split("|")]
-        # name, params, seeds x episodes, no image, random encoder, base, HRP, Δ, CI, p, verdict
-        if len(cells) == 11 and re.fullmatch(r"[\d.]+ ± [\d.]+", cells[5]):
+        # name, params, seeds x episodes, no image, true pose, random encoder, base, HRP, Δ, CI, p, verdict
+        if len(cells) == 12 and re.fullmatch(r"[\d.]+ ± [\d.]+", cells[6]):
             for name in cells[0].split(", "):
-                rows[name] = (float(cells[5].split(" ± ")[0]), float(cells[6].split(" ± ")[0]))
+                rows[name] = (float(cells[6].split(" ± ")[0]), float(cells[7].split(" ± ")[0]))
     return rows
 
 
@@ -80,7 +80,8 @@ def ran(out: str) -> set[str]:
 def test_repro_runs_every_stage_and_writes_the_report(project):
     root, _, out = project
     assert {"ingest", "detect", "extract", "base_encoder", "pretrain", "demos", "train_policy@base-0",
-            "train_policy@hrp-0", "evaluate", "report"} <= ran(out)
+            "train_policy@hrp-0", "train_reference@proprio-0", "train_reference@pose-0", "evaluate", "probe",
+            "report"} <= ran(out)
     text = (root / "reports" / "results.md").read_text()
     assert "| Initial representation | Method |" in text and "+ HRP (Ours)" in text
     assert "pooled over policy seeds and evaluation episodes" in text
@@ -95,7 +96,7 @@ def test_repro_runs_every_stage_and_writes_the_report(project):
 def test_ablations_rerun_only_what_they_change_and_the_report_agrees_with_exp_show(project):
     root, run, _ = project
     out = dvc(run, "exp", "run", "-n", "no-hand", "-S", "lambda_hand=0")
-    assert ran(out) == {"pretrain", "train_policy@hrp-0", "evaluate", "report"}, out
+    assert ran(out) == {"pretrain", "train_policy@hrp-0", "evaluate", "probe", "report"}, out
     rows = report_rows(root)
     assert set(rows) == {"main", "no-hand"}
     shown = exp_show(run)
