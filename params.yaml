@@ -189,7 +189,7 @@ sim:                       # MetaWorld v3 (CortexBench protocol, REFERENCE.md se
 probe:                     # what each embedding knows: ridge read-outs of object, goal and hand position
   folds: 5                 # cross-validated by episode (never by frame), penalty chosen inside each split
   alphas: [0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0]
-  frame_stride: 2          # every n-th demo frame
+  frame_stride: 4          # every n-th demo frame (neighbours are nearly the same picture; 2: twice the time)
 
 policy:                    # behaviour cloning (REFERENCE.md section 6), one policy per (encoder, task, seed)
   encoder_mode: frozen     # frozen (CPU default, CortexBench: embeddings cached) | finetune (the paper)

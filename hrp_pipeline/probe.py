@@ -41,7 +41,7 @@ RANDOM_PROBE_SEED = 0  # the control encoder's weights: random_encoder_like(base
 class ProbeConfig:
     folds: int = 5  # episode folds (at most the number of demos)
     alphas: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0)  # ridge penalties tried
-    frame_stride: int = 2  # every n-th demo frame (neighbours are nearly the same picture)
+    frame_stride: int = 4  # every n-th demo frame (neighbours are nearly the same picture)
 
     PARAMS: ClassVar[tuple[str, ...]] = ("probe", "policy.embed_bf16", "sim.tasks")
 
