@@ -77,6 +77,24 @@ def _write_demos(root: Path) -> None:
                          {"task": "drawer-open-v3", "camera": "top_cap2", "image_size": 32})
 
 
+def _write_probe(root: Path) -> None:
+    """metrics/probe.json from the probe's own writer, on two tiny encoders (the tiny demos have
+    too few episodes to score: every R^2 is null, as a real run says for such a task)."""
+    import torch
+
+    from hrp_pipeline.encoders.checkpoints import save_native
+    from hrp_pipeline.encoders.vit import VisionTransformer
+    from hrp_pipeline.probe import ProbeConfig, run_probe
+
+    encoders = {}
+    for name in ("base", "hrp"):
+        torch.manual_seed(len(name))
+        encoders[name] = save_native(VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32),
+                                     root / "models" / name)
+    run_probe(ProbeConfig(), encoders, root / "data" / "demos", ["drawer-open-v3"], root / "metrics" / "probe.json",
+              embed_bf16=False)
+
+
 @pytest.fixture(scope="session")
 def tiny_project(tmp_path_factory) -> Path:
     """The folder of a tiny project after ``make run`` (see the module docstring)."""
@@ -96,6 +114,7 @@ def tiny_project(tmp_path_factory) -> Path:
     _write_eval(root)
     _write_curves(root)
     _write_demos(root)
-    (root / ".gitignore").write_text("/data/\n/.cache/\n")  # as in the repository: DVC outputs stay out of git
+    _write_probe(root)
+    (root / ".gitignore").write_text("/data/\n/.cache/\n/models/\n")  # as in the repository: DVC outputs stay out of git
     commit(run, "baseline")
     return root
