@@ -93,6 +93,7 @@ def main() -> None:
     parser.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
                         help="embedding precision, as policy.embed_bf16 (auto: bf16 where the device has it natively)")
     parser.add_argument("--device", default="cpu", help="where the policy runs: cpu | cuda")
+    parser.add_argument("--pool", default="grid2", help="how the embedding is read (encoder.pool: cls | mean | grid2)")
     args = parser.parse_args()
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
@@ -100,6 +101,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     encoder = vit("tiny", image_size=112)
+    encoder.pool = args.pool
     bf16 = resolve_bf16({"auto": "auto", "bf16": True, "fp32": False}[args.precision], device)
     policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
     policy.fit_normaliser(np.random.default_rng(0).normal(size=(16, 4)), np.random.default_rng(1).uniform(-1, 1, (16, 4)))
@@ -122,7 +124,7 @@ def main() -> None:
     ratio_single = float(np.median(np.divide(rates["single"], rates["raw 1"])))
     ratio_batched = float(np.median(np.divide(rates["batched"], rates["raw n"])))
     print(f"{args.task}, {args.image_size}x{args.image_size} frames, torch threads {args.threads}, "
-          f"embedding in {describe(bf16, device)}; medians of {args.rounds} rounds")
+          f"embedding ({args.pool}) in {describe(bf16, device)}; medians of {args.rounds} rounds")
     print(f"raw env step + render, 1 env:               {median['raw 1']:7.1f} steps/s")
     print(f"evaluation rollout, 1 env:                  {median['single']:7.1f} steps/s = {ratio_single:.2f} x the raw rate")
     print(f"raw env step + render, {args.batch} envs in turn:     {median['raw n']:7.1f} steps/s")

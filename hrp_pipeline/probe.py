@@ -144,7 +144,7 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
     from hrp_pipeline import contract
     from hrp_pipeline.encoders.checkpoints import load_encoder
     from hrp_pipeline.policy.policy import BCPolicy
-    from hrp_pipeline.policy.train import RANDOM_ENCODER_SEED_OFFSET, _embed_demos, random_encoder_like
+    from hrp_pipeline.policy.train import RANDOM_ENCODER_SEED_OFFSET, embed_demos, random_encoder_like
     from hrp_pipeline.precision import announce, resolve_bf16
 
     bf16 = resolve_bf16(embed_bf16)
@@ -158,7 +158,7 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
             policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
 
             def embed(images: np.ndarray, policy=policy) -> np.ndarray:
-                return _embed_demos(policy, images).numpy()
+                return embed_demos(policy, images).numpy()
 
             table[name] = {}
             for task in tasks:

@@ -100,7 +100,7 @@ def random_encoder_like(encoder: VisionTransformer, seed: int) -> VisionTransfor
     return fresh
 
 
-def _embed_demos(policy: BCPolicy, images: np.ndarray, batch: int = 64) -> torch.Tensor:
+def embed_demos(policy: BCPolicy, images: np.ndarray, batch: int = 64) -> torch.Tensor:
     """(N, S, S, 3) uint8 -> (N, D) float32: the evaluation's own embedding of each frame."""
     out = [policy.embed_frozen(torch.from_numpy(np.ascontiguousarray(images[i : i + batch])).permute(0, 3, 1, 2))
            for i in range(0, len(images), batch)]
@@ -136,7 +136,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
         data[EMBEDDING] = torch.from_numpy(pose_features(demos["states"][:]))
     elif encoder is not None:
         # Once per frame, cached for all steps; computed as act_batch() computes it at evaluation.
-        data[EMBEDDING] = _embed_demos(policy, images)
+        data[EMBEDDING] = embed_demos(policy, images)
     n = len(actions)
 
     def make_batch(step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
