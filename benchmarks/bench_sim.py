@@ -6,7 +6,8 @@
 Every rate is the scripted expert driving the env (reset at the horizon). "fast" is the
 project's rendering (no MSAA, no shadows, no reflections); "default" is MetaWorld's own visual
 settings (4x MSAA, shadows, reflections), shown for comparison as the fast / default ratio.
-One env at a time, each closed and collected before the next (REFERENCE.md section 8).
+One env at a time, each closed and collected before the next (why: the "Rendering" item of
+:mod:`hrp_pipeline.sim.metaworld_env`).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""100DOH detector conventions as pure functions on arrays (REFERENCE.md section 2).
+"""100DOH detector conventions as pure functions on arrays (docs/detections.md).
 
 The public 100 Days of Hands detector returns, per image, two ``N x 10`` arrays ``hand_dets``
 and ``obj_dets`` with the columns

@@ -1,4 +1,4 @@
-"""Import the EPIC-KITCHENS-100 precomputed hand-object detections (REFERENCE.md section 3).
+"""Import the EPIC-KITCHENS-100 precomputed hand-object detections (docs/detections.md, ``epic_hoa``).
 
 The public release (epic-kitchens-100-hand-object-bboxes) has one file per video,
 ``<video_id>.pkl``: a pickle holding a list of ``bytes``, each one serialized protobuf message

@@ -1,7 +1,7 @@
 """What every detector returns: per-frame, per-hand detections in the 100DOH conventions.
 
 Coordinates are pixels of the ingested frames (x right, y down); boxes are (x1, y1, x2, y2).
-Contact states and sides follow 100DOH (REFERENCE.md section 2).
+Contact states and sides follow 100DOH (docs/detections.md).
 """
 
 from __future__ import annotations

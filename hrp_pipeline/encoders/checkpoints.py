@@ -3,7 +3,7 @@
 ``load_encoder(path, format)`` returns a module that maps a *normalised* float batch
 ``(B, 3, H, W)`` to ``(B, D)`` (the CLS token after the final norm) and carries the mean/std
 its weights expect (``model.mean``, ``model.std``, ``model.normalise(batch01)``). Formats
-(REFERENCE.md section 5):
+(where each is published: docs/real-data.md, section 2):
 
 ========  ==========================================================================  ===========
 format    file layout                                                                 mean/std
