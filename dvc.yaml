@@ -250,6 +250,7 @@ stages:
       - hrp_pipeline/report.py
       - hrp_pipeline/evaluation.py
       - hrp_pipeline/sim/paired.py
+      - hrp_pipeline/sim/state.py
       - hrp_pipeline/viz.py
     params:
       - future_offset

@@ -134,26 +134,19 @@ def paired_tables(rows: list[dict], tasks: list[str]) -> dict:
 def format_paired(paired: dict, tasks: list[str]) -> str:
     """The paired differences as lines of text: per comparison, one line per task (exact McNemar
     over these policies' pairs), the pooled one, and the pooled seed-aware test."""
-    from hrp_pipeline.sim.paired import describe, describe_clustered
+    from hrp_pipeline.sim.paired import POLICY_WORDS, describe, describe_clustered, mcnemar_view
 
     lines = []
     for key, table in paired.items():
         first, second = key.split("-", 1)
-        words = METHOD_WORDS.get(first, first), METHOD_WORDS.get(second, second)
+        words = POLICY_WORDS.get(first, first), POLICY_WORDS.get(second, second)
         lines.append(f"{words[0]} minus {words[1]}:")
         for task in [*tasks, "average"]:
             label = "all tasks" if task == "average" else task.removesuffix("-v3")
-            stats = table[task] if task != "average" or "mcnemar_verdict" not in table[task] else {
-                **table[task], "verdict": table[task]["mcnemar_verdict"]}
-            lines.append(f"{label:>22}: {describe(stats, *words)}")
+            lines.append(f"{label:>22}: {describe(mcnemar_view(table[task]), *words)}")
         if "clustered" in table["average"]:
             lines.append(f"{'seed-aware':>22}: {describe_clustered(table['average']['clustered'], *words)}")
     return "\n".join(lines)
-
-
-#: How the text names each evaluated policy (the reference rows first in :data:`REFERENCE_ROWS`).
-METHOD_WORDS = {"hrp": "HRP", "base": "base", "proprio": "no image", "random": "random encoder",
-                "pose": "true pose"}
 
 
 def eval_table(rows: list[dict], encoders: list[str], tasks: list[str]) -> dict:

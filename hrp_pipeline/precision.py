@@ -22,6 +22,7 @@ policies' config), so a result says which path made it.
 from __future__ import annotations
 
 import functools
+import sys
 from pathlib import Path
 
 import torch
@@ -98,8 +99,6 @@ def describe(bf16: bool, device: torch.device | str = "cpu") -> str:
 def announce(what: str, bf16: bool, device: torch.device | str = "cpu") -> str:
     """Print "``what`` in <precision> (<why>)" to stderr (once per run, before the work); returns the
     precision's name (``"bfloat16"`` or ``"float32"``) for the run's record."""
-    import sys
-
     print(f"{what} in {describe(bf16, device)}", file=sys.stderr, flush=True)
     return precision_name(bf16)
 

@@ -31,8 +31,9 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hrp_pipeline.config import from_mapping
+from hrp_pipeline.sim.state import PROBE_TARGETS as TARGETS
+from hrp_pipeline.sim.state import probe_targets
 
-TARGETS = ("object", "goal", "hand")
 MIN_EPISODES = 3  # folds by episode need at least this many demos
 RANDOM_PROBE_SEED = 0  # the control encoder's weights: random_encoder_like(base, this + the policies' offset)
 
@@ -111,7 +112,6 @@ def _episode_of_rows(episode_ends: np.ndarray) -> np.ndarray:
 def probe_task(embed, demos_path: Path, config: ProbeConfig) -> dict[str, float | None]:
     """R^2 per target on one task's demos; ``embed`` maps ``(N, S, S, 3)`` uint8 frames to ``(N, D)``."""
     from hrp_pipeline import contract
-    from hrp_pipeline.sim.state import probe_targets
 
     demos = contract.open_demos(demos_path)
     rows = np.arange(0, demos["actions"].shape[0], config.frame_stride)
@@ -121,8 +121,8 @@ def probe_task(embed, demos_path: Path, config: ProbeConfig) -> dict[str, float 
         print(f"probe: {demos_path.name} has {len(np.unique(groups))} demos, fewer than {MIN_EPISODES}: "
               f"no R^2 (sim.demos_per_task >= {MIN_EPISODES} to probe)", file=sys.stderr)
         return {target: None for target in TARGETS}
-    features = embed(demos["images"][:][rows])
-    return cross_validated_r2(features, probe_targets(demos["states"][:][rows]), groups, config)
+    features = embed(demos["images"].oindex[rows])  # only the probed frames are read
+    return cross_validated_r2(features, probe_targets(demos["states"].oindex[rows]), groups, config)
 
 
 def _mean_row(rows: list[dict[str, float | None]]) -> dict[str, float | None]:
@@ -138,7 +138,6 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
     """Probe every encoder (``name -> native encoder dir``; plus the ``random`` control of the
     first one's architecture) on every task; write ``out_path`` as ``{encoder: {task: {target:
     R^2}, "average": {target: mean over tasks}}}`` and return it."""
-    import torch
     from tqdm import tqdm
 
     from hrp_pipeline import contract
@@ -162,7 +161,6 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
 
             table[name] = {}
             for task in tasks:
-                torch.manual_seed(0)
                 table[name][task] = probe_task(embed, contract.demos_path(demos_dir, task), config)
                 bar.update()
             table[name]["average"] = _mean_row([table[name][t] for t in tasks])

@@ -27,7 +27,8 @@ from typing import Any
 
 import yaml
 
-from hrp_pipeline.sim.paired import describe
+from hrp_pipeline.sim.paired import POLICY_WORDS, describe, mcnemar_view
+from hrp_pipeline.sim.state import PROBE_TARGETS
 
 #: The report prints every param of every row: dvc.yaml lists all of params.yaml for it.
 PARAMS = ("future_offset", "lambda_ct", "lambda_hand", "lambda_obj", "finetune_scheme", "seeds", "ingest", "detect",
@@ -54,7 +55,6 @@ PAIRED_NOTE = ("The paired difference: every (policy seed, episode start) is eva
                "tasks is 5 clusters, whose smallest possible p (0.0625) cannot reach 0.05 (\"too few "
                "clusters\").")
 SCHEMES = {"layernorm": "LayerNorm (Ours)", "all": "All Weights"}
-PAIR_WORDS = {"hrp": "HRP", "base": "base", "proprio": "no image", "random": "random encoder", "pose": "true pose"}
 QA_KEYS = ("wrist_error_frac_median", "object_iou_median", "contact_error_frac_median",
            "homography_error_px_median", "n_samples")
 STDERR_NOTE = ("± is the standard error of the mean success over every rollout of the cell, pooled over policy "
@@ -326,9 +326,8 @@ def render(revisions: list[Revision], figures: dict[str, str]) -> str:
                                                                   for k in [*r.tasks, "average"])]
                                for name in r.probe for i, target in enumerate(PROBE_TARGETS)])]
         for key, paired in r.paired.items():
-            first, second = (PAIR_WORDS.get(n, n) for n in key.split("-", 1))
-            mcnemar = {t: paired[t] if "mcnemar_verdict" not in paired[t] else {
-                **paired[t], "verdict": paired[t]["mcnemar_verdict"]} for t in [*r.tasks, "average"]}
+            first, second = (POLICY_WORDS.get(n, n) for n in key.split("-", 1))
+            mcnemar = {t: mcnemar_view(paired[t]) for t in [*r.tasks, "average"]}
             rows = [[t.removesuffix("-v3") if t != "average" else "all tasks", *_paired_cells(mcnemar[t]),
                      f"{mcnemar[t]['only_first']} / {mcnemar[t]['only_second']}", str(mcnemar[t]["n"])]
                     for t in [*r.tasks, "average"]]
@@ -360,9 +359,6 @@ def render(revisions: list[Revision], figures: dict[str, str]) -> str:
         lines += ["", f"![labels drawn on sample frames, this run]({figures['labels']})",
                   "", "Yellow: the 5 contact GMM means; red: the future wrist; blue: the active-object box."]
     return "\n".join(lines) + "\n"
-
-
-PROBE_TARGETS = ("object", "goal", "hand")  # hrp_pipeline.probe.TARGETS (not imported: no torch here)
 
 
 def _gap(cell: dict) -> str:

@@ -42,6 +42,7 @@ from hrp_pipeline.training import LoopConfig, train_loop
 
 ENCODER_MODES = ("frozen", "finetune")
 REFERENCES = ("proprio", "random", "pose")
+WITHOUT_ENCODER = ("proprio", "pose")  # references that read no image
 POLICY_WEIGHTS, POLICY_METADATA = "policy.safetensors", "policy.json"
 RANDOM_ENCODER_DIR = "encoder"  # inside a ``random`` reference policy's directory
 RANDOM_ENCODER_SEED_OFFSET = 7_919  # its weights' seed: policy seed + this
@@ -118,10 +119,8 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     config = resolved_precision(config)
     demos = contract.open_demos(contract.demos_path(demos_dir, task))
     images, proprio, actions = demos["images"][:], demos["proprio"][:], demos["actions"][:]
-    encoder: VisionTransformer | None = load_encoder(encoder_dir, "native")
-    if reference in ("proprio", "pose"):
-        encoder = None
-    elif reference == "random":
+    encoder: VisionTransformer | None = None if reference in WITHOUT_ENCODER else load_encoder(encoder_dir, "native")
+    if reference == "random":
         encoder = random_encoder_like(encoder, seed + RANDOM_ENCODER_SEED_OFFSET)
     finetune = config.encoder_mode == "finetune" and encoder is not None
     embed_dim = POSE_DIM if reference == "pose" else encoder.out_dim if encoder else 0
@@ -177,7 +176,7 @@ def _train_one(job: tuple) -> dict:
     from hrp_pipeline.pretrain.run import DvcLiveLogger
 
     config, encoder_dir, demos_dir, task, out_dir, seed, reference, plots = job
-    if config.encoder_mode == "frozen" or reference in ("proprio", "pose"):
+    if config.encoder_mode == "frozen" or reference in WITHOUT_ENCODER:
         # Only small MLP steps: one thread is as fast, and two spin badly on a busy machine
         # (measured under load: 24 ms vs 437 ms per step). Workers run one thread anyway.
         torch.set_num_threads(1)
@@ -199,7 +198,7 @@ def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tas
     jobs = [(config, str(encoder_dir), str(demos_dir), task, str(Path(out_dir) / task), seed, reference,
              str(Path(plots) / task) if plots else None) for task in tasks]
     name = reference or Path(encoder_dir).name
-    if reference not in ("proprio", "pose"):
+    if reference not in WITHOUT_ENCODER:
         resolved = resolved_precision(config)
         if config.encoder_mode == "frozen":
             announce(f"policies of {name}: frozen embedding", resolved.embed_bf16)
@@ -237,7 +236,7 @@ def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy |
     meta = json.loads((policy_dir / POLICY_METADATA).read_text())
     config = PolicyConfig(**{"embed_bf16": False, **meta["config"], "hidden": tuple(meta["config"]["hidden"])})
     reference = meta.get("reference")
-    if reference in ("proprio", "pose"):
+    if reference in WITHOUT_ENCODER:
         encoder = None
     elif reference == "random":
         encoder = load_encoder(policy_dir / RANDOM_ENCODER_DIR, "native")

@@ -51,6 +51,14 @@ def ensure_plots_dir(directory: Path) -> Path:
     return path
 
 
+def _resolve_precision(config, what: str, dist: Distributed):
+    """``config`` with its ``bf16`` decided for this device (the run key then names the precision
+    that ran, not "auto"), and that precision's name; the main process prints it."""
+    bf16 = resolve_bf16(config.bf16, dist.device)
+    precision = announce(what, bf16, dist.device) if dist.is_main else precision_name(bf16)
+    return replace(config, bf16=bf16), precision
+
+
 class DvcLiveLogger:
     """Per-term training curves for `dvc plots` (main process only)."""
 
@@ -154,10 +162,7 @@ def train_mae(encoder: VisionTransformer, config: EncoderConfig, clips_dir: Path
     ``bfloat16``: ``encoder.bf16`` resolved for this device)."""
     m = config.mae
     dist = Distributed.from_env()
-    bf16 = resolve_bf16(config.bf16, dist.device)
-    precision = (announce("base_encoder: MAE pre-training", bf16, dist.device) if dist.is_main
-                 else precision_name(bf16))
-    config = replace(config, bf16=bf16)  # the run key names the precision that ran, not "auto"
+    config, precision = _resolve_precision(config, "base_encoder: MAE pre-training", dist)
     model = MAE(encoder, m.decoder_dim, m.decoder_depth, m.decoder_heads, m.norm_pix_loss).to(dist.device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=m.lr, betas=(0.9, 0.95), weight_decay=m.weight_decay)
     checkpoint = cache_root / f"mae-{run_key('mae', asdict(config), inputs)}.pt"
@@ -231,10 +236,7 @@ def run_pretrain(config: PretrainConfig, base_dir_model: Path, labels_dir: Path,
     """HRP fine-tuning of the base encoder on the affordance labels; writes ``out_dir`` (native)."""
     torch.manual_seed(config.seed)
     dist = Distributed.from_env()
-    bf16 = resolve_bf16(config.bf16, dist.device)
-    precision = (announce("pretrain: HRP fine-tuning", bf16, dist.device) if dist.is_main
-                 else precision_name(bf16))
-    config = replace(config, bf16=bf16)  # the run key names the precision that ran, not "auto"
+    config, precision = _resolve_precision(config, "pretrain: HRP fine-tuning", dist)
     encoder = load_encoder(base_dir_model, "native")
     image_size = config.image_size or encoder.image_size
     dataset = AffordanceDataset(labels_dir, clips_dir, image_size=image_size)

@@ -40,6 +40,8 @@ import numpy as np
 from scipy.stats import binomtest, norm
 
 ALPHA = 0.05
+#: How the text names each evaluated policy (evaluate's printout and the report).
+POLICY_WORDS = {"hrp": "HRP", "base": "base", "proprio": "no image", "random": "random encoder", "pose": "true pose"}
 EFFECT = 0.05  # the difference whose power each comparison reports
 EXACT_UP_TO = 16  # clusters: all 2^k sign flips; beyond, random flips
 RANDOM_FLIPS = 20_000
@@ -99,6 +101,12 @@ def paired_difference(first: Sequence[bool], second: Sequence[bool]) -> dict:
     p_value = mcnemar_exact(b, c)
     return {"delta": delta, "ci_low": low, "ci_high": high, "p_value": p_value, "n": n,
             "only_first": b, "only_second": c, "both": a, "neither": d, "verdict": verdict(delta, p_value)}
+
+
+def mcnemar_view(stats: dict) -> dict:
+    """A cell of :func:`hrp_pipeline.evaluation.paired_table` with the exact McNemar verdict (the
+    pooled cell's own ``verdict`` is the seed-aware test's)."""
+    return {**stats, "verdict": stats["mcnemar_verdict"]} if "mcnemar_verdict" in stats else stats
 
 
 def describe(stats: dict, first: str = "HRP", second: str = "base") -> str:

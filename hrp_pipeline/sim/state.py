@@ -35,6 +35,10 @@ def pose_features(state: np.ndarray) -> np.ndarray:
     return np.concatenate([state[..., OBJECTS], state[..., GOAL]], axis=-1).astype(np.float32)
 
 
+#: The positions the probe reads out of an embedding, in :func:`probe_targets`' order.
+PROBE_TARGETS = ("object", "goal", "hand")
+
+
 def probe_targets(state: np.ndarray) -> dict[str, np.ndarray]:
     """``(N, 39)`` states -> the positions the probe reads out of an embedding: ``object``
     (object 1 xyz), ``goal`` (xyz) and ``hand`` (end-effector xyz), each ``(N, 3)`` float64."""
