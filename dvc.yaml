@@ -11,6 +11,14 @@ stages:
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/parallel.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/data.py
+      - hrp_pipeline/shards.py
+      - hrp_pipeline/sim/__init__.py
+      - hrp_pipeline/vision/__init__.py
+      - hrp_pipeline/vision/skin.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - future_offset
       - ingest
@@ -28,6 +36,11 @@ stages:
       - hrp_pipeline/data.py
       - hrp_pipeline/parallel.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/rendering.py
+      - hrp_pipeline/shards.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - detect
     outs:
@@ -43,13 +56,23 @@ stages:
       - stages/extract.py
       - hrp_pipeline/extract
       - hrp_pipeline/images.py
-      - hrp_pipeline/detect/smoothing.py
+      - hrp_pipeline/extract/smoothing.py
       - hrp_pipeline/detect/pipeline.py
       - hrp_pipeline/vision
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/data.py
       - hrp_pipeline/parallel.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/detect/__init__.py
+      - hrp_pipeline/detect/base.py
+      - hrp_pipeline/detect/metrics.py
+      - hrp_pipeline/detect/types.py
+      - hrp_pipeline/hashing.py
+      - hrp_pipeline/rendering.py
+      - hrp_pipeline/shards.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - future_offset
       - extract
@@ -74,6 +97,10 @@ stages:
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/data.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/rendering.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - encoder
     outs:
@@ -94,11 +121,15 @@ stages:
       - hrp_pipeline/training.py
       - hrp_pipeline/precision.py
       - hrp_pipeline/images.py
-      - hrp_pipeline/extract/dataset.py
+      - hrp_pipeline/pretrain/dataset.py
       - hrp_pipeline/hashing.py
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/data.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/rendering.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - pretrain
       - lambda_ct
@@ -120,6 +151,10 @@ stages:
       - hrp_pipeline/config.py
       - hrp_pipeline/rendering.py
       - hrp_pipeline/parallel.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/data.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - sim.tasks
       - sim.camera
@@ -146,6 +181,16 @@ stages:
       - hrp_pipeline/images.py
       - hrp_pipeline/parallel.py
       - hrp_pipeline/contract.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/config.py
+      - hrp_pipeline/data.py
+      - hrp_pipeline/rendering.py
+      - hrp_pipeline/sim/__init__.py
+      - hrp_pipeline/sim/config.py
+      - hrp_pipeline/sim/metaworld_env.py
+      - hrp_pipeline/sim/state.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - policy
       - sim.tasks
@@ -168,6 +213,16 @@ stages:
       - hrp_pipeline/images.py
       - hrp_pipeline/parallel.py
       - hrp_pipeline/contract.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/config.py
+      - hrp_pipeline/data.py
+      - hrp_pipeline/rendering.py
+      - hrp_pipeline/sim/__init__.py
+      - hrp_pipeline/sim/config.py
+      - hrp_pipeline/sim/metaworld_env.py
+      - hrp_pipeline/sim/state.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - policy
       - sim.tasks
@@ -186,6 +241,15 @@ stages:
       - hrp_pipeline/precision.py
       - hrp_pipeline/images.py
       - hrp_pipeline/parallel.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/config.py
+      - hrp_pipeline/contract.py
+      - hrp_pipeline/data.py
+      - hrp_pipeline/encoders
+      - hrp_pipeline/rendering.py
+      - hrp_pipeline/training.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - sim.tasks
       - sim.camera
@@ -227,6 +291,16 @@ stages:
       - hrp_pipeline/images.py
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/data.py
+      - hrp_pipeline/parallel.py
+      - hrp_pipeline/rendering.py
+      - hrp_pipeline/sim/__init__.py
+      - hrp_pipeline/sim/config.py
+      - hrp_pipeline/sim/metaworld_env.py
+      - hrp_pipeline/training.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - probe
       - policy.embed_bf16
@@ -252,6 +326,24 @@ stages:
       - hrp_pipeline/sim/paired.py
       - hrp_pipeline/sim/state.py
       - hrp_pipeline/viz.py
+      - hrp_pipeline/__init__.py
+      - hrp_pipeline/config.py
+      - hrp_pipeline/contract.py
+      - hrp_pipeline/data.py
+      - hrp_pipeline/encoders
+      - hrp_pipeline/images.py
+      - hrp_pipeline/parallel.py
+      - hrp_pipeline/policy
+      - hrp_pipeline/precision.py
+      - hrp_pipeline/rendering.py
+      - hrp_pipeline/sim/__init__.py
+      - hrp_pipeline/sim/config.py
+      - hrp_pipeline/sim/evaluate.py
+      - hrp_pipeline/sim/experts.py
+      - hrp_pipeline/sim/metaworld_env.py
+      - hrp_pipeline/training.py
+      - stages/__init__.py
+      - stages/common.py
     params:
       - future_offset
       - lambda_ct

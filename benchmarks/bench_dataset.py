@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from hrp_pipeline import contract
-from hrp_pipeline.extract.dataset import IMAGE_DTYPES, AffordanceDataset
+from hrp_pipeline.pretrain.dataset import IMAGE_DTYPES, AffordanceDataset
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.pipeline import run_ingest
 from hrp_pipeline.ingest.synthetic import SyntheticConfig

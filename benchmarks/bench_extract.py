@@ -18,7 +18,8 @@ import cv2
 
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.detect.classical import ClassicalConfig, ClassicalDetector
-from hrp_pipeline.detect.pipeline import read_detections, run_detect
+from hrp_pipeline.data import read_detections
+from hrp_pipeline.detect.pipeline import run_detect
 from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.labels import clip_labels
 from hrp_pipeline.extract.pipeline import run_extract

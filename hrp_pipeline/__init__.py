@@ -14,8 +14,20 @@ from hrp_pipeline.rendering import configure_mujoco_gl
 # module of ours (or a user's notebook cell after `import hrp_pipeline`) imports it.
 configure_mujoco_gl()
 
-from hrp_pipeline.data import ClipStore, load_clips, read_ground_truth, read_manifest, read_rejects  # noqa: E402
+from hrp_pipeline.data import (  # noqa: E402
+    ClipStore,
+    load_clips,
+    read_clip_qa,
+    read_detections,
+    read_ground_truth,
+    read_labels,
+    read_manifest,
+    read_rejects,
+)
 
 __version__ = "0.1.0"
 
-__all__ = ["ClipStore", "load_clips", "read_ground_truth", "read_manifest", "read_rejects", "__version__"]
+__all__ = [
+    "ClipStore", "load_clips", "read_clip_qa", "read_detections", "read_ground_truth", "read_labels", "read_manifest",
+    "read_rejects", "__version__",
+]

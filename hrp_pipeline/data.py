@@ -91,3 +91,31 @@ def load_clips(clips_dir: str | Path = contract.CLIPS_DIR) -> ClipStore:
     store = ClipStore(Path(clips_dir))
     store.manifest  # noqa: B018 - fail early, with the contract's message, on a bad directory
     return store
+
+
+def read_detections(detections_dir: str | Path = contract.DETECTIONS_DIR, clips_dir: str | Path | None = None) -> pd.DataFrame:
+    """The detections table (all parts), in manifest order when ``clips_dir`` is given."""
+    layout = contract.DetectionsLayout(Path(detections_dir))
+    parts = layout.parts()
+    if not parts:
+        raise FileNotFoundError(f"no detections*.parquet in {layout.root} (has `detect` run? try `dvc repro`)")
+    df = pd.concat([contract.read_table(p, "detections").to_pandas() for p in parts], ignore_index=True)
+    if clips_dir is not None:
+        order = {clip_id: i for i, clip_id in enumerate(load_clips(clips_dir).manifest.clip_id)}
+        df = df.assign(_order=df.clip_id.map(order)).sort_values(["_order", "frame_index", "hand_side"], kind="stable")
+        df = df.drop(columns="_order").reset_index(drop=True)
+    return df
+
+
+def read_clip_qa(labels_dir: str | Path = contract.LABELS_DIR) -> pd.DataFrame:
+    """The per-clip quality table of an extract output (one row per clip)."""
+    return contract.read_table(contract.LabelsLayout(Path(labels_dir)).clip_qa, "clip_qa").to_pandas()
+
+
+def read_labels(labels_dir: str | Path = contract.LABELS_DIR) -> pd.DataFrame:
+    """Every label shard as one DataFrame (one row per sample)."""
+    layout = contract.LabelsLayout(Path(labels_dir))
+    shards = layout.shards()
+    if not shards:
+        raise FileNotFoundError(f"no shard-*.parquet in {layout.root} (has `extract` run? try `dvc repro`)")
+    return pd.concat([contract.read_table(p, "labels").to_pandas() for p in shards], ignore_index=True)

@@ -157,3 +157,37 @@ def train_loop(
         if checkpoint is not None and step % loop.checkpoint_every == 0:
             dist.barrier()  # no rank runs ahead of a checkpoint it might have to resume from
     return step
+
+
+def ensure_plots_dir(directory: Path) -> Path:
+    """The curves folder dvc.yaml declares (dvclive's ``plots/metrics``), even when a run logs
+    nothing: a checkpoint or random init, or a run found complete in the training cache."""
+    path = Path(directory) / "plots" / "metrics"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+class DvcLiveLogger:
+    """Per-term training curves for `dvc plots` (main process only)."""
+
+    def __init__(self, directory: Path | None) -> None:
+        self.live = None
+        if directory is not None:
+            from dvclive import Live
+
+            ensure_plots_dir(directory)
+
+            # Always a fresh curve: a resumed train_loop logs again what its checkpoint had logged.
+            self.live = Live(dir=str(directory), resume=False, save_dvc_exp=False, dvcyaml=None, report=None)
+
+    def __call__(self, step: int, values: dict[str, float]) -> None:
+        if self.live is None:
+            return
+        self.live.step = step
+        for name, value in values.items():
+            self.live.log_metric(f"train/{name}", value)
+        self.live.make_summary()
+
+    def close(self) -> None:
+        if self.live is not None:
+            self.live.end()

@@ -68,7 +68,7 @@ def contact_sheet(
 
     Ground truth is drawn where the clips have it; detections too when ``detections_dir`` is given.
     """
-    from hrp_pipeline.detect.pipeline import read_detections  # the detect stage is optional here
+    from hrp_pipeline.data import read_detections  # the detect stage is optional here
 
     store = load_clips(clips_dir)
     detections = None
@@ -121,7 +121,7 @@ def label_sheet(labels_dir: str | Path, clips_dir: str | Path, n: int = 12, colu
     current wrist when the hand is visible); object: the projected active-object box (blue).
     Samples with all three labels come first, spread over the clips.
     """
-    from hrp_pipeline.extract.pipeline import read_labels
+    from hrp_pipeline.data import read_labels
 
     store = load_clips(clips_dir)
     labels = read_labels(labels_dir)
@@ -143,7 +143,7 @@ def worst_clips_sheet(labels_dir: str | Path, clips_dir: str | Path, worst: int 
     where every label was masked); the first tile is captioned with the clip's homography share,
     hand coverage and, for degraded clips, the reason ``extract`` recorded.
     """
-    from hrp_pipeline.extract.pipeline import read_clip_qa, read_labels
+    from hrp_pipeline.data import read_clip_qa, read_labels
 
     store = load_clips(clips_dir)
     labels = read_labels(labels_dir)

@@ -3,7 +3,7 @@
 import pytest
 
 from hrp_pipeline import load_clips
-from hrp_pipeline.detect.pipeline import read_detections
+from hrp_pipeline.data import read_detections
 from tests.helpers import copy_repo, dvc
 
 pytestmark = [pytest.mark.dvc, pytest.mark.slow]

@@ -13,9 +13,9 @@ import torch
 import yaml
 
 from hrp_pipeline import load_clips
-from hrp_pipeline.detect.pipeline import read_detections
+from hrp_pipeline.data import read_detections
 from hrp_pipeline.encoders.checkpoints import load_encoder, read_native_metadata
-from hrp_pipeline.extract.pipeline import read_labels
+from hrp_pipeline.data import read_labels
 from tests.helpers import copy_repo, dvc
 from tests.realdata import ENCODER_IMAGE_SIZE, FUTURE_OFFSET, load_expected, write_real_data
 

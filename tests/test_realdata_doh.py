@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from hrp_pipeline import load_clips
-from hrp_pipeline.detect.pipeline import read_detections
-from hrp_pipeline.extract.pipeline import read_labels
+from hrp_pipeline.data import read_detections
+from hrp_pipeline.data import read_labels
 from tests.detect.test_doh_detector import write_checkpoint
 from tests.helpers import copy_repo, dvc
 from tests.realdata import write_real_data

@@ -12,7 +12,7 @@ import yaml
 from typer.testing import CliRunner
 
 from hrp_pipeline import contract, load_clips, read_rejects
-from hrp_pipeline.detect.pipeline import read_detections
+from hrp_pipeline.data import read_detections
 from hrp_pipeline.shards import ShardError, check_partition
 from stages.cli import app
 from tests.conftest import REPO

@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 
 from hrp_pipeline import contract
-from hrp_pipeline.data import load_clips
+from hrp_pipeline.data import load_clips, read_detections
 from hrp_pipeline.detect.base import ClipInfo, Detector, to_columns
 from hrp_pipeline.detect.cache import DetectionCache, cache_key
 from hrp_pipeline.detect.metrics import by_group, detection_metrics, with_source
@@ -229,20 +229,6 @@ def drop_implausible(detections: ClipDetections, frame_hw: tuple[int, int], max_
 def _concat(parts: list[dict[str, list]]) -> dict[str, list]:
     names = contract.DETECTIONS_SCHEMA.names
     return {name: [v for part in parts for v in part[name]] for name in names}
-
-
-def read_detections(detections_dir: str | Path = contract.DETECTIONS_DIR, clips_dir: str | Path | None = None) -> pd.DataFrame:
-    """The detections table (all parts), in manifest order when ``clips_dir`` is given."""
-    layout = contract.DetectionsLayout(Path(detections_dir))
-    parts = layout.parts()
-    if not parts:
-        raise FileNotFoundError(f"no detections*.parquet in {layout.root} (has `detect` run? try `dvc repro`)")
-    df = pd.concat([contract.read_table(p, "detections").to_pandas() for p in parts], ignore_index=True)
-    if clips_dir is not None:
-        order = {clip_id: i for i, clip_id in enumerate(load_clips(clips_dir).manifest.clip_id)}
-        df = df.assign(_order=df.clip_id.map(order)).sort_values(["_order", "frame_index", "hand_side"], kind="stable")
-        df = df.drop(columns="_order").reset_index(drop=True)
-    return df
 
 
 def write_detect_metrics(detections_dir: Path, clips_dir: Path, path: Path) -> dict | None:

@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from hrp_pipeline.detect.smoothing import smooth_contact, smooth_track, track_outliers
+from hrp_pipeline.extract.smoothing import smooth_contact, smooth_track, track_outliers
 from hrp_pipeline.detect.types import OBJECT_CONTACT, RIGHT
 from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.contacts import contact_means, contact_points

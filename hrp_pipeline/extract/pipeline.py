@@ -14,7 +14,7 @@ from hrp_pipeline import contract
 from hrp_pipeline.config import result_fields
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.detect.metrics import by_group, with_source
-from hrp_pipeline.detect.pipeline import read_detections
+from hrp_pipeline.data import read_detections
 from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.coverage import CoverageReport, assess_coverage, pooled_homography_share
 from hrp_pipeline.extract.labels import ClipLabels, clip_labels
@@ -249,17 +249,3 @@ def _clip_qa_columns(clip_ids: list[str], results: list[ClipLabels], report: Cov
         for name in columns:
             columns[name].append(row[name])
     return columns
-
-
-def read_clip_qa(labels_dir: str | Path = contract.LABELS_DIR) -> pd.DataFrame:
-    """The per-clip quality table of an extract output (one row per clip)."""
-    return contract.read_table(contract.LabelsLayout(Path(labels_dir)).clip_qa, "clip_qa").to_pandas()
-
-
-def read_labels(labels_dir: str | Path = contract.LABELS_DIR) -> pd.DataFrame:
-    """Every label shard as one DataFrame (one row per sample)."""
-    layout = contract.LabelsLayout(Path(labels_dir))
-    shards = layout.shards()
-    if not shards:
-        raise FileNotFoundError(f"no shard-*.parquet in {layout.root} (has `extract` run? try `dvc repro`)")
-    return pd.concat([contract.read_table(p, "labels").to_pandas() for p in shards], ignore_index=True)

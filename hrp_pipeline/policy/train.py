@@ -173,7 +173,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
 
 def _train_one(job: tuple) -> dict:
     """One task of :func:`train_policies` (module level: runs in a worker process)."""
-    from hrp_pipeline.pretrain.run import DvcLiveLogger
+    from hrp_pipeline.training import DvcLiveLogger
 
     config, encoder_dir, demos_dir, task, out_dir, seed, reference, plots = job
     if config.encoder_mode == "frozen" or reference in WITHOUT_ENCODER:

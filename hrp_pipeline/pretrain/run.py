@@ -17,14 +17,14 @@ from hrp_pipeline.config import result_fields
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer, vit
-from hrp_pipeline.extract.dataset import AffordanceDataset, PrefetchedBatches, read_frames
 from hrp_pipeline.hashing import file_sha256
 from hrp_pipeline.images import resize_square
 from hrp_pipeline.precision import announce, precision_name, resolve_bf16
 from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
+from hrp_pipeline.pretrain.dataset import AffordanceDataset, PrefetchedBatches, read_frames
 from hrp_pipeline.pretrain.hrp import AffordanceHeads, HRPModel, hrp_loss, select_trainable
 from hrp_pipeline.pretrain.mae import MAE, random_masking, warmup_cosine
-from hrp_pipeline.training import Distributed, LoopConfig, step_generator, train_loop
+from hrp_pipeline.training import Distributed, DvcLiveLogger, LoopConfig, ensure_plots_dir, step_generator, train_loop
 
 TRAIN_CACHE = Path(".cache/train")  # resumable checkpoints, outside every DVC output
 
@@ -43,46 +43,12 @@ def run_key(kind: str, config: dict, inputs: str) -> str:
                                      default=str).encode()).hexdigest()[:16]
 
 
-def ensure_plots_dir(directory: Path) -> Path:
-    """The curves folder dvc.yaml declares (dvclive's ``plots/metrics``), even when a run logs
-    nothing: a checkpoint or random init, or a run found complete in the training cache."""
-    path = Path(directory) / "plots" / "metrics"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
-
-
 def _resolve_precision(config, what: str, dist: Distributed):
     """``config`` with its ``bf16`` decided for this device (the run key then names the precision
     that ran, not "auto"), and that precision's name; the main process prints it."""
     bf16 = resolve_bf16(config.bf16, dist.device)
     precision = announce(what, bf16, dist.device) if dist.is_main else precision_name(bf16)
     return replace(config, bf16=bf16), precision
-
-
-class DvcLiveLogger:
-    """Per-term training curves for `dvc plots` (main process only)."""
-
-    def __init__(self, directory: Path | None) -> None:
-        self.live = None
-        if directory is not None:
-            from dvclive import Live
-
-            ensure_plots_dir(directory)
-
-            # Always a fresh curve: a resumed train_loop logs again what its checkpoint had logged.
-            self.live = Live(dir=str(directory), resume=False, save_dvc_exp=False, dvcyaml=None, report=None)
-
-    def __call__(self, step: int, values: dict[str, float]) -> None:
-        if self.live is None:
-            return
-        self.live.step = step
-        for name, value in values.items():
-            self.live.log_metric(f"train/{name}", value)
-        self.live.make_summary()
-
-    def close(self) -> None:
-        if self.live is not None:
-            self.live.end()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ import torch
 
 from hrp_pipeline.detect.config import DetectConfig
 from hrp_pipeline.detect.doh_detector import DohConfig
-from hrp_pipeline.detect.pipeline import read_detections
+from hrp_pipeline.data import read_detections
 from tests.detect.test_stage import project  # noqa: F401 - the stage fixture
 
 pytestmark = pytest.mark.slow  # a ResNet-101 forward per frame (small frames: seconds in all)

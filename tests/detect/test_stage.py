@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from hrp_pipeline.detect.pipeline import read_detections
+from hrp_pipeline.data import read_detections
 from stages.cli import app
 
 runner = CliRunner()

@@ -25,7 +25,7 @@ from sklearn.datasets import load_sample_image
 from typer.testing import CliRunner
 
 from hrp_pipeline import contract
-from hrp_pipeline.extract.pipeline import read_clip_qa, read_labels
+from hrp_pipeline.data import read_clip_qa, read_labels
 from hrp_pipeline.extract.qa import label_qa
 from hrp_pipeline.ingest.pipeline import append_truth_rows
 from hrp_pipeline.ingest.synthetic import SyntheticConfig, generate_clip

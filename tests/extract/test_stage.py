@@ -8,8 +8,8 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from hrp_pipeline.extract.dataset import AffordanceDataset
-from hrp_pipeline.extract.pipeline import read_labels
+from hrp_pipeline.pretrain.dataset import AffordanceDataset
+from hrp_pipeline.data import read_labels
 from stages.cli import app
 
 runner = CliRunner()

@@ -56,7 +56,7 @@ def _write_eval(root: Path) -> None:
 
 
 def _write_curves(root: Path) -> None:
-    from hrp_pipeline.pretrain.run import DvcLiveLogger
+    from hrp_pipeline.training import DvcLiveLogger
 
     for stage, terms in (("base_encoder", ("loss", "mae")), ("pretrain", ("loss", "contact_l2", "hand_l2", "object_l2"))):
         logger = DvcLiveLogger(root / "dvclive" / stage)

@@ -198,10 +198,10 @@ def test_mae_loss_falls():
 
 def test_label_batches_read_ahead_by_workers_are_the_in_process_batches(tmp_path):
     from hrp_pipeline.contract import LOSSLESS
-    from hrp_pipeline.extract.dataset import AffordanceDataset
+    from hrp_pipeline.pretrain.dataset import AffordanceDataset
     from hrp_pipeline.pretrain.run import LabelBatches
     from hrp_pipeline.training import step_generator
-    from tests.extract.test_dataset import write_clips_and_labels
+    from tests.pretrain.test_dataset import write_clips_and_labels
 
     write_clips_and_labels(tmp_path, LOSSLESS)
     dataset = AffordanceDataset(tmp_path / "labels", tmp_path / "clips", image_size=32)

@@ -10,7 +10,7 @@ import zarr
 from skimage import data
 
 from hrp_pipeline import contract
-from hrp_pipeline.extract.dataset import AffordanceDataset, PrefetchedBatches, read_frames, to_float
+from hrp_pipeline.pretrain.dataset import AffordanceDataset, PrefetchedBatches, read_frames, to_float
 
 N_CLIPS, N_FRAMES, H, W = 3, 40, 48, 64
 

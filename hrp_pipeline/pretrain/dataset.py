@@ -25,7 +25,7 @@ from zarr.core.sync import sync
 
 from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
-from hrp_pipeline.extract.pipeline import read_labels
+from hrp_pipeline.data import read_labels
 from hrp_pipeline.images import images_to_float, resize_square
 
 LABEL_NAMES = ("contact", "hand", "object")

@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hrp_pipeline.detect.smoothing import contiguous_runs, smooth_contact, smooth_track
+from hrp_pipeline.extract.smoothing import contiguous_runs, smooth_contact, smooth_track
 
 
 def test_runs_split_at_gaps():
@@ -59,7 +59,7 @@ def test_smoothing_is_finite_and_keeps_length(values, window):
 
 
 def test_track_outliers_drop_a_one_frame_jump_and_nothing_else():
-    from hrp_pipeline.detect.smoothing import track_outliers
+    from hrp_pipeline.extract.smoothing import track_outliers
 
     frames = np.arange(20)
     values = np.stack([frames * 1.5, 40 + frames * 0.5], axis=1).astype(float)  # a steady reach

@@ -1,0 +1,62 @@
+"""dvc.yaml's code deps cover every project file each stage imports (scripts/stage_deps.py)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+_spec = importlib.util.spec_from_file_location("stage_deps", ROOT / "scripts" / "stage_deps.py")
+stage_deps = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(stage_deps)
+
+STAGES = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
+
+
+def test_every_stage_lists_what_it_imports():
+    missing = stage_deps.missing_deps()
+    assert not missing, "dvc.yaml deps miss imported files (run `python scripts/stage_deps.py`): " + str(missing)
+
+
+def test_every_command_stage_is_checked():
+    modules = {name: stage_deps.stage_module(stage["cmd"]) for name, stage in STAGES.items()}
+    assert all(modules.values()), modules
+    assert all((ROOT / m).is_file() for m in modules.values())
+
+
+@pytest.mark.parametrize("stage", sorted(STAGES))
+def test_a_removed_dep_is_named(stage, tmp_path):
+    """Drop one code dep the stage's imports need: the check names the stage and the file."""
+    config = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+    deps = config["stages"][stage]["deps"]
+    closure = stage_deps.import_closure(stage_deps.stage_module(config["stages"][stage]["cmd"]))
+    # the stage's own command module is always imported, and always a file dep
+    own = stage_deps.stage_module(config["stages"][stage]["cmd"])
+    assert own in deps and own in closure
+    deps.remove(own)
+    (tmp_path / "dvc.yaml").write_text(yaml.safe_dump(config))
+    assert stage_deps.missing_deps(tmp_path / "dvc.yaml") == {stage: [own]}
+
+
+def test_follows_imports_inside_functions_relative_imports_and_package_inits(tmp_path):
+    (tmp_path / "stages").mkdir()
+    pkg = tmp_path / "hrp_pipeline" / "sub"
+    pkg.mkdir(parents=True)
+    (tmp_path / "stages" / "__init__.py").write_text("")
+    (tmp_path / "stages" / "go.py").write_text("def main():\n    from hrp_pipeline.sub import a\n")
+    (tmp_path / "hrp_pipeline" / "__init__.py").write_text("")
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from .b import thing\nimport numpy\n")
+    (pkg / "b.py").write_text("from hrp_pipeline import c\nthing = 1\n")
+    (tmp_path / "hrp_pipeline" / "c.py").write_text("")
+    (tmp_path / "hrp_pipeline" / "unused.py").write_text("")
+    assert stage_deps.import_closure("stages/go.py", tmp_path) == {
+        "stages/go.py", "hrp_pipeline/__init__.py", "hrp_pipeline/sub/__init__.py", "hrp_pipeline/sub/a.py",
+        "hrp_pipeline/sub/b.py", "hrp_pipeline/c.py",
+    }
+    (tmp_path / "dvc.yaml").write_text(yaml.safe_dump({"stages": {"go": {
+        "cmd": "hrp-pipeline go", "deps": ["data/in", "stages", "hrp_pipeline/sub", "hrp_pipeline/__init__.py"]}}}))
+    assert stage_deps.missing_deps(tmp_path / "dvc.yaml", tmp_path) == {"go": ["hrp_pipeline/c.py"]}
