@@ -173,7 +173,7 @@ pretrain:                  # HRP fine-tuning (stage pretrain -> models/hrp)
   checkpoint_every: 50
   log_every: 10
 
-sim:                       # MetaWorld v3 (CortexBench protocol, REFERENCE.md section 7)
+sim:                       # MetaWorld v3 (CortexBench protocol, docs/reference.md section 7)
   tasks: [assembly-v3, bin-picking-v3, button-press-topdown-v3, drawer-open-v3, hammer-v3]
   camera: top_cap2         # the CortexBench camera (added programmatically), or a stock camera
   image_size: 128          # rendered frames; the policy resizes them to the encoder's size
@@ -191,7 +191,7 @@ probe:                     # what each embedding knows: ridge read-outs of objec
   alphas: [0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0]
   frame_stride: 4          # every n-th demo frame (neighbours are nearly the same picture; 2: twice the time)
 
-policy:                    # behaviour cloning (REFERENCE.md section 6), one policy per (encoder, task, seed)
+policy:                    # behaviour cloning (docs/reference.md section 6), one policy per (encoder, task, seed)
   encoder_mode: frozen     # frozen (CPU default, CortexBench: embeddings cached) | finetune (the paper)
   steps: 2000
   batch_size: 64

@@ -8,6 +8,7 @@ instead of silently running the default.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import types
 import typing
 from collections.abc import Mapping
@@ -23,6 +24,28 @@ class ConfigError(ValueError):
     """A params.yaml value is missing, unknown or invalid."""
 
 
+# The top-level keys of params.yaml: one section per stage (or group of stages) and the keys more
+# than one stage reads. tests/test_cli.py checks this against params.yaml and dvc.yaml.
+TOP_LEVEL = (
+    "future_offset", "ingest", "detect", "extract", "lambda_ct", "lambda_hand", "lambda_obj", "finetune_scheme",
+    "seeds", "encoder", "pretrain", "sim", "probe", "policy",
+)
+
+
+def unknown_keys(keys, known, where: str) -> str | None:
+    """The message for keys of a mapping that are not in ``known``, each with its closest known key
+    ("unknown top-level key 'lamda_hand' (did you mean 'lambda_hand'?)"); None when all are known."""
+    unknown = sorted(set(keys) - set(known))
+    if not unknown:
+        return None
+    parts = []
+    for key in unknown:
+        close = difflib.get_close_matches(str(key), [str(k) for k in known], n=1, cutoff=0.6)
+        parts.append(f"{key!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    noun = "key" if len(unknown) == 1 else "keys"
+    return f"unknown {where} {noun} {', '.join(parts)}; known: {', '.join(known)}"
+
+
 def load_params(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.exists():
@@ -31,6 +54,9 @@ def load_params(path: str | Path) -> dict[str, Any]:
         params = yaml.safe_load(f) or {}
     if not isinstance(params, dict):
         raise ConfigError(f"{path} must hold a mapping at the top level")
+    message = unknown_keys(params, TOP_LEVEL, "top-level")
+    if message:
+        raise ConfigError(f"{path}: {message}")
     return params
 
 
@@ -81,9 +107,9 @@ def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None, where: str) ->
     mapping = dict(mapping or {})
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(mapping) - set(fields))
-    if unknown:
-        raise ConfigError(f"unknown key(s) in {where}: {', '.join(unknown)} (known: {', '.join(fields)})")
+    message = unknown_keys(mapping, list(fields), f"{where}")
+    if message:
+        raise ConfigError(message)
     kwargs = {name: _convert(value, hints[name], f"{where}.{name}") for name, value in mapping.items()}
     try:
         return cls(**kwargs)

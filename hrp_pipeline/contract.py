@@ -42,6 +42,14 @@ class SchemaVersionError(RuntimeError):
     """An artifact was written with a different schema version (or by something else)."""
 
 
+class DamagedStoreError(RuntimeError):
+    """An artifact's file exists but cannot be read (truncated, overwritten, disk error)."""
+
+    def __init__(self, path: Path, reason: str) -> None:
+        super().__init__(f"{path} is damaged ({reason}); `hrp-pipeline verify --repair` restores it from the DVC "
+                         f"cache or re-runs its stage (or re-run it yourself: `dvc repro`)")
+
+
 # ---------------------------------------------------------------------------------------------
 # Paths. Stage outputs live under data/ (DVC-tracked, git-ignored).
 # ---------------------------------------------------------------------------------------------
@@ -407,7 +415,10 @@ def read_table(path: Path, artifact: str) -> pa.Table:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path} does not exist (has its stage run? try `dvc repro`).")
-    table = pq.read_table(path)
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as err:
+        raise DamagedStoreError(path, str(err).split(". ")[0]) from err
     meta = table.schema.metadata or {}
     version = meta.get(VERSION_KEY.encode())
     kind = meta.get(ARTIFACT_KEY.encode())

@@ -45,7 +45,7 @@ def _envs(task: str, render: bool, count: int) -> list:
     config = _WORKER["config"]
     cached_task, envs = _WORKER["envs"].get(render, ("", []))
     if cached_task != task:
-        close_envs(envs)  # closed and collected before the next renderer exists (REFERENCE.md 8)
+        close_envs(envs)  # closed and collected before the next renderer exists (docs/reference.md section 8)
     while len(envs) < count:
         envs.append(make_env(task, seed=config.seed, image_size=config.image_size, camera=config.camera,
                              render=render))

@@ -12,7 +12,7 @@ import ctypes.util
 import os
 import weakref
 
-#: Debian packages that provide each backend (REFERENCE.md section 8); scripts/ensure-system-deps.sh
+#: Debian packages that provide each backend (docs/reference.md section 8); scripts/ensure-system-deps.sh
 #: installs the EGL set.
 MESA_PACKAGES = {
     "egl": ("libegl1", "libegl-mesa0", "libgl1-mesa-dri", "libopengl0"),

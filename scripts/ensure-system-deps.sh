@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Headless MuJoCo rendering needs Mesa's EGL (REFERENCE.md section 8). Install the Debian packages
+# Headless MuJoCo rendering needs Mesa's EGL (docs/reference.md section 8). Install the Debian packages
 # when they are missing and we are root; otherwise print the exact command. Fast when present.
 set -euo pipefail
 packages=(libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0)

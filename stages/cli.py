@@ -19,6 +19,7 @@ from stages import (
     show_labels,
     show_results,
     train_policy,
+    verify,
 )
 
 app = typer.Typer(
@@ -42,6 +43,7 @@ app.command("show-clips")(show_clips.main)
 app.command("show-labels")(show_labels.main)
 app.command("show-cameras")(show_cameras.main)
 app.command("show-results")(show_results.main)
+app.command("verify")(verify.main)
 
 if __name__ == "__main__":
     app()

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.config import ConfigError
-from hrp_pipeline.contract import SchemaVersionError
+from hrp_pipeline.contract import DamagedStoreError, SchemaVersionError
 
 ParamsOption = Annotated[
     Path, typer.Option("--params", help="params.yaml to read; relative paths in it are taken from its folder.")
@@ -21,7 +21,7 @@ def user_errors(*extra: type[Exception]):
     """Print a known failure as one clear line and exit 1, instead of a traceback."""
     try:
         yield
-    except (ConfigError, SchemaVersionError, FileNotFoundError, *extra) as err:
+    except (ConfigError, SchemaVersionError, DamagedStoreError, FileNotFoundError, *extra) as err:
         typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from err
 

@@ -29,10 +29,11 @@ def main(
     from hrp_pipeline.config import load_params
     from hrp_pipeline.detect.config import DetectConfig
     from hrp_pipeline.detect.doh import DetectionInputError
+    from hrp_pipeline.detect.doh_net.checkpoint import CheckpointError
     from hrp_pipeline.detect.pipeline import merge_detect, run_detect, write_detect_metrics
     from hrp_pipeline.shards import ShardError, check_shard
 
-    with user_errors(DetectionInputError, ShardError):
+    with user_errors(DetectionInputError, ShardError, CheckpointError):
         check_shard(shard_index, num_shards)
         config = DetectConfig.from_params(load_params(params))
         base = params.resolve().parent

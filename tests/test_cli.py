@@ -7,7 +7,11 @@ import sys
 import typing
 from pathlib import Path
 
+import pytest
 import yaml
+from typer.testing import CliRunner
+
+from stages.cli import app
 
 from tests.conftest import REPO
 
@@ -129,6 +133,34 @@ def test_every_params_key_is_read_by_a_stage_and_every_option_is_in_params_yaml(
                          ("policy", PolicyConfig)):
         assert not _missing_fields(cls, params[section], section, derived), section
         cls.from_params(params)  # and nothing in the section is unknown to it
+
+
+def test_the_known_top_level_keys_are_params_yaml_s_and_a_typo_is_refused_with_its_match(tmp_path):
+    from hrp_pipeline.config import TOP_LEVEL, ConfigError, load_params
+
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    assert sorted(TOP_LEVEL) == sorted(params)
+    listed = {key.split(".")[0] for stage in yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"].values()
+              for key in stage.get("params", [])}
+    assert listed == set(TOP_LEVEL)
+    params["lamda_hand"] = params.pop("lambda_hand")
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    with pytest.raises(ConfigError, match=r"unknown top-level key 'lamda_hand' \(did you mean 'lambda_hand'\?\)"):
+        load_params(tmp_path / "params.yaml")
+
+
+@pytest.mark.parametrize("stage", ["ingest", "detect", "extract", "base-encoder", "pretrain", "demos", "train-policy",
+                                   "evaluate", "probe", "report"])
+def test_every_stage_refuses_an_unknown_top_level_key_in_one_line_before_work(stage, tmp_path):
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    params["seed"] = 1
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    required = ["--encoder", "models/base", "--out", str(tmp_path / "out")] if stage == "train-policy" else []
+    result = CliRunner().invoke(app, [stage, "--params", str(tmp_path / "params.yaml"), *required])
+    assert result.exit_code == 1
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "unknown top-level key 'seed' (did you mean 'seeds'?)" in lines[0], result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["params.yaml"]  # nothing written
 
 
 def test_ci_runs_the_readme_test_command():

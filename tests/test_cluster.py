@@ -74,6 +74,7 @@ def documented_submissions(n: int) -> list[str]:
 def test_submit_runs_shards_merges_and_dvc_commit_as_dvc_repro_would(tmp_path):
     sharded, plain = tmp_path / "sharded", tmp_path / "plain"
     run = copy_repo(sharded, SMALL)
+    dvc(run, "config", "--local", "cache.type", "hardlink,symlink")  # paper scale's opt-in (docs/real-data.md, 6)
     shutil.copytree(REPO / "scripts", sharded / "scripts")
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
@@ -103,7 +104,7 @@ def test_submit_runs_shards_merges_and_dvc_commit_as_dvc_repro_would(tmp_path):
         assert locks[0][stage]["outs"] == locks[1][stage]["outs"], stage
         assert locks[0][stage]["cmd"] == locks[1][stage]["cmd"]
 
-    # Not stored twice: every output file is a hard link to its cache entry, read-only (DVC protects it).
+    # With the opt-in, not stored twice: every output file is a hard link to its cache entry, read-only.
     outputs = [p for stage in PER_CLIP for out in locks[0][stage]["outs"] if (sharded / out["path"]).is_dir()
                for p in (sharded / out["path"]).rglob("*") if p.is_file()]
     inodes = {p.stat().st_ino for p in (sharded / ".dvc" / "cache").rglob("*") if p.is_file()}

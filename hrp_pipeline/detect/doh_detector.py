@@ -112,6 +112,12 @@ class DohDetector(Detector):
             return {}
         return file_fingerprint([p for p in [doh_arrays.wrist_file(self.wrist_dir, clip.clip_id)] if p.is_file()])
 
+    def check_inputs(self, clips: list[ClipInfo]) -> list[str]:
+        """The checkpoint's layout, in the main process before any frame: a wrong file is one
+        error line here, not a traceback from every worker."""
+        self.runner  # noqa: B018 - loads and checks the checkpoint (workers load their own copy)
+        return []
+
     @property
     def runner(self):
         if self._runner is None:

@@ -1,7 +1,7 @@
 """A plain-PyTorch Vision Transformer with timm's parameter names, so public checkpoints load.
 
-timm cannot be used next to torch 2.13.0 (REFERENCE.md section 8: its torchvision import fails),
-so the ViT is written here; the parameter names are timm's, exactly (REFERENCE.md section 5)::
+timm cannot be used next to torch 2.13.0 (docs/reference.md section 8: its torchvision import fails),
+so the ViT is written here; the parameter names are timm's, exactly (docs/reference.md section 5)::
 
     cls_token (1, 1, D)      pos_embed (1, 1 + N, D)      patch_embed.proj.{weight, bias}
     norm_pre.{weight, bias}            (only with pre_norm=True: CLIP's ln_pre)
@@ -12,7 +12,7 @@ so ``model.state_dict()`` is a timm-layout state dict and a timm-layout state di
 ``strict=True``. A block is pre-LN: ``x + attn(norm1(x))``, then ``x + mlp(norm2(x))``;
 attention uses :func:`torch.nn.functional.scaled_dot_product_attention`. The output of
 :meth:`VisionTransformer.forward` is the CLS token after the final ``norm`` (the embedding the
-paper's heads and policy read, REFERENCE.md section 5).
+paper's heads and policy read, docs/reference.md section 5).
 
 Image size: the model is built for ``image_size`` (its ``pos_embed`` holds that grid), but any
 input whose sides are multiples of ``patch_size`` runs: the patch part of the position table is

@@ -1,6 +1,6 @@
 """Contact points at the contact frame, and the contact label: GMM means in a canonical order.
 
-Following the public label-extraction code (REFERENCE.md section 4): the contact points are the
+Following the public label-extraction code (docs/reference.md section 4): the contact points are the
 skin pixels on the hand's exterior (the outline of the largest skin region in the hand box) that
 lie inside the hand box ∩ active-object box; when the outline gives too few, every skin pixel
 in the intersection is used instead.

@@ -3,7 +3,7 @@
 The labels of frame ``t`` are built from other frames of the same clip: contact points found
 at the contact frame ``j`` are projected into ``t`` with ``H_{j->t}``, the wrist at ``t + k``
 is projected back with ``H_{t+k->t}``, and the active-object box at ``j`` is projected into
-``t`` (paper, section 3 and appendix "Data Pipeline"; REFERENCE.md section 4). Here:
+``t`` (paper, section 3 and appendix "Data Pipeline"; docs/reference.md section 4). Here:
 
 1. :func:`background_mask` blanks the hands and active objects (they move on their own and
    would pull the fit away from the camera motion), grown by a margin because a SIFT

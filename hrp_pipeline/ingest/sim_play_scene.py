@@ -243,7 +243,7 @@ class SimPlayScene:
         self.failure = ""  # why the last script was rejected
         self.table_centre = self.data.xpos[body_ids["tablelink"]].copy()
         self._skin = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, "hrp_skin")
-        model.vis.quality.offsamples = 0  # before the context exists (REFERENCE.md section 8)
+        model.vis.quality.offsamples = 0  # before the context exists (docs/reference.md section 8)
         self.renderer = mujoco.Renderer(model, height, width)
         close_at_exit(self.renderer)  # kept for the process (scene_for): closed before EGL goes at exit
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False

@@ -1,11 +1,11 @@
 """Image augmentation for policy training: random resized crop, then random Gaussian blur.
 
-REFERENCE.md section 6 (robomimic / data4robotics): a random resized crop (area scale 0.9-1.0)
+docs/reference.md section 6 (robomimic / data4robotics): a random resized crop (area scale 0.9-1.0)
 back to the input size, then a Gaussian blur with a kernel about 5% of the image side (11 at
 224), then ImageNet normalisation (the encoder's :meth:`~VisionTransformer.normalise`, applied
 by the policy, not here).
 
-Pure torch (torchvision does not import beside torch 2.13.0, REFERENCE.md section 8), on
+Pure torch (torchvision does not import beside torch 2.13.0, docs/reference.md section 8), on
 ``(B, 3, H, W)`` float batches in ``[0, 1]``, on any device. Every row gets its own crop box
 and blur sigma, all drawn from the ``torch.Generator`` passed in (a CPU generator; the
 parameters are drawn on the CPU and moved to the batch's device), so the same generator state

@@ -1,4 +1,4 @@
-"""A Gaussian-mixture action head (robomimic's GMM actor convention, REFERENCE.md section 6).
+"""A Gaussian-mixture action head (robomimic's GMM actor convention, docs/reference.md section 6).
 
 From a feature vector ``(B, F)`` three linear heads give, for ``K`` modes and ``A`` action
 dimensions::

@@ -1,6 +1,6 @@
 """Behaviour cloning policy: (embedding [+ proprio]) -> BatchNorm -> MLP -> 5-mode GMM.
 
-The paper's policy (REFERENCE.md sections 1 and 6): the encoder's embedding, concatenated with
+The paper's policy (docs/reference.md sections 1 and 6): the encoder's embedding, concatenated with
 the proprioception, batch-normalised, an MLP (512, 512) with ReLU and dropout 0.2, and a
 Gaussian-mixture head with 5 modes (:class:`~hrp_pipeline.policy.gmm.GMMHead`), trained by
 maximising the log-likelihood of the expert actions.

@@ -132,7 +132,7 @@ def eval_starts(seed: int, episodes: int, stream: int = 0) -> list[int]:
 
 
 def close_envs(envs: list) -> None:
-    """Close envs and collect them, so that the next env in this process renders (REFERENCE.md 8)."""
+    """Close envs and collect them, so that the next env in this process renders (docs/reference.md section 8)."""
     for env in envs:
         env.close()
     envs.clear()

@@ -5,7 +5,7 @@ the CortexBench protocol use) and wraps it in :class:`SimEnv`, whose observation
 
     {"image": (S, S, 3) uint8 RGB, upright, "proprio": (4,) float32, "state": (39,) float64}
 
-How the pieces fit (REFERENCE.md sections 7 and 8):
+How the pieces fit (docs/reference.md sections 7 and 8):
 
 - **Tasks and seeds.** Each ``reset(seed=s)`` reseeds the env and draws the task's object and goal
   positions from that seed; ``reset()`` without a seed draws the next positions from the same
@@ -48,7 +48,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # noqa: E402
 
-#: The paper's five MetaWorld tasks (REFERENCE.md section 7).
+#: The paper's five MetaWorld tasks (docs/reference.md section 7).
 TASKS = ("assembly-v3", "bin-picking-v3", "button-press-topdown-v3", "drawer-open-v3", "hammer-v3")
 
 #: Episode length of the CortexBench protocol (MetaWorld's ``max_path_length``).
@@ -67,7 +67,7 @@ class CameraSpec:
     target_body: str
 
 
-#: CortexBench's camera (REFERENCE.md section 7).
+#: CortexBench's camera (docs/reference.md section 7).
 TOP_CAP2 = CameraSpec(name="top_cap2", pos=(0.0, 0.9, 0.6), target_body="tablelink")
 ADDED_CAMERAS = (TOP_CAP2,)
 
@@ -85,7 +85,7 @@ def assert_not_blank(frame: np.ndarray, what: str = "rendered frame") -> np.ndar
     """Return ``frame`` unchanged, or raise :class:`BlankFrameError` if it is uniform.
 
     MuJoCo renders an all-black image without any error when its OpenGL context is no longer
-    current (REFERENCE.md section 8), so every frame is checked.
+    current (docs/reference.md section 8), so every frame is checked.
     """
     sample = np.asarray(frame)[::4, ::4]
     if sample.size == 0 or int(sample.max()) - int(sample.min()) < _BLANK_RANGE:
@@ -295,7 +295,7 @@ def make_env(
 def write_camera_views(out_dir: str | Path, camera: str = "top_cap2", image_size: int = 256) -> list[Path]:
     """Render the first frame of every task in :data:`TASKS` to ``out_dir/<task>_<camera>.png``.
 
-    One env at a time, each closed and collected before the next (REFERENCE.md section 8).
+    One env at a time, each closed and collected before the next (docs/reference.md section 8).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
 """Skin segmentation by colour thresholds, as the public label-extraction code does it.
 
-A pixel is skin when it falls in either of two boxes (REFERENCE.md section 4):
+A pixel is skin when it falls in either of two boxes (docs/reference.md section 4):
 
 * HSV (OpenCV scale: H in 0..180, S and V in 0..255): ``[0, 40, 0] .. [25, 255, 255]``;
 * YCrCb (OpenCV channel order Y, Cr, Cb): ``[0, 138, 67] .. [255, 173, 133]``.

@@ -2,7 +2,7 @@
 
 The fixed colour boxes of :mod:`hrp_pipeline.vision.skin` accept wood, cardboard, coffee, warm
 walls and warm light: on a real photo of a cup on a wooden table they mark 97% of the pixels
-(REFERENCE.md section 2). Public label-extraction code therefore applies the skin test only
+(docs/reference.md section 2). Public label-extraction code therefore applies the skin test only
 near detected hands. This module goes one step further and learns the colour of *this clip's*
 skin from the detections, against *this clip's* background:
 

@@ -27,7 +27,7 @@ MAGENTA = (1.0, 0.0, 1.0, 1.0)
 
 @pytest.fixture(scope="module")
 def env():
-    """One rendering env for the module (REFERENCE.md section 8: few envs per process)."""
+    """One rendering env for the module (docs/reference.md section 8: few envs per process)."""
     sim = make_env("assembly-v3", seed=0, image_size=64)
     yield sim
     sim.close()
@@ -185,7 +185,7 @@ def test_sequential_envs_render_non_blank_frames():
 
 @pytest.mark.render
 def test_collecting_an_old_env_late_does_not_blacken_the_new_one():
-    # REFERENCE.md section 8's pitfall: an old env collected after the new env's renderer exists.
+    # docs/reference.md section 8's pitfall: an old env collected after the new env's renderer exists.
     # Freeing an EGL context releases the thread's current context; SimEnv's renderer makes its
     # own context current before every frame, so the new env keeps rendering.
     old = make_env("drawer-open-v3", seed=0, image_size=48)

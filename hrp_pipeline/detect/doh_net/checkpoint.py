@@ -76,6 +76,15 @@ def check_state_dict(state: dict[str, torch.Tensor], expected: dict[str, torch.T
         raise CheckpointError("checkpoint does not match the 100DOH HandObjectNet: " + "; ".join(problems))
 
 
+def _reason(exc: Exception) -> str:
+    """torch's error in one line: the unpickler's own reason where torch wraps it in advice."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    for i, line in enumerate(lines[:-1]):
+        if line.endswith("WeightsUnpickler error:"):
+            return lines[i + 1]
+    return lines[0] if lines else type(exc).__name__
+
+
 def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", **net_kwargs) -> HandObjectNet:
     """Read the public checkpoint at ``path`` -> an eval-mode :class:`HandObjectNet` on ``device``.
 
@@ -88,10 +97,13 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", **net_
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         raise CheckpointError(
-            f"{path} holds objects that torch.load(weights_only=True) refuses to unpickle, so it is not "
-            f"loaded (no arbitrary pickles are executed); re-save its 'model' state dict and "
-            f"'pooling_mode' as plain tensors and strings. torch said: {exc}"
+            f"{path} ({path.stat().st_size:,} bytes): torch.load(weights_only=True) cannot read it ({_reason(exc)}): "
+            f"either the file is damaged (download it again) or it holds objects beyond plain tensors and strings "
+            f"(re-save its 'model' state dict and 'pooling_mode' as such); no arbitrary pickle is executed"
         ) from exc
+    except Exception as exc:  # a truncated file, or not a torch file at all (torch raises many kinds)
+        raise CheckpointError(f"{path} is not a readable torch checkpoint (damaged or truncated? download it "
+                              f"again); torch said: {_reason(exc)}") from exc
     if not isinstance(blob, dict) or "model" not in blob or not isinstance(blob["model"], dict):
         got = sorted(blob) if isinstance(blob, dict) else type(blob).__name__
         raise CheckpointError(f"{path}: expected a dict with a 'model' state dict, got {got}")
