@@ -19,6 +19,9 @@ stages:
       - hrp_pipeline/vision/skin.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/worlds
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - future_offset
       - ingest
@@ -41,6 +44,8 @@ stages:
       - hrp_pipeline/shards.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - detect
     outs:
@@ -73,6 +78,8 @@ stages:
       - hrp_pipeline/shards.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - future_offset
       - extract
@@ -101,6 +108,8 @@ stages:
       - hrp_pipeline/rendering.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - encoder
     outs:
@@ -130,6 +139,8 @@ stages:
       - hrp_pipeline/rendering.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - pretrain
       - lambda_ct
@@ -155,6 +166,8 @@ stages:
       - hrp_pipeline/data.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - sim.tasks
       - sim.camera
@@ -191,6 +204,8 @@ stages:
       - hrp_pipeline/sim/state.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - policy
       - sim.tasks
@@ -223,6 +238,8 @@ stages:
       - hrp_pipeline/sim/state.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - policy
       - sim.tasks
@@ -250,6 +267,8 @@ stages:
       - hrp_pipeline/training.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - sim.tasks
       - sim.camera
@@ -301,6 +320,8 @@ stages:
       - hrp_pipeline/training.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - probe
       - policy.embed_bf16
@@ -344,6 +365,8 @@ stages:
       - hrp_pipeline/training.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/atomic.py
+      - hrp_pipeline/zarr_stores.py
     params:
       - future_offset
       - lambda_ct

@@ -29,11 +29,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hrp_pipeline import contract
+from hrp_pipeline import contract, zarr_stores
+
 from hrp_pipeline.pretrain.dataset import IMAGE_DTYPES, AffordanceDataset
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.pipeline import run_ingest
-from hrp_pipeline.ingest.synthetic import SyntheticConfig
+from hrp_pipeline.worlds.synthetic import SyntheticConfig
 
 
 def write_clips_and_labels(root: Path, n_clips: int, size: int, codec: str, quality: int) -> int:
@@ -110,7 +111,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--items", type=int, default=1280)
     parser.add_argument("--workers", type=int, nargs="*", default=[1, 2])
-    parser.add_argument("--codec", nargs="+", default=["lossless", "jpeg"], choices=contract.FRAME_CODECS)
+    parser.add_argument("--codec", nargs="+", default=["lossless", "jpeg"], choices=zarr_stores.FRAME_CODECS)
     parser.add_argument("--quality", type=int, default=95)
     args = parser.parse_args()
     torch.set_num_threads(1)  # as in a DataLoader worker

@@ -18,7 +18,7 @@ from hrp_pipeline.detect.classical import ClassicalConfig, ClassicalDetector
 from hrp_pipeline.detect.pipeline import run_detect
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.pipeline import run_ingest
-from hrp_pipeline.ingest.synthetic import SyntheticConfig
+from hrp_pipeline.worlds.synthetic import SyntheticConfig
 
 
 def main() -> None:

@@ -25,7 +25,7 @@ from hrp_pipeline.extract.labels import clip_labels
 from hrp_pipeline.extract.pipeline import run_extract
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.pipeline import run_ingest
-from hrp_pipeline.ingest.synthetic import SyntheticConfig
+from hrp_pipeline.worlds.synthetic import SyntheticConfig
 
 
 def main() -> None:

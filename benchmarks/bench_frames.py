@@ -19,10 +19,11 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from hrp_pipeline import contract
+
+from hrp_pipeline import zarr_stores
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.pipeline import run_ingest
-from hrp_pipeline.ingest.synthetic import SyntheticConfig
+from hrp_pipeline.worlds.synthetic import SyntheticConfig
 
 
 def store_bytes(path: Path) -> int:
@@ -34,7 +35,7 @@ def psnr(reference: np.ndarray, frames: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(255.0**2 / mse)
 
 
-def codec_alone(codec: contract.FrameCodec, frames: np.ndarray) -> tuple[float, float]:
+def codec_alone(codec: zarr_stores.FrameCodec, frames: np.ndarray) -> tuple[float, float]:
     """Frames/s of the chunk codec itself (encode, decode), one frame per call, this thread only."""
     if codec.name == "lossless":
         import numcodecs
@@ -65,7 +66,7 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[128, 224])
     parser.add_argument("--qualities", type=int, nargs="+", default=[95, 90, 75])
     args = parser.parse_args()
-    codecs = [contract.LOSSLESS, *(contract.FrameCodec("jpeg", q) for q in args.qualities)]
+    codecs = [zarr_stores.LOSSLESS, *(zarr_stores.FrameCodec("jpeg", q) for q in args.qualities)]
     with tempfile.TemporaryDirectory(prefix="h15b-bench-frames-") as tmp:
         root = Path(tmp)
         for size in args.sizes:
@@ -79,11 +80,11 @@ def main() -> None:
             for codec in codecs:
                 path = root / f"{codec.name}-{codec.quality}-{size}.zarr"
                 start = time.perf_counter()
-                writer = contract.FrameStoreWriter(path, size, size, codec)
+                writer = zarr_stores.FrameStoreWriter(path, size, size, codec)
                 writer.append(reference)
                 writer.close()
                 write = n / (time.perf_counter() - start)
-                frames = contract.open_frames(path)
+                frames = zarr_stores.open_frames(path)
                 start = time.perf_counter()
                 back = np.stack([frames[i] for i in range(n)])
                 read = n / (time.perf_counter() - start)

@@ -13,23 +13,14 @@ that an artifact written by another version of the pipeline is never silently mi
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import warnings
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-import imagecodecs.numcodecs
-import numcodecs
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
-import zarr
-import zarr.registry
-from zarr.codecs.numcodecs import _NumcodecsArrayBytesCodec  # zarr's adapter base, in its __all__
-from zarr.errors import ZarrUserWarning
+
+from hrp_pipeline import atomic
 
 #: Bump when any layout below changes incompatibly.
 SCHEMA_VERSION = 2
@@ -156,82 +147,6 @@ class LabelsLayout:
     def clip_qa(self) -> Path:
         """Per-clip homography share, label coverage and the flag of degraded clips (``CLIP_QA_SCHEMA``)."""
         return self.root / "clips.parquet"
-
-
-# ---------------------------------------------------------------------------------------------
-# Frames: one Zarr array, N x H x W x 3 uint8 RGB.
-# ---------------------------------------------------------------------------------------------
-FRAMES_DTYPE = np.dtype("uint8")
-#: Frames per shard file. Each frame is its own chunk inside a shard, so reading one random
-#: frame decodes one frame; grouping frames into shards keeps the file count (and DVC's
-#: per-file hashing) small at paper scale.
-FRAMES_PER_SHARD = 64
-
-
-#: Frame codecs (``ingest.frame_codec``): how each one-frame chunk is compressed.
-#: ``lossless``: Blosc/zstd with bit shuffling (the frames read back bit for bit).
-#: ``jpeg``: JPEG (libjpeg-turbo through imagecodecs) at ``quality``, chroma not subsampled
-#: (4:4:4: the skin colour models and the detector read colour); 4-5x smaller, not bit exact.
-FRAME_CODECS = ("lossless", "jpeg")
-
-
-class ImagecodecsJpeg(_NumcodecsArrayBytesCodec, codec_name="imagecodecs_jpeg"):
-    """imagecodecs' numcodecs JPEG codec as a Zarr v3 array-to-bytes codec (``numcodecs.imagecodecs_jpeg``).
-
-    Nothing is written by hand here: Zarr's own adapter for numcodecs codecs does the Zarr side
-    and imagecodecs the JPEG side. The codec and its settings are in the array's metadata, so a
-    store opens without knowing ``ingest.frame_codec``; importing this module registers the codec
-    with Zarr and numcodecs, and so does the ``zarr.codecs`` entry point of the installed package
-    (plain ``zarr.open_array`` reads the store). Zarr warns that numcodecs codecs are outside the
-    Zarr v3 specification (other Zarr implementations may not read them); that is known and
-    written in docs/data.md, so the warning is silenced.
-    """
-
-    def __init__(self, **codec_config) -> None:
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Numcodecs codecs are not in the Zarr version 3",
-                                    category=ZarrUserWarning)
-            super().__init__(**codec_config)
-
-
-numcodecs.register_codec(imagecodecs.numcodecs.Jpeg)
-zarr.registry.register_codec(ImagecodecsJpeg.codec_name, ImagecodecsJpeg)
-
-
-@dataclass(frozen=True)
-class FrameCodec:
-    """How ``frames.zarr`` compresses its frames: ``name`` of ``FRAME_CODECS``, JPEG ``quality``."""
-
-    name: str = "lossless"
-    quality: int = 95  # jpeg only: 1..100
-
-    def __post_init__(self) -> None:
-        if self.name not in FRAME_CODECS:
-            raise ValueError(f"frame codec must be one of {', '.join(FRAME_CODECS)}, got {self.name!r}")
-        if not (isinstance(self.quality, int) and 1 <= self.quality <= 100):
-            raise ValueError(f"frame quality must be an integer in 1..100, got {self.quality!r}")
-
-    def zarr_codecs(self) -> dict:
-        """``serializer`` and ``compressors`` for ``zarr.create_array`` (one chunk = one frame)."""
-        if self.name == "jpeg":
-            return {"serializer": ImagecodecsJpeg(level=self.quality, subsampling="444"), "compressors": None}
-        return {"serializer": "auto",
-                "compressors": [zarr.codecs.BloscCodec(cname="zstd", clevel=3, shuffle="bitshuffle")]}
-
-    def round_trip(self, frames: np.ndarray) -> np.ndarray:
-        """``frames`` (T, H, W, 3) as the store will give them back: the same array when lossless."""
-        if self.name == "lossless":
-            return frames
-        codec = imagecodecs.numcodecs.Jpeg(level=self.quality, subsampling="444")
-        return np.stack([codec.decode(codec.encode(frame)) for frame in frames])
-
-
-LOSSLESS = FrameCodec()
-
-
-def frames_codecs(codec: FrameCodec = LOSSLESS) -> dict:
-    """Keyword arguments of ``zarr.create_array`` for frames stored one per chunk."""
-    return codec.zarr_codecs()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -388,10 +303,7 @@ def write_table(
     if extra_metadata:
         schema = schema.with_metadata({**schema.metadata, **{k.encode(): v.encode() for k, v in extra_metadata.items()}})
     table = pa.table({name: columns[name] for name in schema.names}, schema=schema)
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp, compression="zstd")
-    os.replace(tmp, path)
+    atomic.replace_atomically(Path(path), lambda tmp: pq.write_table(table, tmp, compression="zstd"))
 
 
 def check_version(found: object, expected_artifact: str, found_artifact: object, where: Path) -> None:
@@ -436,161 +348,8 @@ def read_table(path: Path, artifact: str) -> pa.Table:
 
 
 # ---------------------------------------------------------------------------------------------
-# The frame store.
+# Small JSON files (metrics, metadata), schema-versioned.
 # ---------------------------------------------------------------------------------------------
-class FrameStoreWriter:
-    """Appends frames to ``frames.zarr``, writing whole shards only (no read-modify-write).
-
-    ``codec`` (``ingest.frame_codec``) is written into the array's metadata; readers need not know
-    it. ``stored(frames)`` is what reading the frames back will give (for content hashes).
-    """
-
-    def __init__(self, path: Path, height: int, width: int, codec: FrameCodec = LOSSLESS) -> None:
-        self.path = Path(path)
-        self.frame_shape = (height, width, 3)
-        self.codec = codec
-        self._array = zarr.create_array(
-            store=str(self.path),
-            shape=(0, *self.frame_shape),
-            chunks=(1, *self.frame_shape),
-            shards=(FRAMES_PER_SHARD, *self.frame_shape),
-            dtype=FRAMES_DTYPE,
-            **frames_codecs(codec),
-            overwrite=True,
-        )
-        self._array.attrs.update({VERSION_KEY: SCHEMA_VERSION, ARTIFACT_KEY: "frames", "layout": "NHWC RGB"})
-        self._pending: list[np.ndarray] = []
-        self._n_pending = 0
-        self.n_frames = 0  # frames accepted so far (written or pending)
-
-    def append(self, frames: np.ndarray) -> int:
-        """Queue a clip's frames; returns the store offset of its first frame."""
-        if frames.dtype != FRAMES_DTYPE or frames.shape[1:] != self.frame_shape:
-            raise ValueError(
-                f"frames must be uint8 (T, {', '.join(map(str, self.frame_shape))}), "
-                f"got {frames.dtype} {frames.shape}"
-            )
-        offset = self.n_frames
-        self._pending.append(frames)
-        self._n_pending += len(frames)
-        self.n_frames += len(frames)
-        if self._n_pending >= FRAMES_PER_SHARD:
-            self._flush(final=False)
-        return offset
-
-    def _flush(self, final: bool) -> None:
-        if not self._pending:
-            return
-        buffer = np.concatenate(self._pending)
-        n_write = len(buffer) if final else (len(buffer) // FRAMES_PER_SHARD) * FRAMES_PER_SHARD
-        start = self._array.shape[0]
-        self._array.resize((start + n_write, *self.frame_shape))
-        self._array[start : start + n_write] = buffer[:n_write]
-        rest = buffer[n_write:]
-        self._pending = [rest] if len(rest) else []
-        self._n_pending = len(rest)
-
-    def stored(self, frames: np.ndarray) -> np.ndarray:
-        return self.codec.round_trip(frames)
-
-    def close(self) -> None:
-        self._flush(final=True)
-
-
-def open_frames(path: Path) -> zarr.Array:
-    """Open ``frames.zarr`` read-only, checking its schema version."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist (has its stage run? try `dvc repro`).")
-    array = zarr.open_array(str(path), mode="r")
-    check_version(array.attrs.get(VERSION_KEY), "frames", array.attrs.get(ARTIFACT_KEY), path)
-    return array
-
-
-# ---------------------------------------------------------------------------------------------
-# Demonstrations: one Zarr group per task.
-# ---------------------------------------------------------------------------------------------
-DEMO_ARRAYS = ("images", "proprio", "actions", "episode_ends", "states")
-
-
-def demos_path(root: Path, task: str) -> Path:
-    """``data/demos/<task>.zarr``: a group with the arrays of ``DEMO_ARRAYS``.
-
-    ``images`` (N, S, S, 3) uint8 RGB (one chunk per frame, :data:`FRAMES_PER_SHARD` chunks per
-    file, as the clips' frames: a few hundred files per run, not one per frame), ``proprio`` (N, 4) float32,
-    ``actions`` (N, A) float32, ``episode_ends`` (E,) int64: episode e is rows
-    ``episode_ends[e-1]:episode_ends[e]``; ``states`` (N, 39) float64, MetaWorld's state vector
-    of each frame (hrp_pipeline/sim/state.py: object and goal poses, for the ``pose`` reference
-    and the probe). Attributes: task, camera, image_size, the episode seeds,
-    success steps and the count of discarded (failed) expert rollouts.
-    """
-    return Path(root) / f"{task}.zarr"
-
-
-def write_demos(path: Path, images: np.ndarray, proprio: np.ndarray, actions: np.ndarray,
-                episode_ends: np.ndarray, states: np.ndarray, attrs: dict) -> None:
-    group = zarr.open_group(str(path), mode="w")
-    s = images.shape[1:]
-    group.create_array("images", data=images, chunks=(1, *s), shards=(FRAMES_PER_SHARD, *s), **frames_codecs())
-    group.create_array("proprio", data=proprio.astype(np.float32))
-    group.create_array("actions", data=actions.astype(np.float32))
-    group.create_array("episode_ends", data=episode_ends.astype(np.int64))
-    group.create_array("states", data=np.asarray(states, np.float64))
-    group.attrs.update({VERSION_KEY: SCHEMA_VERSION, ARTIFACT_KEY: "demos", **attrs})
-
-
-def open_demos(path: Path) -> zarr.Group:
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist (has `demos` run? try `dvc repro`).")
-    group = zarr.open_group(str(path), mode="r")
-    check_version(group.attrs.get(VERSION_KEY), "demos", group.attrs.get(ARTIFACT_KEY), path)
-    missing = [name for name in DEMO_ARRAYS if name not in group]
-    if missing:
-        raise SchemaVersionError(f"{path} lacks arrays {missing}")
-    return group
-
-
-# ---------------------------------------------------------------------------------------------
-# Atomic directories and small JSON files.
-# ---------------------------------------------------------------------------------------------
-@contextmanager
-def atomic_directory(final: Path) -> Iterator[Path]:
-    """Yield a temporary sibling directory, renamed to ``final`` only if the block succeeds.
-
-    A killed or failed stage leaves at most a ``.<name>.tmp-<pid>`` directory, never something
-    that a later stage could mistake for complete output.
-    """
-    final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
-        yield tmp
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if final.exists():
-        shutil.rmtree(final)
-    os.replace(tmp, final)
-
-
-def replace_atomically(path: Path, write: Callable[[Path], object]) -> None:
-    """``write(tmp)`` to a temporary sibling, then rename it over ``path``.
-
-    Never writes into an existing file: with DVC's hard- or symlinked cache (``.dvc/config``) an
-    output file shares its bytes with the cache, and writing into it would change the cache too.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def write_json(path: Path, payload: dict) -> None:
     text = json.dumps({VERSION_KEY: SCHEMA_VERSION, **payload}, indent=2, sort_keys=False) + "\n"
-    replace_atomically(path, lambda tmp: tmp.write_text(text))
+    atomic.replace_atomically(path, lambda tmp: tmp.write_text(text))

@@ -10,7 +10,8 @@ import numpy as np
 import pandas as pd
 import zarr
 
-from hrp_pipeline import contract
+from hrp_pipeline import contract, zarr_stores
+
 
 
 def read_manifest(clips_dir: str | Path = contract.CLIPS_DIR) -> pd.DataFrame:
@@ -50,7 +51,7 @@ class ClipStore:
     @cached_property
     def frame_array(self) -> zarr.Array:
         """All frames, N x H x W x 3 uint8 RGB; slice it lazily."""
-        return contract.open_frames(self.layout.frames)
+        return zarr_stores.open_frames(self.layout.frames)
 
     @cached_property
     def _rows(self) -> dict[str, int]:

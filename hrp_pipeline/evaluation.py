@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hrp_pipeline import contract
+
+from hrp_pipeline import atomic
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.sim.config import SimConfig
 
@@ -271,7 +272,7 @@ def write_gif(frames: list[np.ndarray], path: Path, every: int = 4, fps: int = 1
 
     path.parent.mkdir(parents=True, exist_ok=True)
     images = [Image.fromarray(f) for f in frames[::every]] or [Image.fromarray(frames[-1])]
-    contract.replace_atomically(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True,
+    atomic.replace_atomically(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True,
                                                                append_images=images[1:], duration=int(1000 / fps),
                                                                loop=0))
 

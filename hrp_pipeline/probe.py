@@ -111,9 +111,9 @@ def _episode_of_rows(episode_ends: np.ndarray) -> np.ndarray:
 
 def probe_task(embed, demos_path: Path, config: ProbeConfig) -> dict[str, float | None]:
     """R^2 per target on one task's demos; ``embed`` maps ``(N, S, S, 3)`` uint8 frames to ``(N, D)``."""
-    from hrp_pipeline import contract
+    from hrp_pipeline import zarr_stores
 
-    demos = contract.open_demos(demos_path)
+    demos = zarr_stores.open_demos(demos_path)
     rows = np.arange(0, demos["actions"].shape[0], config.frame_stride)
     groups = _episode_of_rows(demos["episode_ends"][:])[rows]
     if len(np.unique(groups)) < MIN_EPISODES:
@@ -140,7 +140,7 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
     R^2}, "average": {target: mean over tasks}}}`` and return it."""
     from tqdm import tqdm
 
-    from hrp_pipeline import contract
+    from hrp_pipeline import atomic, zarr_stores
     from hrp_pipeline.encoders.checkpoints import load_encoder
     from hrp_pipeline.policy.policy import BCPolicy
     from hrp_pipeline.policy.train import RANDOM_ENCODER_SEED_OFFSET, embed_demos, random_encoder_like
@@ -161,13 +161,13 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
 
             table[name] = {}
             for task in tasks:
-                table[name][task] = probe_task(embed, contract.demos_path(demos_dir, task), config)
+                table[name][task] = probe_task(embed, zarr_stores.demos_path(demos_dir, task), config)
                 bar.update()
             table[name]["average"] = _mean_row([table[name][t] for t in tasks])
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(table, indent=2) + "\n"
-    contract.replace_atomically(out_path, lambda tmp: tmp.write_text(text))
+    atomic.replace_atomically(out_path, lambda tmp: tmp.write_text(text))
     return table
 
 

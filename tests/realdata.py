@@ -4,7 +4,7 @@
 
 - ``ego4d/``: an Ego4D-layout download. ``v2/full_scale/<video_uid>.mp4`` are real mp4v videos
   (cv2.VideoWriter, 20 fps, 160 x 120) whose frames are clips of the synthetic generator
-  (:mod:`hrp_pipeline.ingest.synthetic`: a hand touching an object on a textured table, moving
+  (:mod:`hrp_pipeline.worlds.synthetic`: a hand touching an object on a textured table, moving
   camera), so SIFT homographies work and labels come out; one video is two generated clips back
   to back, as a long video holds several actions. ``v2/annotations/fho_main.json`` has the FHO
   layout (``videos[].annotated_intervals[].narrated_actions[]`` with the fields of the real
@@ -42,7 +42,7 @@ import cv2
 import numpy as np
 import torch
 
-from hrp_pipeline.ingest.synthetic import SyntheticConfig, generate_clip
+from hrp_pipeline.worlds.synthetic import SyntheticConfig, generate_clip
 from tests.encoders.test_vit import random_timm_state
 
 VIDEO_HW = (120, 160)  # (height, width) of the videos, and of the images the "detector" saw

@@ -83,7 +83,7 @@ def test_files_python_writes_beside_the_code_do_not_change_a_stage():
     stage's code folders as modified."""
     written = ["hrp_pipeline/ingest/__pycache__/synthetic.cpython-311.pyc", "hrp_pipeline/vision/skin.pyc",
                "hrp_pipeline/ingest/.ruff_cache/0.1/123", "hrp_pipeline/.pytest_cache/v/cache/nodeids"]
-    code = ["hrp_pipeline/ingest/synthetic.py", "stages/ingest.py"]
+    code = ["hrp_pipeline/worlds/synthetic.py", "stages/ingest.py"]
     check = subprocess.run([console_script("dvc"), "check-ignore", *written, *code], capture_output=True, text=True,
                            cwd=REPO)
     assert sorted(check.stdout.split()) == sorted(written), check.stdout + check.stderr

@@ -7,7 +7,9 @@ import pyarrow.parquet as pq
 import pytest
 import zarr
 
-from hrp_pipeline import contract
+from hrp_pipeline import atomic, contract, zarr_stores
+
+
 
 
 def rejects_columns(n=2):
@@ -56,13 +58,13 @@ def test_writing_requires_every_schema_column(tmp_path):
 def test_frame_store_appends_clips_across_shards_and_reads_back(tmp_path):
     rng = np.random.default_rng(0)
     clips = [rng.integers(0, 256, (n, 8, 12, 3), dtype=np.uint8) for n in (10, 70, 5, 64)]
-    writer = contract.FrameStoreWriter(tmp_path / "frames.zarr", 8, 12)
+    writer = zarr_stores.FrameStoreWriter(tmp_path / "frames.zarr", 8, 12)
     offsets = [writer.append(c) for c in clips]
     writer.close()
     assert offsets == [0, 10, 80, 85]
-    frames = contract.open_frames(tmp_path / "frames.zarr")
+    frames = zarr_stores.open_frames(tmp_path / "frames.zarr")
     assert frames.shape == (149, 8, 12, 3)
-    assert frames.chunks == (1, 8, 12, 3) and frames.shards == (contract.FRAMES_PER_SHARD, 8, 12, 3)
+    assert frames.chunks == (1, 8, 12, 3) and frames.shards == (zarr_stores.FRAMES_PER_SHARD, 8, 12, 3)
     np.testing.assert_array_equal(frames[:], np.concatenate(clips))
     np.testing.assert_array_equal(frames[100], clips[3][15])
     with pytest.raises(ValueError, match="must be uint8"):
@@ -70,24 +72,24 @@ def test_frame_store_appends_clips_across_shards_and_reads_back(tmp_path):
 
 
 def test_frame_store_version_is_checked(tmp_path):
-    writer = contract.FrameStoreWriter(tmp_path / "frames.zarr", 4, 4)
+    writer = zarr_stores.FrameStoreWriter(tmp_path / "frames.zarr", 4, 4)
     writer.append(np.zeros((3, 4, 4, 3), np.uint8))
     writer.close()
     zarr.open_array(str(tmp_path / "frames.zarr"), mode="r+").attrs[contract.VERSION_KEY] = 0
     with pytest.raises(contract.SchemaVersionError, match="schema version 0"):
-        contract.open_frames(tmp_path / "frames.zarr")
+        zarr_stores.open_frames(tmp_path / "frames.zarr")
 
 
 def test_atomic_directory_leaves_nothing_on_failure(tmp_path):
     final = tmp_path / "out"
     with pytest.raises(RuntimeError):
-        with contract.atomic_directory(final) as tmp:
+        with atomic.atomic_directory(final) as tmp:
             (tmp / "half.txt").write_text("x")
             raise RuntimeError("killed")
     assert list(tmp_path.iterdir()) == []
     final.mkdir()
     (final / "old.txt").write_text("old")
-    with contract.atomic_directory(final) as tmp:
+    with atomic.atomic_directory(final) as tmp:
         (tmp / "new.txt").write_text("new")
     assert [p.name for p in final.iterdir()] == ["new.txt"]
 
@@ -107,11 +109,11 @@ def psnr(a, b):
 
 def test_jpeg_frame_store_reads_back_what_stored_promises(tmp_path):
     frames = photo_frames()
-    writer = contract.FrameStoreWriter(tmp_path / "frames.zarr", 48, 64, contract.FrameCodec("jpeg", 90))
+    writer = zarr_stores.FrameStoreWriter(tmp_path / "frames.zarr", 48, 64, zarr_stores.FrameCodec("jpeg", 90))
     writer.append(frames[:2])
     writer.append(frames[2:])
     writer.close()
-    read = contract.open_frames(tmp_path / "frames.zarr")
+    read = zarr_stores.open_frames(tmp_path / "frames.zarr")
     assert read.shape == frames.shape and read.dtype == np.uint8 and read.chunks == (1, 48, 64, 3)
     back = read[:]
     np.testing.assert_array_equal(back, writer.stored(frames))  # the content hash sees what readers get
@@ -126,18 +128,18 @@ def test_a_lower_quality_is_smaller_and_further_from_the_frames(tmp_path):
     sizes, errors = {}, {}
     for name, quality in (("lossless", 95), ("jpeg", 95), ("jpeg", 60)):
         path = tmp_path / f"{name}-{quality}.zarr"
-        writer = contract.FrameStoreWriter(path, 96, 128, contract.FrameCodec(name, quality))
+        writer = zarr_stores.FrameStoreWriter(path, 96, 128, zarr_stores.FrameCodec(name, quality))
         writer.append(frames)
         writer.close()
         sizes[name, quality] = sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-        errors[name, quality] = np.abs(contract.open_frames(path)[:].astype(int) - frames).mean()
+        errors[name, quality] = np.abs(zarr_stores.open_frames(path)[:].astype(int) - frames).mean()
     assert errors["lossless", 95] == 0
     assert sizes["lossless", 95] > 2 * sizes["jpeg", 95] > 2 * sizes["jpeg", 60]
     assert 0 < errors["jpeg", 95] < errors["jpeg", 60]
 
 
 def test_plain_zarr_opens_a_jpeg_store_through_the_entry_point(tmp_path):
-    writer = contract.FrameStoreWriter(tmp_path / "frames.zarr", 48, 64, contract.FrameCodec("jpeg", 80))
+    writer = zarr_stores.FrameStoreWriter(tmp_path / "frames.zarr", 48, 64, zarr_stores.FrameCodec("jpeg", 80))
     frames = photo_frames()
     writer.append(frames)
     writer.close()
@@ -153,4 +155,4 @@ def test_plain_zarr_opens_a_jpeg_store_through_the_entry_point(tmp_path):
                                                           ("jpeg", 0, "1..100"), ("jpeg", 101, "1..100")])
 def test_frame_codec_is_checked(name, quality, message):
     with pytest.raises(ValueError, match=message):
-        contract.FrameCodec(name, quality)
+        zarr_stores.FrameCodec(name, quality)

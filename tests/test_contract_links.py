@@ -11,7 +11,8 @@ import os
 import numpy as np
 import pytest
 
-from hrp_pipeline import contract
+from hrp_pipeline import atomic, contract
+
 from hrp_pipeline.evaluation import write_gif
 
 
@@ -50,5 +51,5 @@ def test_a_failed_write_leaves_the_old_file(tmp_path):
         raise RuntimeError("killed")
 
     with pytest.raises(RuntimeError, match="killed"):
-        contract.replace_atomically(path, fail)
+        atomic.replace_atomically(path, fail)
     assert path.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["m.json"]

@@ -47,7 +47,7 @@ def test_importing_the_package_picks_a_headless_backend_and_mujoco_renders(tmp_p
 
 KEPT_RENDERERS = """
 import atexit, hrp_pipeline
-from hrp_pipeline.ingest.sim_play import scene_for
+from hrp_pipeline.worlds.sim_play import scene_for
 from hrp_pipeline.sim.metaworld_env import make_env
 
 kept = []

@@ -60,3 +60,53 @@ def test_follows_imports_inside_functions_relative_imports_and_package_inits(tmp
     (tmp_path / "dvc.yaml").write_text(yaml.safe_dump({"stages": {"go": {
         "cmd": "hrp-pipeline go", "deps": ["data/in", "stages", "hrp_pipeline/sub", "hrp_pipeline/__init__.py"]}}}))
     assert stage_deps.missing_deps(tmp_path / "dvc.yaml", tmp_path) == {"go": ["hrp_pipeline/c.py"]}
+
+
+def _import_graph():
+    files = [p.relative_to(ROOT).as_posix() for d in ("hrp_pipeline", "stages") for p in (ROOT / d).rglob("*.py")]
+    return {f: {t for m in stage_deps.imported_modules(ROOT / f) for t in stage_deps.module_files(m)[-1:]
+                if t != f and not t.endswith("__init__.py")} for f in files}
+
+
+def _cycles(graph):
+    """Strongly connected components of more than one file (Tarjan)."""
+    index, low, stack, on, found = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_circle_and_the_library_never_imports_the_commands():
+    graph = _import_graph()  # every import, inside functions and under TYPE_CHECKING too
+    assert _cycles(graph) == []
+    assert _cycles({"a.py": {"b.py"}, "b.py": {"c.py"}, "c.py": {"a.py"}}) == [["a.py", "b.py", "c.py"]]
+    assert not [f for f, targets in graph.items() if f.startswith("hrp_pipeline/")
+                and any(t.startswith("stages/") for t in targets)]
+
+
+def test_no_library_module_is_much_over_400_lines():
+    sizes = {p.relative_to(ROOT).as_posix(): len(p.read_text().splitlines()) for p in (ROOT / "hrp_pipeline").rglob("*.py")}
+    assert {f: n for f, n in sizes.items() if n > 430} == {}

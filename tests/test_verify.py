@@ -4,7 +4,6 @@ byte for byte, in a real DVC project (the default copies, the hard-link opt-in, 
 from __future__ import annotations
 
 import hashlib
-import os
 import stat
 
 import pytest

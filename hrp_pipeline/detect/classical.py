@@ -1,71 +1,10 @@
 """``classical``: a hand-object detector from colour segmentation, no learned weights.
 
-The default detector for the synthetic source (and a baseline anywhere skin and objects stand
-out from the background). Per frame:
-
-1. **Hands**: the skin mask of :mod:`hrp_pipeline.vision.skin`; each large connected component
-   is a hand with its forearm.
-2. **Side**: where the component meets the image border (the forearm enters the frame there):
-   entering on the right half means a right hand (100DOH side 1), on the left half a left one.
-3. **Axis and wrist**: the fingertip is the component pixel farthest from the entry point; the
-   hand axis runs from the entry to the fingertip. The widest cross-section of the distal part
-   (palm with thumb) gives the hand breadth ``B``; the wrist lies ``hand_length_ratio * B``
-   back from the fingertip along the axis (the hand length / breadth proportion of human hands).
-   Across the axis the wrist is the middle of the arm's cross-section there. The hand box is
-   the box of the component's pixels beyond the wrist (palm and fingers). A hand keeps its size
-   through a clip, so ``B`` is measured in every frame first and each pass runs again with the
-   clip's breadth (:func:`clip_breadths`): where the mask came from a learned colour model or
-   from seed clusters (ragged edges), the clip's ``B`` sets the hand length; where the colour
-   boxes isolated the hand, each frame's own ``B`` does (it follows the camera's zoom). Either
-   way a hand whose breadth strays more than ``max_breadth_change`` from the clip's is dropped
-   (``implausible_hand_shape``: merged with a skin-coloured object, or broken up).
-4. **Objects**: strongly saturated, non-skin regions (the table is duller), opened and closed,
-   large enough (or colour-cluster patches, below); the active object of a hand is the
-   candidate nearest its fingertip.
-5. **Contact**: the hand (dilated by ``contact_margin_px``) overlaps that object on at least
-   ``min_contact_area`` of the frame (a graze is not a grasp). A single frame
-   cannot tell a portable from a fixed object, so contact is reported as ``portable`` (3).
-
-On real imagery the fixed skin boxes accept wood, cardboard and warm light, so the detector
-checks what it finds and, where it cannot tell, says so (counts in ``ClipDetections.skipped``,
-summed into ``metrics/detect.json``; nothing implausible is passed on as a hand):
-
-- a frame whose skin covers more than ``max_skin_share`` is skipped (``implausible_skin_share``);
-- a skin component covering more than ``max_hand_area`` of the frame, or one that does not
-  reach the frame border (a forearm enters the view from outside), is dropped
-  (``implausible_hand_area``, ``implausible_hand_no_border``);
-- object candidates larger than ``max_object_area`` are not objects (a saturated wall), and in a
-  frame saturated over more than 15 % outside the skin (a photo table) no object is reported
-  (``objects_unknown_saturated_scene``): saturation cannot single one out there.
-
-**Two passes per clip.** The first pass uses the fixed colour boxes. When it finds plausible
-hands in at least ``min_model_frames`` frames, a skin colour model of this clip is learned from
-their boxes against the rest of the frame (:class:`hrp_pipeline.vision.skin_model.ClipSkinModel`)
-and every frame is detected again with it: on a warm or skin-toned background, the boxes see
-skin everywhere in some frames, the learned model only on the hand.
-
-**Seed clusters** (``bootstrap: clusters``, the default). Where the first pass finds too few
-plausible hands (the boxes see skin everywhere: wood, cardboard, skin-toned or warm-lit tables),
-:mod:`hrp_pipeline.detect.seeds` clusters the clip's colours and keeps the skin-hued cluster
-whose mask holds one forearm-shaped component, entering from below, in the most frames. In each
-frame where it does, that component, grown by up to 4 px into skin of the colour learned from
-the seeds (fingertips and shaded edges that fell into another cluster), is the hand; the frames
-where it does not are counted as ``cannot_tell_no_arm_like_component``, a clip with no such
-cluster as ``cannot_tell_no_seed_hands``; hands whose box area strays more than
-``max_size_change`` from the clip's median are dropped (``implausible_hand_size``). Objects,
-where saturation means nothing, are compact patches of the clip's colour clusters at the
-fingertip (:meth:`hrp_pipeline.detect.seeds.ClipColours.objects_near`).
-
-Measured on the 16 default realistic clips (``metrics/detect.json``): hand recall 0.22 with
-``bootstrap: none``, 0.65 with it, wrist error median 1.9 px, p90 4.7 px (of 128; 0.7 px on the
-procedural world), objects found in about a fifth of the contact frames.
-
-What it cannot do: find most objects on photo tables (dull, skin-coloured or photo-textured
-objects break up into several clusters or merge with the table); tell a hand from a
-forearm-shaped strip of table of a skin hue, or from a skin-coloured object it carries (the
-component then grows over the object and the wrist drifts); find a hand in a clip where no
-colour cluster isolates it. Those frames come out without a hand or an object, and are counted,
-except the merged hand-and-object frames, which the size check catches only in part.
+The default detector for the synthetic source: skin components become hands (side, wrist, box), saturated
+regions objects, their overlap contact; a second pass uses a clip skin model or seed clusters, and whatever
+is implausible is counted in ``ClipDetections.skipped``, not passed on as a hand.
+Entry points: :class:`ClassicalDetector`, :func:`detect_clip`, :func:`detect_frame`, :class:`ClassicalConfig`.
+Design notes (the steps, checks, two passes, accuracy): docs/design.md, section hrp_pipeline/detect/classical.py.
 """
 
 from __future__ import annotations
@@ -85,7 +24,7 @@ from hrp_pipeline.vision.skin import skin_mask
 from hrp_pipeline.vision.skin_model import ClipSkinModel
 
 
-#: How the second pass finds its first hands when the colour boxes give too few (module docstring).
+#: How the second pass finds its first hands when the colour boxes give too few (docs/design.md).
 BOOTSTRAPS = ("none", "clusters")
 
 
@@ -304,7 +243,7 @@ def detect_frame(frame: np.ndarray, config: ClassicalConfig, frame_index: int = 
     """Hands (with contact and active object) in one RGB frame.
 
     ``skin``: the frame's skin mask (default: the fixed colour boxes). Implausible findings are
-    dropped and counted in ``skipped`` (module docstring). ``colours``: the clip's colour
+    dropped and counted in ``skipped`` (docs/design.md). ``colours``: the clip's colour
     clusters, to look for objects there where saturation cannot single one out (photo tables).
     ``breadths``, ``clip_length``: the clip's hand breadths and their use (:func:`hands_in`).
     """
@@ -377,7 +316,7 @@ def _stray_skin_share(skin: np.ndarray, boxes: np.ndarray) -> float:
 
 def detect_clip(clip_id: str, frames: np.ndarray, config: ClassicalConfig) -> ClipDetections:
     """One clip's detections: the colour boxes, else the clip's learned skin, else seed clusters
-    (module docstring); whichever pass stands is run with the clip's hand breadths (:func:`hands_in`)."""
+    (docs/design.md); whichever pass stands is run with the clip's hand breadths (:func:`hands_in`)."""
     first = ClipDetections(clip_id)
     skins, alone, per_frame, stray = [], [], [], []
     for t, frame in enumerate(frames):

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from hrp_pipeline import contract
+from hrp_pipeline import atomic, contract
+
 from hrp_pipeline.data import load_clips, read_detections
 from hrp_pipeline.detect.base import ClipInfo, Detector, to_columns
 from hrp_pipeline.detect.cache import DetectionCache, cache_key
@@ -205,7 +206,7 @@ def _fingerprint(detector: Detector, clips: list[ClipInfo], max_hand_box_share: 
 
 
 def _write_output(out_dir: Path, columns: dict[str, list], summary: DetectSummary) -> None:
-    with contract.atomic_directory(out_dir) as tmp:
+    with atomic.atomic_directory(out_dir) as tmp:
         layout = contract.DetectionsLayout(tmp)
         contract.write_table(layout.part(), "detections", columns)
         contract.write_json(layout.summary, summary.as_dict())

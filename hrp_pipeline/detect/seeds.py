@@ -1,32 +1,9 @@
 """Seed hands for the classical detector where the colour boxes see skin everywhere.
 
-On wood, cardboard, skin-toned or warm-lit tables the fixed skin colour boxes accept most of the
-frame, so no plausible hand comes out of them and no clip skin model can be learned. This
-module finds a few frames whose hand it can trust from colour and shape alone:
-
-1. **Colour clusters**: k-means (``k = 8``, OpenCV, seeded) of the clip's CIE Lab colours (L
-   weighted by 1/2, so that shading splits a hand less than hue does), on a subsample of every
-   frame; every pixel takes its nearest centre.
-2. **Arm-like components**: per cluster and per sampled frame (every second one), the
-   components of its opened and closed mask that look like a forearm with its hand: 1.5 - 30 %
-   of the frame, touching the frame border in the lower 60 % of the frame (egocentric video:
-   arms come in from below), elongated (the sides of the minimum-area rectangle at least 2:1)
-   and strip-like (at least 55 % of that rectangle filled). Wood grain, gravel and photo
-   texture make clusters of scattered, irregular pieces; a hand is one uniform strip.
-3. **Skin locus**: only clusters whose centre lies where human skin lies in CIE Lab, from very
-   light to very dark: hue angle ``atan2(b*, a*)`` 45 - 70 degrees and chroma 6 - 35 (skin
-   varies mostly in L* and b*, little in hue). Bright red, orange, yellow and green surfaces
-   fall outside; brown wood and beige card can fall inside, which step 2 must then reject.
-4. **The seed cluster** is the candidate with the most frames holding exactly one
-   arm-like component (at least ``min_frames``); its components in those frames are the seeds.
-
-The same clusters give **object candidates** at a fingertip (:meth:`ClipColours.objects_near`):
-on a photo table saturation means nothing, but an object is a compact patch of its own colours
-beside the hand, with a closed outline, where a patch of grain or gravel is not compact.
-
-What it cannot do: tell a hand from a strip-shaped surface of a skin hue entering from below
-(a wooden board's edge), or find a hand whose colour the clustering merges with the table's
-(the same hue and brightness): then it returns no seeds and the detector says it cannot tell.
+:func:`seed_components` finds the frames whose hand can be trusted from colour and shape alone
+(colour clusters, the skin locus, one arm-like component); :class:`ClipColours` holds the clip's
+clusters and also gives object candidates at a fingertip (:meth:`ClipColours.objects_near`).
+Design notes (the four steps, what it cannot do): docs/design.md, section hrp_pipeline/detect/seeds.py.
 """
 
 from __future__ import annotations
@@ -84,7 +61,7 @@ class ClipColours:
 
     @classmethod
     def of(cls, frames: np.ndarray) -> ClipColours:
-        """k-means of the clip's Lab colours (module docstring, step 1); deterministic."""
+        """k-means of the clip's Lab colours (docs/design.md, step 1); deterministic."""
         frames = np.asarray(frames)
         T, h, w = frames.shape[:3]
         weights = np.array([_L_WEIGHT, 1.0, 1.0], np.float32)

@@ -1,57 +1,16 @@
 """Load the paper's encoders from their public checkpoint files into :class:`VisionTransformer`.
 
-``load_encoder(path, format)`` returns a module that maps a *normalised* float batch
-``(B, 3, H, W)`` to ``(B, D)`` (the CLS token after the final norm) and carries the mean/std
-its weights expect (``model.mean``, ``model.std``, ``model.normalise(batch01)``). Formats
-(where each is published: docs/real-data.md, section 2):
-
-========  ==========================================================================  ===========
-format    file layout                                                                 mean/std
-========  ==========================================================================  ===========
-mae       ImageNet or Ego4D MAE: timm keys under ``model``; may hold ``decoder_*``     ImageNet
-          and ``mask_token`` (dropped). ``norm`` is required (a global-pool
-          fine-tuned file has ``fc_norm`` instead and is refused).
-vc1, mvp  as mae; may also hold a ``head`` (dropped)                                   ImageNet
-dino/hrp  raw timm-layout state dict, nothing extra                                   ImageNet
-timm      raw timm ViT state dict; ``head.*`` dropped                                  ImageNet
-clip      OpenAI CLIP: the TorchScript archive ``clip.load`` downloads (``ViT-B-16.pt``)  CLIP's own
-          or a state dict; the visual tower, with or without the ``visual.`` prefix
-          (with it, every text key of a full CLIP state dict is dropped, and an
-          archive's attributes such as ``input_resolution`` are ignored); converted to
-          the timm layout (``in_proj`` -> ``qkv``, ``ln_pre`` -> ``norm_pre``,
-          ``ln_post`` -> ``norm``), QuickGELU, LayerNorm eps 1e-5. ``proj`` is dropped:
-          the output is the 768-d CLS token after ``ln_post``, *before* the projection
-          to the joint image-text space, because the paper's policy reads the 768-d
-          embedding.
-hf        a ``transformers`` ViT folder (``config.json`` + ``model.safetensors`` or     preprocessor
-          ``pytorch_model.bin``), or its weights file: ViTModel / ViTMAEModel keys,      config, else
-          with or without the ``vit.`` prefix of the task models; the architecture,      ImageNet
-          ``layer_norm_eps`` and ``qkv_bias`` from ``config.json`` (:mod:`.hf`).
-native    this project's own: ``encoder.safetensors`` + ``encoder.json``              from json
-          (:func:`save_native`)
-========  ==========================================================================  ===========
-
-The architecture is read from the tensors: depth (``blocks.{i}``), width, patch size, image size
-(the ``pos_embed`` grid), MLP ratio, biases. The number of heads cannot be read from weights:
-it is ``width / 64`` (the ViT/DeiT/CLIP convention: Ti 3, S 6, B 12) unless ``num_heads`` is
-given. Loading asserts the exact key set: a key that is neither used nor one of the format's
-known extras, or a key the model needs that the file lacks, raises :class:`CheckpointError`
-naming it. ``model.load_report`` records the keys that were dropped.
-
-Files are read without running code stored in them (:mod:`.files`): ``.safetensors`` with
-safetensors; ``.pth``/``.pt``/``.bin``/``.ckpt`` pickles with ``torch.load(...,
-weights_only=True)`` plus ``argparse.Namespace`` and numpy scalars/dtypes allowed (what training
-checkpoints carry: their ``optimizer``, ``epoch``, ``scaler`` and ``args`` are ignored and named
-in ``load_report.ignored``), anything else refused; TorchScript archives by a restricted
-unpickler that rebuilds tensors only (never ``torch.jit.load``). A safetensors file is flat, so
-the ``model`` wrapping of mae/vc1/mvp applies to pickled files only. Weights are cast to float32
-(CLIP files are often float16).
+``load_encoder(path, format)`` (a format of :data:`FORMATS`: mae, vc1, mvp, dino, hrp, timm, clip,
+hf, native) returns a module mapping a normalised batch ``(B, 3, H, W)`` to ``(B, D)``, with the
+mean/std its weights expect. The architecture is read from the tensors (heads: ``width / 64``
+unless given); every key is used or a known extra, else :class:`CheckpointError` names it; no code
+stored in a file is ever run (:mod:`.files`). The layout each format accepts: docs/real-data.md,
+section 2 ("Checkpoint layouts").
 """
 
 from __future__ import annotations
 
 import fnmatch
-import json
 import math
 import os
 import re
@@ -59,13 +18,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import safetensors.torch
 import torch
 
-from hrp_pipeline.contract import replace_atomically
 from hrp_pipeline.encoders.files import CheckpointError, TorchScriptState, read_checkpoint
 from hrp_pipeline.encoders.hf import read_hf
-from hrp_pipeline.encoders.vit import IMAGENET_MEAN, IMAGENET_STD, POOLS, VisionTransformer, resize_pos_embed
+from hrp_pipeline.encoders.native import NATIVE_FORMAT, NATIVE_VERSION, _native_paths, read_native_metadata, save_native
+from hrp_pipeline.encoders.vit import IMAGENET_MEAN, IMAGENET_STD, VisionTransformer, resize_pos_embed
 
 __all__ = [
     "CLIP_MEAN", "CLIP_STD", "CheckpointError", "FORMATS", "LoadReport", "NATIVE_FORMAT",
@@ -76,17 +34,6 @@ __all__ = [
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 
-NATIVE_FORMAT = "hrp-native"
-NATIVE_VERSION = 1
-NATIVE_WEIGHTS = "encoder.safetensors"
-NATIVE_METADATA = "encoder.json"
-#: The ``arch`` entries of ``encoder.json``: exactly :attr:`VisionTransformer.arch`'s keys.
-NATIVE_ARCH_KEYS = (
-    "embed_dim", "depth", "num_heads", "patch_size", "image_size", "mlp_ratio", "qkv_bias",
-    "patch_bias", "pre_norm", "act", "eps",
-)
-
-#: Keys that must be present before the architecture can be read from the tensors.
 _ANCHORS = ("cls_token", "pos_embed", "patch_embed.proj.weight", "blocks.0.mlp.fc1.weight")
 #: At most this many keys are named in one error message.
 _MAX_NAMED = 25
@@ -397,97 +344,8 @@ def _load_hf(path: Path, image_size: int | None, num_heads: int | None) -> Visio
 
 
 # ---------------------------------------------------------------------------------------------
-# The native format.
+# The native format (written and read in :mod:`.native`).
 # ---------------------------------------------------------------------------------------------
-def _native_paths(path: str | os.PathLike) -> tuple[Path, Path]:
-    path = Path(path)
-    if path.is_dir():
-        return path / NATIVE_WEIGHTS, path / NATIVE_METADATA
-    if path.suffix == ".safetensors":
-        return path, path.with_suffix(".json")
-    raise CheckpointError(f"{path}: a native encoder is a directory or a .safetensors file (with its .json beside it)")
-
-
-def _check_normalisation(normalisation: object, where: str) -> dict[str, list[float]]:
-    if not isinstance(normalisation, Mapping) or set(normalisation) != {"mean", "std"}:
-        raise CheckpointError(
-            f"{where}: normalisation must be {{'mean': [3 numbers], 'std': [3 numbers]}}, got {normalisation!r}"
-        )
-    out = {}
-    for name in ("mean", "std"):
-        values = normalisation[name]
-        if (not isinstance(values, (list, tuple)) or len(values) != 3
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)):
-            raise CheckpointError(f"{where}: normalisation {name!r} must be 3 numbers, got {values!r}")
-        out[name] = [float(v) for v in values]
-    if min(out["std"]) <= 0:
-        raise CheckpointError(f"{where}: normalisation std must be positive, got {out['std']}")
-    return out
-
-
-def read_native_metadata(path: str | os.PathLike) -> dict:
-    """The validated ``encoder.json`` of a native encoder (directory or ``.safetensors`` path)."""
-    _, meta_path = _native_paths(path)
-    if not meta_path.is_file():
-        raise FileNotFoundError(f"native encoder metadata {meta_path} does not exist")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as error:
-        raise CheckpointError(f"{meta_path} is not valid JSON: {error}") from error
-    where = str(meta_path)
-    if not isinstance(meta, dict) or meta.get("format") != NATIVE_FORMAT:
-        raise CheckpointError(f"{where}: not an {NATIVE_FORMAT!r} metadata file")
-    if meta.get("version") != NATIVE_VERSION:
-        raise CheckpointError(
-            f"{where}: native format version {meta.get('version')!r}; this hrp-pipeline reads version {NATIVE_VERSION}"
-        )
-    arch = meta.get("arch")
-    if not isinstance(arch, dict) or set(arch) != set(NATIVE_ARCH_KEYS):
-        found = sorted(arch) if isinstance(arch, dict) else arch
-        raise CheckpointError(f"{where}: 'arch' must have exactly the keys {list(NATIVE_ARCH_KEYS)}, got {found}")
-    meta["normalisation"] = _check_normalisation(meta.get("normalisation"), where)
-    meta["pool"] = meta.get("pool", "cls")
-    if meta["pool"] not in POOLS:
-        raise CheckpointError(f"{where}: 'pool' must be one of {', '.join(POOLS)}, got {meta['pool']!r}")
-    if not isinstance(meta.get("source", {}), dict):
-        raise CheckpointError(f"{where}: 'source' must be a JSON object")
-    return meta
-
-
-def save_native(
-    model: VisionTransformer,
-    directory: str | os.PathLike,
-    normalisation: Mapping[str, list[float]] | None = None,
-    source: Mapping | None = None,
-) -> Path:
-    """Write ``model`` as a native encoder: ``directory/encoder.safetensors`` + ``encoder.json``.
-
-    ``normalisation`` defaults to the model's own ``mean``/``std``; ``source`` is free-form
-    JSON (where the weights came from: format, file, stage, ...). Tensors are saved as they
-    are (dtype included). Each file is written atomically, the metadata last, so a killed
-    write never leaves a weights file that looks complete. Returns ``directory``.
-    """
-    if not isinstance(model, VisionTransformer):
-        raise TypeError(f"save_native writes a VisionTransformer, got {type(model).__name__}")
-    directory = Path(directory)
-    norm = _check_normalisation(
-        {k: list(v) for k, v in (normalisation or model.normalisation).items()}, "normalisation"
-    )
-    meta = {"format": NATIVE_FORMAT, "version": NATIVE_VERSION, "arch": model.arch,
-            "normalisation": norm, "source": dict(source or {})}
-    if model.pool != "cls":  # how the embedding is read (vit.POOLS); files without it read the CLS token
-        meta["pool"] = model.pool
-    try:
-        text = json.dumps(meta, indent=2) + "\n"
-    except TypeError as error:
-        raise ValueError(f"source must be JSON-serialisable: {error}") from error
-    tensors = {k: v.detach().to("cpu").contiguous().clone() for k, v in model.state_dict().items()}
-    directory.mkdir(parents=True, exist_ok=True)
-    replace_atomically(directory / NATIVE_WEIGHTS, lambda tmp: safetensors.torch.save_file(tensors, tmp))
-    replace_atomically(directory / NATIVE_METADATA, lambda tmp: tmp.write_text(text))
-    return directory
-
-
 def _load_native(path: Path, image_size: int | None, num_heads: int | None) -> VisionTransformer:
     if num_heads is not None:
         raise ValueError("num_heads cannot be overridden for a native encoder: its encoder.json fixes it")

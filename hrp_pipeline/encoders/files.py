@@ -1,30 +1,9 @@
 """Reading checkpoint files without running code stored in them.
 
-Three kinds of file, by suffix and content (:func:`read_checkpoint`):
-
-- ``.safetensors``: read with safetensors (a flat ``dict[str, Tensor]``; it cannot hold code).
-- ``.pth``/``.pt``/``.bin``/``.ckpt`` pickles: ``torch.load(..., weights_only=True)``, with
-  :data:`SAFE_GLOBALS` added to torch's allowlist for the call: ``argparse.Namespace`` (the
-  ``args`` of MAE / VC-1 / MVP training checkpoints), numpy scalars and numpy dtypes (numbers
-  in those ``args``). They only hold data: rebuilding one calls no function of the file's
-  choosing. Anything else in a pickle (a class, a function, ``os.system``) is refused.
-- TorchScript archives (what ``torch.jit.save`` writes and ``clip.load`` downloads:
-  ``ViT-B-16.pt``), recognised by their ``constants.pkl``: ``torch.load`` refuses them with
-  ``weights_only=True`` and ``torch.jit.load`` would compile and run the archive's code
-  (a scripted ``__setstate__`` runs at load time), so :func:`read_torchscript` reads the
-  archive by hand. No library here reads one without running it, hence this module.
-
-How a TorchScript archive is read: it is a zip ``<name>/data.pkl`` (the pickled module tree),
-``<name>/data/<key>`` (raw tensor storages), ``<name>/code/`` (the TorchScript source, never
-read), ``constants.pkl``, ``version``. ``data.pkl`` is unpickled by :class:`_ArchiveUnpickler`,
-which resolves exactly these globals: the scripted classes (``__torch__.*``) become
-:class:`ScriptObject` state holders (their attribute dict is stored, no method of the class
-exists or runs); ``torch._utils._rebuild_tensor_v2`` becomes a rebuild of a tensor view on a
-storage read from ``data/<key>``; ``torch.<Dtype>Storage`` names pick the storage dtype;
-``collections.OrderedDict`` (empty backward-hook dicts) and ``torch.jit._pickle``'s list-type
-tags (identities). Every other global is refused, so no callable of the file's choosing is
-ever reached. An object whose state is not an attribute dict (a scripted ``__getstate__``, as
-quantized modules have) is refused: only its code could restore it.
+:func:`read_checkpoint` reads ``.safetensors``, weights-only pickles and TorchScript archives (the latter
+by hand, :func:`read_torchscript`: the archive's code is never run); anything else is refused.
+Design notes (the three kinds of file, how an archive is read): docs/design.md,
+section hrp_pipeline/encoders/files.py.
 """
 
 from __future__ import annotations
@@ -191,7 +170,7 @@ class _RebuildTensor:
 
 
 class _ArchiveUnpickler(pickle.Unpickler):
-    """Unpickles a TorchScript ``data.pkl``, resolving only the globals the module docstring lists."""
+    """Unpickles a TorchScript ``data.pkl``, resolving only the globals docs/design.md lists."""
 
     def __init__(self, data: bytes, archive: zipfile.ZipFile, prefix: str) -> None:
         super().__init__(io.BytesIO(data))

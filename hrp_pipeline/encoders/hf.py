@@ -1,34 +1,10 @@
 """Hugging Face ``transformers`` ViT folders (``config.json`` + ``model.safetensors``) to the timm layout.
 
-The hub's ViTs (``google/vit-*``, ``facebook/dino-vit*``, ``facebook/vit-mae-*``) are folders as
-``save_pretrained`` writes them. This module reads the folder (no ``transformers`` import: it is
-a test-only dependency, the reference the tests compare against) and renames the
-``ViTModel`` / ``ViTMAEModel`` keys to timm's::
-
-    embeddings.cls_token                                  -> cls_token
-    embeddings.position_embeddings                        -> pos_embed
-    embeddings.patch_embeddings.projection.{weight,bias}  -> patch_embed.proj.*
-    encoder.layer.{i}.layernorm_before                    -> blocks.{i}.norm1
-    encoder.layer.{i}.attention.attention.{query,key,value} -> blocks.{i}.attn.qkv (rows q, k, v)
-    encoder.layer.{i}.attention.output.dense              -> blocks.{i}.attn.proj
-    encoder.layer.{i}.layernorm_after                     -> blocks.{i}.norm2
-    encoder.layer.{i}.intermediate.dense                  -> blocks.{i}.mlp.fc1
-    encoder.layer.{i}.output.dense                        -> blocks.{i}.mlp.fc2
-    layernorm                                             -> norm
-
-Task models put the encoder under ``vit.`` (``ViTForImageClassification``,
-``ViTMAEForPreTraining``); their ``classifier.*`` and ``decoder.*`` are dropped, as are the
-pooler (``pooler.dense.*``, unused by the CLS embedding) and ``embeddings.mask_token``. The
-embedding is ``last_hidden_state[:, 0]`` (the CLS token after ``layernorm``), which is what
-:class:`VisionTransformer` returns; ``ViTMAEModel`` shuffles and masks patches in its own
-forward (``mask_ratio``), which changes nothing for the CLS token at ``mask_ratio=0``.
-
-The architecture comes from ``config.json`` (``hidden_size``, ``num_hidden_layers``,
-``num_attention_heads``, ``intermediate_size``, ``patch_size``, ``image_size``,
-``layer_norm_eps``, ``qkv_bias``; absent entries take transformers' defaults), not from the
-tensors, and the tensors are then checked against it key by key and shape by shape. The
-normalisation is ``preprocessor_config.json``'s ``image_mean``/``image_std`` when the folder
-has one (``google/vit-*`` use 0.5/0.5), else ImageNet's.
+:func:`read_hf` reads a ``save_pretrained`` folder of a ``vit`` or ``vit_mae`` model (without importing
+``transformers``), renames its keys to timm's and checks them against ``config.json``; :func:`hf_files`
+finds the folder's files.
+Design notes (the key mapping, dropped keys, architecture and normalisation): docs/design.md,
+section hrp_pipeline/encoders/hf.py.
 """
 
 from __future__ import annotations

@@ -1,36 +1,9 @@
 """A plain-PyTorch Vision Transformer with timm's parameter names, so public checkpoints load.
 
-timm cannot be used next to torch 2.13.0 (docs/reference.md section 8: its torchvision import fails),
-so the ViT is written here; the parameter names are timm's, exactly (docs/reference.md section 5)::
-
-    cls_token (1, 1, D)      pos_embed (1, 1 + N, D)      patch_embed.proj.{weight, bias}
-    norm_pre.{weight, bias}            (only with pre_norm=True: CLIP's ln_pre)
-    blocks.{i}.norm1 / .attn.qkv / .attn.proj / .norm2 / .mlp.fc1 / .mlp.fc2
-    norm.{weight, bias}
-
-so ``model.state_dict()`` is a timm-layout state dict and a timm-layout state dict loads with
-``strict=True``. A block is pre-LN: ``x + attn(norm1(x))``, then ``x + mlp(norm2(x))``;
-attention uses :func:`torch.nn.functional.scaled_dot_product_attention`. The output of
-:meth:`VisionTransformer.forward` is the CLS token after the final ``norm`` (the embedding the
-paper's heads and policy read, docs/reference.md section 5).
-
-Image size: the model is built for ``image_size`` (its ``pos_embed`` holds that grid), but any
-input whose sides are multiples of ``patch_size`` runs: the patch part of the position table is
-interpolated to the input's grid (bicubic, CLS entry kept, :func:`resize_pos_embed`), and the
-interpolated table is cached while the parameter is unchanged and no gradient is wanted through
-it. To *load* a checkpoint at another size, resize the state dict's table once with
-:func:`resize_pos_embed` (``checkpoints.load_encoder(..., image_size=...)`` does that).
-
-Normalisation: the module maps an already-normalised batch ``(B, 3, H, W)`` to ``(B, D)``. It
-carries the mean/std its weights were trained with as (non-persistent, so not in the state
-dict) buffers ``mean`` and ``std``; :meth:`VisionTransformer.normalise` applies them to a batch
-in ``[0, 1]``.
-
-For masked-autoencoder pre-training the forward pass is also available in pieces:
-:meth:`~VisionTransformer.patch_tokens` (patch embeddings plus their position embeddings),
-:meth:`~VisionTransformer.cls_token_with_pos` and :meth:`~VisionTransformer.encode_tokens`
-(``norm_pre`` if any, the blocks, the final norm), so that
-``forward(x) == encode_tokens(cat([cls_token_with_pos().expand(B, -1, -1), patch_tokens(x)], 1))[:, 0]``.
+:class:`VisionTransformer` (built by :func:`vit`) maps a normalised image batch to its CLS embedding;
+:func:`resize_pos_embed` adapts the position table to another image size.
+Design notes (why not timm, the parameter names, image size, normalisation, the pieces for MAE):
+docs/design.md, section hrp_pipeline/encoders/vit.py.
 """
 
 from __future__ import annotations

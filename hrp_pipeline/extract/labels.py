@@ -1,33 +1,9 @@
 """The three affordance labels of every frame of one clip (paper: "Extracting Affordance Labels").
 
-For frame ``t`` of a clip with ``T`` frames, ``W x H`` pixels:
-
-- **contact** (``c_t``): the clip is assumed to start without contact. The active hand's contact
-  track (100DOH states portable/fixed with a matched object) is smoothed (Savitzky-Golay) and its
-  first contact frame ``j`` found. The contact points at ``j`` (hand-exterior skin pixels in the
-  hand box ∩ object box, :mod:`.contacts`, with the clip's skin colour learned from its hand
-  boxes, :mod:`hrp_pipeline.vision.skin_model`; when the first touch is a graze with fewer than
-  ``min_contact_points``, from the first frame of the contact, at most ``contact_search_frames``
-  later, that has enough) are projected into frame ``t`` by ``H_{j->t}``; those
-  inside the frame are fitted with a GMM of ``contact_modes`` components and the label is the
-  means, sorted by x then y, divided by (W, H). Only frames ``t < j`` get it by default
-  (``contact_label_frames: before_contact``, as in the paper: where the hand *will* touch).
-- **hand** (``h_t``): the smoothed wrist of the label hand at ``t + k`` (``k = future_offset``),
-  projected back into frame ``t`` by ``H_{t+k->t}``, divided by (W, H). Before smoothing, a
-  detected wrist farther than ``max_wrist_jump`` x the width from the median of its neighbours
-  is dropped (a frame the detector got wrong; counted as ``hand_not_detected_at_t_plus_k``).
-- **object** (``b_t``): the active object's box at ``j`` projected into frame ``t`` (the box around
-  the projected corners, clipped to the frame), divided by (W, H, W, H).
-
-Which hand: the *active* hand is the side whose smoothed contact starts first (ties: the right
-hand); the contact and object labels follow it. The hand label follows the active hand too, or,
-in a clip without contact, the side detected in the most frames (ties: right). Within a frame,
-several detections of one side are reduced to the highest-scoring one.
-
-A label is masked (mask false, values zero) whenever something it needs is missing: no contact
-in the clip, too few contact points, ``t + k`` past the clip end, no hand at ``t + k``, no
-homography between the two frames (too few inliers or an implausible fit anywhere along the
-chain: never a silent identity), or a result outside the frame. Labels are never NaN or inf.
+:func:`clip_labels` gives the sample frames of a clip their contact points, future wrist and active-object
+box, each with a mask (:class:`ClipLabels`); :func:`tracks_of` and :func:`first_contact` read the detections.
+Design notes (each label, which hand, when a label is masked): docs/design.md,
+section hrp_pipeline/extract/labels.py.
 """
 
 from __future__ import annotations
@@ -44,7 +20,8 @@ from hrp_pipeline.extract.smoothing import smooth_contact, smooth_track, track_o
 from hrp_pipeline.detect.types import OBJECT_CONTACT, RIGHT
 from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.contacts import contact_means, contact_points
-from hrp_pipeline.extract.homography import HomographyChain, background_mask, project_box, project_points
+from hrp_pipeline.extract.homography import HomographyChain, background_mask
+from hrp_pipeline.extract.projection import project_box, project_points
 from hrp_pipeline.vision.skin import skin_mask
 from hrp_pipeline.vision.skin_model import ClipSkinModel, boxes_isolate_skin, hand_connected_skin, valid_boxes
 

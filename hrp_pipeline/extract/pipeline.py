@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hrp_pipeline import contract
+from hrp_pipeline import atomic, contract
+
 from hrp_pipeline.config import result_fields
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.detect.metrics import by_group, with_source
@@ -210,7 +211,7 @@ def _write_output(config: ExtractConfig, inputs: _Inputs, clip_ids: list[str], r
     summary.n_samples = len(columns["clip_id"])
     summary.n_labels = {name: int(np.sum(columns[f"{name}_mask"])) for name in LABEL_NAMES}
 
-    with contract.atomic_directory(out_dir) as tmp:
+    with atomic.atomic_directory(out_dir) as tmp:
         layout = contract.LabelsLayout(tmp)
         starts = range(0, max(summary.n_samples, 1), config.rows_per_shard)
         for index, start in enumerate(starts):

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from hrp_pipeline.detect.metrics import box_iou
-from hrp_pipeline.extract.homography import project_box, project_points
+from hrp_pipeline.extract.projection import project_box, project_points
 
 
 def _stats(values: list[float], width: int, name: str) -> dict:

@@ -13,18 +13,18 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from hrp_pipeline.config import ConfigError, from_mapping
-from hrp_pipeline.contract import FrameCodec
-from hrp_pipeline.ingest.synthetic import SyntheticConfig
+from hrp_pipeline.zarr_stores import FrameCodec
+from hrp_pipeline.worlds.synthetic import SyntheticConfig
 
 SOURCES = ("synthetic", "sim_play", "video_dir", "ego4d")
 _SHARE_TOLERANCE = 1e-6
-#: The scenes sim_play has an object script for (hrp_pipeline.ingest.sim_play.TASK_OBJECTS).
+#: The scenes sim_play has an object script for (hrp_pipeline.worlds.sim_play.TASK_OBJECTS).
 SIM_PLAY_TASKS = ("assembly-v3", "bin-picking-v3", "button-press-topdown-v3", "drawer-open-v3", "hammer-v3")
 
 
 @dataclass(frozen=True)
 class SimPlayParams:
-    """``ingest.sim_play`` (see :mod:`hrp_pipeline.ingest.sim_play`; imported lazily: MuJoCo)."""
+    """``ingest.sim_play`` (see :mod:`hrp_pipeline.worlds.sim_play`; imported lazily: MuJoCo)."""
 
     n_clips: int = 10
     frames_per_clip: int = 64
@@ -77,7 +77,7 @@ class IngestConfig:
     fps: float = 10.0  # frames kept per second of video
     frame_size: tuple[int, int] = (128, 128)  # (height, width) of stored frames
     workers: int = 2  # decoding processes for the video sources (the output does not depend on it)
-    frame_codec: str = "lossless"  # how frames.zarr stores frames: lossless | jpeg (contract.FRAME_CODECS)
+    frame_codec: str = "lossless"  # how frames.zarr stores frames: lossless | jpeg (zarr_stores.FRAME_CODECS)
     frame_quality: int = 95  # frame_codec jpeg: JPEG quality 1..100
     future_offset: int = 30  # the label horizon k: clips with at most k frames are dropped
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from hrp_pipeline import contract
+from hrp_pipeline import atomic, contract, zarr_stores
 from hrp_pipeline.config import result_fields
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.sources import ClipSpec, ListingReject, list_ego4d, list_video_dir
-from hrp_pipeline.ingest.synthetic import generate_clip
-from hrp_pipeline.ingest.truth import ClipTruth
+from hrp_pipeline.worlds.synthetic import generate_clip
+from hrp_pipeline.worlds.truth import ClipTruth
 from hrp_pipeline.ingest.video import ClipRejected, decode_interval
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.shards import check_partition, fingerprint, read_records, shard_of, write_record
@@ -166,15 +166,15 @@ def _iter_clips(config: IngestConfig, candidates: list[_Candidate], base_dir: Pa
 
 
 def sim_play_config(config: IngestConfig):
-    """The :class:`~hrp_pipeline.ingest.sim_play.SimPlayConfig` of ``config`` (imports MuJoCo)."""
-    from hrp_pipeline.ingest.sim_play import SimPlayConfig
+    """The :class:`~hrp_pipeline.worlds.sim_play.SimPlayConfig` of ``config`` (imports MuJoCo)."""
+    from hrp_pipeline.worlds.sim_play import SimPlayConfig
 
     return SimPlayConfig(frame_size=config.frame_size, **dataclasses.asdict(config.sim_play))
 
 
 def _generate_sim_play(job):
     """One sim_play clip (in a worker process when ``ingest.workers`` > 1)."""
-    from hrp_pipeline.ingest.sim_play import generate_clip as generate_sim_play
+    from hrp_pipeline.worlds.sim_play import generate_clip as generate_sim_play
 
     clip = generate_sim_play(*job)
     return clip.clip_id, clip.frames, clip.truth
@@ -226,7 +226,7 @@ class _Output:
     def __init__(self, config: IngestConfig, summary: IngestSummary, root: Path) -> None:
         self.config, self.summary = config, summary
         self.layout = contract.ClipsLayout(root)
-        self.writer = contract.FrameStoreWriter(self.layout.frames, *config.frame_size, config.frame_store_codec)
+        self.writer = zarr_stores.FrameStoreWriter(self.layout.frames, *config.frame_size, config.frame_store_codec)
         self.seen: set[str] = set()
         self.rejects: list[dict] = []
         self.manifest = {name: [] for name in contract.MANIFEST_SCHEMA.names}
@@ -308,7 +308,7 @@ def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path("."), 
     if num_shards > 1:
         return _run_shard(config, candidates, listing_rejects, Path(out_dir), Path(base_dir), shard_index,
                           num_shards, summary)
-    with contract.atomic_directory(Path(out_dir)) as tmp:
+    with atomic.atomic_directory(Path(out_dir)) as tmp:
         output = _Output(config, summary, tmp)
         for _, clip, reject in _events(config, candidates, listing_rejects, Path(base_dir)):
             if reject is not None:
@@ -329,9 +329,9 @@ def _run_shard(config: IngestConfig, candidates: list[_Candidate], listing_rejec
     mine = shard_of(candidates, shard_index, num_shards)
     listed = listing_rejects if shard_index == 0 else []  # the listing's rejects: shard 0 keeps them
     events = []
-    with contract.atomic_directory(contract.ClipsLayout(out_dir).part(shard_index, num_shards)) as tmp:
+    with atomic.atomic_directory(contract.ClipsLayout(out_dir).part(shard_index, num_shards)) as tmp:
         layout = contract.ClipsLayout(tmp)
-        writer = contract.FrameStoreWriter(layout.frames, *config.frame_size, contract.LOSSLESS)
+        writer = zarr_stores.FrameStoreWriter(layout.frames, *config.frame_size, zarr_stores.LOSSLESS)
         truth = {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}
         for key, clip, reject in _events(config, mine, listed, base_dir):
             if reject is not None:
@@ -369,9 +369,9 @@ def merge_ingest(config: IngestConfig, out_dir: Path, num_shards: int, base_dir:
     events = sorted(((tuple(e["key"]), r["shard_index"], e) for r in records for e in r["events"]),
                     key=lambda item: item[0])
     parts = {i: contract.ClipsLayout(contract.ClipsLayout(out_dir).part(i, num_shards)) for i in range(num_shards)}
-    frames = {i: contract.open_frames(layout.frames) for i, layout in parts.items()}
+    frames = {i: zarr_stores.open_frames(layout.frames) for i, layout in parts.items()}
     truth = {i: _truth_by_clip(layout.ground_truth) for i, layout in parts.items()}
-    with contract.atomic_directory(out_dir) as tmp:
+    with atomic.atomic_directory(out_dir) as tmp:
         output = _Output(config, summary, tmp)
         for _, shard, event in events:
             if "reject" in event:

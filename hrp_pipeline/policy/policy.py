@@ -1,60 +1,10 @@
 """Behaviour cloning policy: (embedding [+ proprio]) -> BatchNorm -> MLP -> 5-mode GMM.
 
-The paper's policy (docs/reference.md sections 1 and 6): the encoder's embedding, concatenated with
-the proprioception, batch-normalised, an MLP (512, 512) with ReLU and dropout 0.2, and a
-Gaussian-mixture head with 5 modes (:class:`~hrp_pipeline.policy.gmm.GMMHead`), trained by
-maximising the log-likelihood of the expert actions.
-
-The interface (STYLE.md) is small::
-
-    loss, info = policy.loss(batch)     # NLL of the expert actions (mean over rows), {"nll": ...}
-    action = policy.act(obs)            # (action_dim,) float32 numpy, in the env's [-1, 1]
-    policy.reset()                      # per-episode state (none yet; optionally reseeds act)
-
-and ``policy(batch)`` is ``policy.loss(batch)``, so that :func:`bc_loss` (``model(batch)``) is
-the ``loss_fn`` for :func:`hrp_pipeline.training.train_loop` and also goes through a DDP wrapper.
-
-Batch keys (tensors, rows first): ``embedding`` ``(B, D)`` float (frozen mode) or ``image``
-``(B, 3, S, S)`` uint8 or float in ``[0, 1]``; ``proprio`` ``(B, proprio_dim)``; ``action``
-``(B, action_dim)`` in the env's units; optionally ``aug_seed`` ``(B,)`` int64 (see below).
-
-Encoder modes:
-
-- **frozen** (``finetune_encoder=False``): the batches carry precomputed embeddings; the
-  encoder, if given, is a submodule whose parameters are switched off (``requires_grad=False``,
-  always in eval mode), kept so that :meth:`BCPolicy.act` can embed the live image (and saved
-  with the policy). Without an encoder, :meth:`~BCPolicy.act` needs ``obs["embedding"]``.
-- **finetune** (``finetune_encoder=True``, the paper's protocol): the batches carry images;
-  in training mode they are augmented (:mod:`.augment`), then ``encoder.normalise`` and the
-  encoder run, and the encoder trains end to end with the rest.
-
-Images are resized (bilinear, antialiased) to ``image_size`` (default: the encoder's) before
-the augmentation, at training and at acting alike. A frozen encoder's uint8 frames on the CPU
-are resized as uint8 (to whole grey levels), the demos' and the live frames' alike.
-
-Acting on many observations at once (:meth:`BCPolicy.act_batch`, the evaluation's path; ``act``
-is its batch of one) gives every row the same action whatever the batch: the frozen encoder runs
-on fixed chunks of :data:`EMBED_CHUNK` frames (a short chunk padded by repeating its last frame),
-because a matrix product's rounding depends on how many rows it has, not on which rows; the MLP
-and the GMM's parameters likewise; then each row draws its mode and noise with its own generator. With ``embed_bf16``
-(``policy.embed_bf16`` resolved by :mod:`hrp_pipeline.precision`: where the CPU has AMX or
-AVX512-BF16) the frozen encoder runs on a bfloat16 copy of its weights, 2-3x faster on such CPUs
-and 5x slower on the others; :meth:`BCPolicy.embed_frozen` is also what embeds the demos,
-so training and evaluation embeddings come from the same computation.
-
-No image at all (a reference row, proprioception only): ``embed_dim=0`` and no encoder.
-
-Normalisation statistics are buffers of the module (diffusion_policy keeps its normaliser
-inside the policy), so they travel in its ``state_dict``: proprio mean/std, and the per
-dimension action min/max that map the actions onto ``[-1, 1]``, the range of the GMM's tanh
-means. :meth:`~BCPolicy.fit_normaliser` sets them; :meth:`~BCPolicy.loss` and
-:meth:`~BCPolicy.act` refuse to run before it (a policy trained on unscaled actions is a silent
-bug otherwise).
-
-Augmentation randomness: with a batch key ``aug_seed`` (draw it in ``make_batch`` from the
-step's generator, :func:`augment_seeds`), the augmentation of a step is seeded from the batch
-(its first row: under DDP each rank's rows, so each rank's crops, differ), so a resumed run redoes
-the same augmentations; without it, torch's global generator is used.
+:class:`BCPolicy` (``loss(batch)``, ``act(obs)``, ``act_batch``, ``reset()``, ``fit_normaliser``), with a
+frozen or fine-tuned encoder; :func:`bc_loss` is the ``loss_fn`` for :func:`hrp_pipeline.training.train_loop`
+and :func:`augment_seeds` seeds a step's augmentation from the batch.
+Design notes (batch keys, encoder modes, batch-invariant acting, normalisation, augmentation seeds):
+docs/design.md, section hrp_pipeline/policy/policy.py.
 """
 
 from __future__ import annotations
@@ -85,7 +35,7 @@ AUG_SEED = "aug_seed"
 #: The env's action box (MetaWorld): :meth:`BCPolicy.act` clips to it.
 ACTION_BOUNDS = (-1.0, 1.0)
 
-#: Frames per encoder call when acting or embedding demos (fixed: see the module docstring).
+#: Frames per encoder call when acting or embedding demos (fixed: see docs/design.md).
 EMBED_CHUNK = 8
 
 _TINY = 1e-6  # a std or half-range below this is treated as a constant dimension
@@ -111,7 +61,7 @@ def _as_tensor(values, name: str, dim: int) -> torch.Tensor:
 
 
 class BCPolicy(nn.Module):
-    """The paper's behaviour-cloning policy; see the module docstring for modes and batch keys.
+    """The paper's behaviour-cloning policy; see docs/design.md for modes and batch keys.
 
     Args:
         embed_dim: width of the embedding (the encoder's ``out_dim`` when one is given).
@@ -367,7 +317,7 @@ class BCPolicy(nn.Module):
         """``(n, action_dim)`` float32 actions for ``n`` observations, row ``i`` drawn with
         ``generators[i]`` (``None``: torch's global generator): eval mode, no grad, a low-noise
         GMM sample per row. A row's action depends on its observation and generator only, not on
-        the batch (module docstring). The module's train/eval mode is restored afterwards."""
+        the batch (docs/design.md). The module's train/eval mode is restored afterwards."""
         self._require_fitted()
         if len(generators) != len(observations):
             raise ValueError(f"{len(observations)} observations but {len(generators)} generators")

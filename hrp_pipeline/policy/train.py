@@ -30,7 +30,9 @@ import numpy as np
 import safetensors.torch
 import torch
 
-from hrp_pipeline import contract
+
+
+from hrp_pipeline import atomic, zarr_stores
 from hrp_pipeline.config import from_mapping, result_fields
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer
@@ -117,7 +119,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
         raise ValueError(f"reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
     torch.manual_seed(seed)
     config = resolved_precision(config)
-    demos = contract.open_demos(contract.demos_path(demos_dir, task))
+    demos = zarr_stores.open_demos(zarr_stores.demos_path(demos_dir, task))
     images, proprio, actions = demos["images"][:], demos["proprio"][:], demos["actions"][:]
     encoder: VisionTransformer | None = None if reference in WITHOUT_ENCODER else load_encoder(encoder_dir, "native")
     if reference == "random":
@@ -157,7 +159,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     # reference encoder exists nowhere else: it is saved next to the policy).
     state = {k: v.contiguous() for k, v in policy.state_dict().items() if finetune or not k.startswith("encoder.")}
     # Never into an existing file: a policy folder may hold read-only links into DVC's cache.
-    contract.replace_atomically(out / POLICY_WEIGHTS, lambda tmp: safetensors.torch.save_file(state, tmp))
+    atomic.replace_atomically(out / POLICY_WEIGHTS, lambda tmp: safetensors.torch.save_file(state, tmp))
     if reference == "random":
         save_native(encoder, out / RANDOM_ENCODER_DIR, source={"init": "random", "like": str(encoder_dir),
                                                                 "seed": seed + RANDOM_ENCODER_SEED_OFFSET})
@@ -167,7 +169,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
             "embed_dim": embed_dim, "proprio_dim": int(proprio.shape[1]),
             "action_dim": int(actions.shape[1])}
     text = json.dumps(meta, indent=2) + "\n"
-    contract.replace_atomically(out / POLICY_METADATA, lambda tmp: tmp.write_text(text))
+    atomic.replace_atomically(out / POLICY_METADATA, lambda tmp: tmp.write_text(text))
     return meta
 
 

@@ -12,7 +12,8 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from hrp_pipeline import contract
+from hrp_pipeline import atomic, contract
+
 from hrp_pipeline.config import result_fields
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
@@ -234,6 +235,6 @@ def run_pretrain(config: PretrainConfig, base_dir_model: Path, labels_dir: Path,
         import safetensors.torch
 
         heads = {k: v.contiguous() for k, v in model.heads.state_dict().items()}
-        contract.replace_atomically(out / "heads.safetensors", lambda tmp: safetensors.torch.save_file(heads, tmp))
+        atomic.replace_atomically(out / "heads.safetensors", lambda tmp: safetensors.torch.save_file(heads, tmp))
     dist.barrier()
     return source

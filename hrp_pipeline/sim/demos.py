@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hrp_pipeline import contract
+from hrp_pipeline import atomic, contract, zarr_stores
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.rendering import single_threaded_rasteriser
 from hrp_pipeline.sim.config import SimConfig
@@ -27,12 +27,12 @@ def run_demos(config: SimConfig, out_dir: Path) -> dict:
     output for any number)."""
     summary = {"tasks": {}}
     jobs = [(task, config.demos_per_task, config.image_size, config.camera, config.seed) for task in config.tasks]
-    with contract.atomic_directory(Path(out_dir)) as tmp:
+    with atomic.atomic_directory(Path(out_dir)) as tmp:
         for task, episodes, failed in map_in_workers(_collect, jobs, config.workers, "demos: expert rollouts",
                                                      single_threaded_rasteriser, unit="task"):
             ends = np.cumsum([len(e) for e in episodes])
-            contract.write_demos(
-                contract.demos_path(tmp, task),
+            zarr_stores.write_demos(
+                zarr_stores.demos_path(tmp, task),
                 np.concatenate([e.images for e in episodes]),
                 np.concatenate([e.proprio for e in episodes]),
                 np.concatenate([e.actions for e in episodes]),

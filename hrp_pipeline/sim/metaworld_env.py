@@ -1,34 +1,9 @@
 """One rendering MetaWorld v3 env per task, with the CortexBench ``top_cap2`` camera.
 
-:func:`make_env` builds a goal-observable single-task env (the variant the scripted experts and
-the CortexBench protocol use) and wraps it in :class:`SimEnv`, whose observations are dicts::
-
-    {"image": (S, S, 3) uint8 RGB, upright, "proprio": (4,) float32, "state": (39,) float64}
-
-How the pieces fit (docs/reference.md sections 7 and 8):
-
-- **Tasks and seeds.** Each ``reset(seed=s)`` reseeds the env and draws the task's object and goal
-  positions from that seed; ``reset()`` without a seed draws the next positions from the same
-  stream. So an episode is fixed by its seed, and ``make_env(task, seed)`` then ``reset()``
-  repeats exactly.
-- **Camera.** Stock MetaWorld lacks ``top_cap2``; it is added to the world body (where
-  ``xyz_base.xml`` puts the stock cameras) through :class:`mujoco.MjSpec` when the model is built:
-  mode ``targetbody``, aimed at body ``tablelink``, position (0, 0.9, 0.6), MuJoCo's default fovy.
-- **Rendering.** The env's own gymnasium renderer is never used. :class:`SimEnv` owns a
-  :class:`mujoco.Renderer`, which makes its OpenGL context current before every frame. That
-  matters: freeing any EGL context (an older env being garbage-collected) releases the context of
-  the whole thread, and gymnasium's renderer then silently draws all-zero frames. Every frame
-  still goes through :func:`assert_not_blank`. Fast settings: ``offsamples = 0`` (no MSAA) before
-  the context exists, shadows and reflections off in the scene flags.
-- **Upright frames.** MuJoCo draws with the camera's +y axis up. ``top_cap2`` (a targetbody camera,
-  whose +y leans towards world +z) therefore comes out upright as rendered; the stock ``corner*``
-  cameras have their +y pointing down in the world and come out rotated by 180 degrees, so their
-  frames are rotated back (both axes flipped). The rule: rotate iff the camera's up axis has a
-  negative world-z component (:func:`needs_rotation`).
-- **No image.** ``make_env(..., render=False)`` builds no renderer and its observations have no
-  ``"image"`` (for agents that read only proprio or state: 10-30x faster steps).
-- **Episodes.** Horizon 500 steps. MetaWorld never stops at success; ``step`` reports the
-  ``success`` flag and the caller decides when to stop.
+:func:`make_env` builds a goal-observable single-task env and wraps it in :class:`SimEnv`, whose
+observations are dicts of ``"image"`` (upright uint8 RGB), ``"proprio"`` and ``"state"``.
+Design notes (seeds, the camera, rendering, upright frames, episodes): docs/design.md,
+section hrp_pipeline/sim/metaworld_env.py.
 """
 
 from __future__ import annotations

@@ -1,34 +1,9 @@
 """Paired comparison of two policies evaluated from the same starts: is one better than the other?
 
-Each pair is one (policy seed, episode start) evaluated with both policies; each outcome is 0/1.
-Of ``n`` pairs, ``a`` both succeed, ``b`` only the first (``"hrp"``) succeeds, ``c`` only the
-second (``"base"``) and ``d`` neither. The difference of the success rates is ``(b - c) / n``.
-
-- **Test: exact McNemar** (a two-sided binomial test of ``b`` out of ``b + c`` discordant pairs at
-  1/2, :func:`scipy.stats.binomtest`). The outcomes are binary and ``n`` is small (tens), so a
-  paired t-test's normal approximation does not hold; the exact test does at any ``n``, and it
-  uses only the pairs where the policies disagree, which is where the pairing pays.
-- **95% interval of the difference: Newcombe's hybrid score interval for paired proportions**
-  (Newcombe 1998, method 10): Wilson score intervals of both rates, combined with the pairs'
-  correlation. Unlike the Wald interval it stays inside [-1, 1] and keeps its coverage near
-  95% for small ``n`` and rates near 0 or 1. scipy has no paired-proportion interval, so the
-  few lines are written here (tested against the Wilson intervals they are built from, by hand).
-- **Verdict**: ``better`` / ``worse`` when the exact test rejects at 5% (in the direction of the
-  difference), else ``not distinguishable`` at that ``n``. The verdict follows the test; the
-  interval shows the size. McNemar treats the (seed, start) pairs as independent draws: it says
-  whether *these trained policies* differ. Per-task tests are not corrected for multiplicity
-  (the pooled "average" is the primary comparison).
-- **Seed-aware test of the pooled difference** (:func:`cluster_test`): the episodes of one
-  trained policy are not independent draws of the method (they share its training seed). The
-  pairs are grouped in clusters, one per (task, policy seed), the unit that is trained once;
-  under the null hypothesis that the two training procedures are exchangeable, swapping which
-  policy is which flips the sign of a cluster's difference. The p-value is that sign-flip
-  permutation test of the pooled difference (exact over all 2^k flips up to k = 16 clusters,
-  else 20,000 seeded random flips), the interval a percentile bootstrap over clusters, and the
-  power is that of a two-sided 5% test against a true difference of 0.05 with the clusters'
-  standard error (normal approximation). With k clusters the smallest p-value possible is
-  2 / 2^k: one seed of five tasks (k = 5) can never reach 0.05, so the verdict says "too few
-  clusters" instead; three seeds (k = 15) can. The pooled verdict follows this test.
+:func:`paired_difference` (exact McNemar test, Newcombe's paired interval, a verdict) and
+:func:`cluster_test` (the seed-aware sign-flip test of the pooled difference); :func:`describe` and
+:func:`describe_clustered` put them in words.
+Design notes (why these tests, what they assume): docs/design.md, section hrp_pipeline/sim/paired.py.
 """
 
 from __future__ import annotations
@@ -88,7 +63,7 @@ def verdict(delta: float, p_value: float, alpha: float = ALPHA) -> str:
 
 def paired_difference(first: Sequence[bool], second: Sequence[bool]) -> dict:
     """``first`` minus ``second`` over aligned pairs: the difference, its 95% interval, the exact
-    McNemar p-value, the counts and the verdict (module docstring)."""
+    McNemar p-value, the counts and the verdict (docs/design.md)."""
     if len(first) != len(second):
         raise ValueError(f"paired outcomes must align: {len(first)} vs {len(second)}")
     a = sum(1 for x, y in zip(first, second) if x and y)

@@ -1,36 +1,10 @@
 """Skin where the hands are: a per-clip colour model learned from the detected hand boxes.
 
-The fixed colour boxes of :mod:`hrp_pipeline.vision.skin` accept wood, cardboard, coffee, warm
-walls and warm light: on a real photo of a cup on a wooden table they mark 97% of the pixels
-(docs/reference.md section 2). Public label-extraction code therefore applies the skin test only
-near detected hands. This module goes one step further and learns the colour of *this clip's*
-skin from the detections, against *this clip's* background:
-
-1. **Skin samples**: Lab colours of the central part of every detected hand box (the palm:
-   mostly skin whatever the skin tone), over the whole clip, trimmed iteratively to the
-   dominant Gaussian (pixels between the fingers and background in the box fall away).
-2. **Background samples**: Lab colours of the frame away from the hand boxes (outside each box
-   grown by its own size), objects included, so that an object is not called skin.
-3. **Model**: skin is a Gaussian in Lab; a pixel is skin when its squared Mahalanobis distance
-   ``d2`` to the skin Gaussian is below a threshold. The threshold is the 99% point of the
-   chi-square distribution with 3 degrees of freedom, *lowered* until at most
-   :data:`MAX_BACKGROUND_SHARE` of the background samples pass. However skin-toned the table,
-   the mask therefore cannot swallow the background: by construction at most that share of it
-   is called skin. :attr:`ClipSkinModel.ambiguity` (the background share that the chi-square
-   threshold alone would have let in) says how hard the clip was: near 0 a clean separation,
-   near 1 a table of the hand's own colour, where colour alone cannot tell (callers count it).
-
-:meth:`ClipSkinModel.fit_masks` learns the same model from seed pixels known to be skin (the
-classical detector's seed clusters) instead of box cores.
-
-Where the skin mask is used, it is further bounded by the detections: contact points are taken
-inside the hand box (:mod:`hrp_pipeline.extract.contacts`) and the forearm masked for the
-homographies is the skin *connected to a hand box* (:func:`hand_connected_skin`), capped in area.
-
-What it cannot do: tell skin from a surface of the same colour and brightness (it then keeps
-the background share small by calling less of the hand skin; the ambiguity is reported), or
-follow a lighting change so strong that the clip's skin spans several distinct colours (the
-trimmed Gaussian takes the dominant one).
+:class:`ClipSkinModel` (``fit`` from hand boxes, ``fit_masks`` from seed pixels, ``mask``) is a Gaussian in
+Lab whose threshold lets at most :data:`MAX_BACKGROUND_SHARE` of the clip's background pass;
+:func:`hand_connected_skin` keeps the skin connected to a hand box.
+Design notes (the samples, the threshold, ambiguity, what it cannot do): docs/design.md,
+section hrp_pipeline/vision/skin_model.py.
 """
 
 from __future__ import annotations
@@ -172,7 +146,7 @@ class ClipSkinModel:
     @classmethod
     def _from_samples(cls, skin: list[np.ndarray], background: list[np.ndarray],
                       max_background_share: float) -> ClipSkinModel | None:
-        """The trimmed skin Gaussian and its background-calibrated threshold (module docstring)."""
+        """The trimmed skin Gaussian and its background-calibrated threshold (docs/design.md)."""
         if not skin:
             return None
         x = _even_subsample(np.concatenate(skin).astype(np.float64), _MAX_SAMPLES)

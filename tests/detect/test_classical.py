@@ -10,7 +10,7 @@ from hrp_pipeline.detect.metrics import box_iou, detection_metrics
 from hrp_pipeline.detect.pipeline import collect
 from hrp_pipeline.detect.types import LEFT, RIGHT, ClipDetections
 from hrp_pipeline.ingest.pipeline import append_truth_rows
-from hrp_pipeline.ingest.synthetic import SyntheticConfig, generate_clip
+from hrp_pipeline.worlds.synthetic import SyntheticConfig, generate_clip
 
 
 @pytest.fixture(scope="module")

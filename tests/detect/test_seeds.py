@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from hrp_pipeline.detect.seeds import SKIN_CHROMA, SKIN_HUE_DEG, _in_skin_locus, seed_components
-from hrp_pipeline.ingest.synthetic import SyntheticConfig, generate_clip
-from hrp_pipeline.ingest.truth import SEG_ARM, SEG_HAND
+from hrp_pipeline.worlds.synthetic import SyntheticConfig, generate_clip
+from hrp_pipeline.worlds.truth import SEG_ARM, SEG_HAND
 from hrp_pipeline.vision.skin_model import lab
 
 

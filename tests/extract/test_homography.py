@@ -17,12 +17,10 @@ from hrp_pipeline.extract.homography import (
     PairEstimate,
     background_mask,
     estimate_homography,
-    is_plausible,
-    project_box,
-    project_points,
     sift_features,
 )
-from hrp_pipeline.ingest.synthetic import SyntheticConfig, generate_clip
+from hrp_pipeline.extract.projection import is_plausible, project_box, project_points
+from hrp_pipeline.worlds.synthetic import SyntheticConfig, generate_clip
 
 FRAME_HW = (128, 128)
 
@@ -366,7 +364,7 @@ def test_max_chain_limits_composition(clips):
 
 @pytest.fixture(scope="module")
 def wood_clips():
-    from hrp_pipeline.ingest.sim_play import SimPlayConfig, generate_clip
+    from hrp_pipeline.worlds.sim_play import SimPlayConfig, generate_clip
 
     config = SimPlayConfig(n_clips=2, frames_per_clip=40)  # 128 px, mp4v round trip: hammer, drawer
     return [generate_clip(config, k) for k in range(config.n_clips)]

@@ -16,7 +16,7 @@ from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.labels import clip_labels, first_contact, tracks_of
 from hrp_pipeline.extract.qa import label_qa
 from hrp_pipeline.ingest.pipeline import append_truth_rows
-from hrp_pipeline.ingest.synthetic import SyntheticConfig, generate_clip
+from hrp_pipeline.worlds.synthetic import SyntheticConfig, generate_clip
 
 K = 12  # a short horizon keeps the clips short
 

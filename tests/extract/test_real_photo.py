@@ -28,7 +28,7 @@ from hrp_pipeline import contract
 from hrp_pipeline.data import read_clip_qa, read_labels
 from hrp_pipeline.extract.qa import label_qa
 from hrp_pipeline.ingest.pipeline import append_truth_rows
-from hrp_pipeline.ingest.synthetic import SyntheticConfig, generate_clip
+from hrp_pipeline.worlds.synthetic import SyntheticConfig, generate_clip
 from hrp_pipeline.vision.skin import skin_mask
 from stages.cli import app
 from tests.realdata import _edges, _frame_rows

@@ -176,7 +176,7 @@ def test_config_errors_are_one_clear_line(write_params, tmp_path):
     result = ingest(write_params({"fsp": 10}), tmp_path / "clips")
     assert result.exit_code == 1 and "unknown ingest key 'fsp' (did you mean 'fps'?)" in result.output
     result = ingest(write_params({"synthetic": {"n_clip": 2}}), tmp_path / "clips")
-    assert result.exit_code == 1 and "ingest.synthetic: n_clip" in result.output
+    assert result.exit_code == 1 and "unknown ingest.synthetic key 'n_clip' (did you mean 'n_clips'?)" in result.output
 
 
 def test_readers_check_the_schema_version(write_params, tmp_path):

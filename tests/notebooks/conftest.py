@@ -66,13 +66,13 @@ def _write_curves(root: Path) -> None:
 
 
 def _write_demos(root: Path) -> None:
-    from hrp_pipeline import contract
 
+    from hrp_pipeline import zarr_stores
     rng = np.random.default_rng(0)
     n = 12
-    path = contract.demos_path(root / "data" / "demos", "drawer-open-v3")
+    path = zarr_stores.demos_path(root / "data" / "demos", "drawer-open-v3")
     path.parent.mkdir(parents=True, exist_ok=True)
-    contract.write_demos(path, rng.integers(0, 255, (n, 32, 32, 3), dtype=np.uint8), rng.normal(size=(n, 4)),
+    zarr_stores.write_demos(path, rng.integers(0, 255, (n, 32, 32, 3), dtype=np.uint8), rng.normal(size=(n, 4)),
                          rng.uniform(-1, 1, (n, 4)), np.array([5, 12]), rng.normal(size=(n, 39)),
                          {"task": "drawer-open-v3", "camera": "top_cap2", "image_size": 32})
 

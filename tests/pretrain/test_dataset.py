@@ -9,7 +9,8 @@ import torch.nn.functional as F
 import zarr
 from skimage import data
 
-from hrp_pipeline import contract
+from hrp_pipeline import contract, zarr_stores
+
 from hrp_pipeline.pretrain.dataset import AffordanceDataset, PrefetchedBatches, read_frames, to_float
 
 N_CLIPS, N_FRAMES, H, W = 3, 40, 48, 64
@@ -20,7 +21,7 @@ def write_clips_and_labels(root, codec):
     photo = cv2.resize(data.chelsea(), (W * 3, H * 3), interpolation=cv2.INTER_AREA)
     clips = [np.stack([photo[c * 9 + t : c * 9 + t + H, t * 2 : t * 2 + W] for t in range(N_FRAMES)])
              for c in range(N_CLIPS)]
-    writer = contract.FrameStoreWriter(root / "clips" / "frames.zarr", H, W, codec)
+    writer = zarr_stores.FrameStoreWriter(root / "clips" / "frames.zarr", H, W, codec)
     offsets = [writer.append(clip) for clip in clips]
     writer.close()
     clip_ids = [f"clip-{c}" for c in range(N_CLIPS)]
@@ -72,7 +73,7 @@ def assert_items_equal(item, expected):
         torch.testing.assert_close(item[name], value, rtol=0, atol=0, msg=name)
 
 
-@pytest.fixture(params=[contract.LOSSLESS, contract.FrameCodec("jpeg", 90)], ids=["lossless", "jpeg"])
+@pytest.fixture(params=[zarr_stores.LOSSLESS, zarr_stores.FrameCodec("jpeg", 90)], ids=["lossless", "jpeg"])
 def store(request, tmp_path):
     return tmp_path, write_clips_and_labels(tmp_path, request.param)
 
@@ -122,7 +123,7 @@ def test_uint8_items_are_the_float_items_within_one_grey_level(store):
 
 def test_read_frames_is_indexing_the_store(store):
     root, _ = store
-    frames = contract.open_frames(root / "clips" / "frames.zarr")
+    frames = zarr_stores.open_frames(root / "clips" / "frames.zarr")
     rows = [119, 0, 64, 63, 0]
     np.testing.assert_array_equal(read_frames(frames, rows), np.stack([frames[r] for r in rows]))
     assert read_frames(frames, []).shape == (0, H, W, 3)

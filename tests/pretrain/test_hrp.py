@@ -197,7 +197,7 @@ def test_mae_loss_falls():
 
 
 def test_label_batches_read_ahead_by_workers_are_the_in_process_batches(tmp_path):
-    from hrp_pipeline.contract import LOSSLESS
+    from hrp_pipeline.zarr_stores import LOSSLESS
     from hrp_pipeline.pretrain.dataset import AffordanceDataset
     from hrp_pipeline.pretrain.run import LabelBatches
     from hrp_pipeline.training import step_generator

@@ -4,7 +4,7 @@ A re-implementation of github.com/ddshan/hand_object_detector's test-time path (
 Faster R-CNN with the hand contact/offset/side heads) without its compiled extension and
 without torchvision, loading its checkpoint with an exact key check. One module per idea:
 :mod:`.backbone`, :mod:`.proposals`, :mod:`.roi_ops`, :mod:`.heads`, :mod:`.model`,
-:mod:`.checkpoint`, :mod:`.runner`. Each module's docstring lists the quirks of the public code
+:mod:`.checkpoint`, :mod:`.runner`. docs/design.md lists the quirks of the public code
 it keeps on purpose.
 """
 

@@ -1,38 +1,9 @@
 """RoIAlign, RoIPool and greedy NMS of the public 100DOH detector, in plain torch ops.
 
-The public code (``lib/model/csrc``, the maskrcnn-benchmark kernels) is a compiled C++/CUDA
-extension; there is no torchvision here, so these are written by hand to the kernels' exact
-semantics, vectorised over RoIs, for CPU and CUDA alike. Every op runs in float32 with autocast
-switched off (the kernels are dispatched on the input's float type; the detector feeds float32).
-
-RoIAlign (``ROIAlign_cpu.cpp`` / ``ROIAlign_cuda.cu``, ``aligned=False``):
-
-- RoI corners are ``x * spatial_scale`` without rounding and without the half-pixel offset;
-  width and height are ``max(x2 - x1, 1)`` (a zero-size or inverted RoI becomes 1x1 feature
-  cells, starting at its scaled ``x1, y1``).
-- ``sampling_ratio=0`` (the detector's value): per RoI, ``ceil(roi_h / pooled_h)`` by
-  ``ceil(roi_w / pooled_w)`` samples per bin, at ``start + p * bin + (i + 0.5) * bin / grid``,
-  averaged (divided by the full grid count, out-of-map samples included).
-- A sample with ``y < -1`` or ``y > H`` (same for x) contributes 0. Otherwise negative
-  coordinates are clamped to 0 and coordinates at or past the last row/column read the last
-  row/column (no interpolation there).
-
-Bilinear sampling on a product grid is separable, so an output bin is ``Wy[r] @ F @ Wx[r].T``
-with per-RoI interpolation matrices; that is how it is computed here (two matmuls per chunk of
-RoIs), which sums in another order than the kernel: equal to float rounding, not bit for bit.
-
-RoIPool (``ROIPool_cuda.cu``; the public code has no CPU RoIPool, ``pool`` mode is CUDA-only
-there): corners ``round(x * scale)`` (C ``round``, half away from zero); size
-``max(x2 - x1 + 1, 1)``; bin ``[floor(p * size / n), ceil((p + 1) * size / n))`` plus the start,
-clipped to the map; an empty bin is 0, otherwise the maximum.
-
-NMS (``nms_cpu.cpp`` / ``nms.cu``): legacy areas ``(x2 - x1 + 1) * (y2 - y1 + 1)`` and
-intersections ``max(0, min - max + 1)``; boxes are visited in descending score order; the kept
-indices are returned in *ascending index order*, not in score order (callers pass boxes already
-sorted by score). The CPU kernel suppresses at ``IoU >= threshold``, the CUDA kernel only at
-``IoU > threshold``: :func:`nms` follows the device like the public code unless ``strict`` is
-given. Ties in score are visited in input order here (a stable sort); the public kernels use an
-unstable sort, so which of two tied, overlapping boxes survives may differ there.
+:func:`roi_align`, :func:`roi_pool` and :func:`nms` (legacy IoU: :func:`box_iou_legacy`) follow the
+public compiled kernels' semantics, vectorised over RoIs, in float32, on CPU and CUDA alike.
+Design notes (each kernel's semantics and quirks, where results differ from the kernels):
+docs/design.md, section hrp_pipeline/detect/doh_net/roi_ops.py.
 """
 
 from __future__ import annotations

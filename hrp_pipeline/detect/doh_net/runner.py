@@ -1,43 +1,9 @@
 """Frames in, 100DOH ``(hand_dets, obj_dets)`` out: the public ``demo.py`` test path, batched.
 
-Preprocessing is the demo's ``_get_image_blob``: RGB frames are flipped to BGR (the demo reads
-BGR with ``cv2.imread``), cast to float32, ``PIXEL_MEANS`` ``[[[102.9801, 115.9465,
-122.7717]]]`` subtracted (in place, float64 means into float32, as the demo), and resized with
-``cv2.resize(INTER_LINEAR)`` by one factor: shorter side to ``scale`` (600) unless
-``np.round(factor * longer side) > max_size`` (1000), then longer side to ``max_size``.
-``im_info`` is ``[blob H, blob W, factor]``.
-
-Post-processing is the demo's loop, per frame and per class (object, then hand): rows with
-``score > score_threshold``; boxes decoded from the class-specific deltas, clipped to the blob
-and divided by the factor; sorted by score (stable here); greedy NMS at ``TEST.NMS = 0.3`` on
-the boxes *in frame pixels* (the legacy +1 areas are therefore in frame pixels); rows
-``[x1, y1, x2, y2, score, contact_state, offset_mag, offset_dx, offset_dy, lr]``.
-
-Quirks kept from the public code (besides those of :mod:`.proposals`, :mod:`.heads`,
-:mod:`.roi_ops`):
-
-- The score threshold is applied before per-class NMS, and ``max_per_image`` (100 in the demo)
-  is never applied: every row that survives NMS is returned.
-- Object rows carry the contact, offset and side columns too (meaningless for objects).
-- Zero-padded proposal rows are scored like real RoIs (see :mod:`.proposals`).
-- NMS follows the device: ``IoU >= 0.3`` suppresses on CPU, ``IoU > 0.3`` on CUDA.
-- The demo has two thresholds, ``--thresh_hand`` and ``--thresh_obj`` (both 0.5 by default);
-  ``score_threshold`` here is one value for both classes.
-- Boxes are clipped to the resized blob (``W' - 1``, ``H' - 1``) *before* dividing by the
-  factor, so a box touching the right edge ends at ``(W' - 1) / factor``, not at ``W - 1``.
-
-Greedy NMS restricted to rows with score > t equals NMS on all rows, then keeping those > t
-(a lower-scored row can never suppress a higher one), so a run at a low ``score_threshold`` can
-be thresholded higher later and give the same rows (exact score ties aside).
-
-Batching: frames of one call share a size, so they share one scale and one blob size; a batch
-is one forward pass and gives each frame's batch-1 output to float rounding.
-
-``autocast``: ``bf16``/``fp16`` run the convolutions and linear layers under ``torch.autocast``
-on CUDA; proposals, RoI ops and post-processing stay float32. On CPU ``fp16`` is refused;
-``bf16`` is allowed (CPU autocast supports it; it is only fast on CPUs with AVX512-BF16/AMX).
-On CPU the runner turns on ``torch.set_flush_denormal`` (process-wide; it changes only values
-below 1.2e-38) because denormal activations made the CPU forward pass up to 20x slower.
+:class:`DohRunner` (``detect``, configured by :class:`RunnerConfig`) runs the demo's preprocessing
+(:func:`image_blob`), one forward pass per batch and the demo's post-processing (:func:`frame_detections`).
+Design notes (pre- and post-processing, the quirks kept from the public code, batching, autocast):
+docs/design.md, section hrp_pipeline/detect/doh_net/runner.py.
 """
 
 from __future__ import annotations

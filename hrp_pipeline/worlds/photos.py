@@ -1,41 +1,9 @@
 """Real photographs as table surfaces for the realistic synthetic world.
 
-The library
------------
-Nothing is downloaded at run time: the bundled set is read from files that ship inside the
-installed wheels (``skimage/data/*`` and ``sklearn/datasets/images/*``), by path, so scikit-image's
-pooch fetcher is never asked for anything.
-
-* colour photographs: scikit-image's ``astronaut``, ``chelsea``, ``coffee``, ``hubble_deep_field``,
-  ``ihc``, ``motorcycle_left``, ``retina`` and ``rocket``; scikit-learn's ``china.jpg`` and
-  ``flower.jpg`` (``load_sample_images``);
-* grey texture photographs (scikit-image's ``brick``, ``grass``, ``gravel``), each colour-mapped
-  to a ``wood``, ``cardboard`` or ``skin`` palette (the warm, brownish surfaces of real kitchens
-  and desks, which colour-threshold hand detectors confuse with hands) and to a ``stone``,
-  ``slate`` or ``laminate`` one (the grey, blue-grey and green-grey counters of the rest).
-
-``SyntheticConfig.backgrounds`` names a folder of the user's own images instead (every
-``.jpg/.jpeg/.png/.bmp/.tif/.tiff/.webp`` below it, in sorted order).
-
-A clip's table is a random crop of one photo (random position, 35-100 % of the photo's shorter
-side, random flip and quarter turn) resized to fill the canvas; crops with too little texture for
-SIFT to measure the camera's motion (a blank sky, the smooth inside of a cup: fewer than
-:data:`MIN_KEYPOINTS_PER_128PX` keypoints) are redrawn, since a textureless plane has no
-measurable motion and is not what this world tests; a share of clips then gets a
-warm tint (incandescent light, varnish). Its :func:`background_kind` is decided on the final
-crop, by this rule, in this order:
-
-1. ``neutral``: the mean CIELAB chroma ``hypot(a*, b*)`` of its pixels is below 10 (greys,
-   black, white);
-2. ``wood``: the hue angle of its mean ``(a*, b*)`` is 50-80 degrees (orange-brown), its mean L*
-   is below 55 and its mean chroma at least 14: brown, darker than skin;
-3. ``skin_toned``: at least 60 % of its pixels lie in the skin colour boxes of
-   :mod:`hrp_pipeline.vision.skin` (beige, peach, pink, tan: the surfaces a colour-threshold
-   hand detector takes for a hand);
-4. ``warm``: that hue angle is -30..100 degrees (red through yellow);
-5. ``cool``: anything else (green, blue, purple).
-
-Brown wood is in the skin boxes too (they hold every orange-brown), so rule 2 comes first.
+:func:`load_photos` gives the bundled photos (files inside the installed wheels, nothing downloaded)
+or the user's own folder; :func:`table_from_photo` crops one into a clip's table and
+:func:`background_kind` names the crop's kind (``neutral``, ``wood``, ``skin_toned``, ``warm``, ``cool``).
+Design notes (the library, the crops, the kind rule): docs/design.md, section hrp_pipeline/worlds/photos.py.
 """
 
 from __future__ import annotations
@@ -227,7 +195,7 @@ def table_from_photo(rng: np.random.Generator, photos: tuple[Photo, ...], height
 
 
 def background_kind(rgb: np.ndarray) -> str:
-    """Kind of a table crop (uint8 or float RGB 0..255) by the rule in the module docstring."""
+    """Kind of a table crop (uint8 or float RGB 0..255) by the rule in docs/design.md."""
     img = np.clip(np.asarray(rgb, np.float32) + 0.5, 0, 255).astype(np.uint8)
     lab = cv2.cvtColor(img.astype(np.float32) / 255.0, cv2.COLOR_RGB2Lab).reshape(-1, 3)
     chroma = float(np.hypot(lab[:, 1], lab[:, 2]).mean())

@@ -13,8 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from hrp_pipeline.ingest.synthetic import SyntheticClip, SyntheticConfig, generate_clip, iter_clips
-from hrp_pipeline.ingest.truth import (
+from hrp_pipeline.worlds.synthetic import SyntheticClip, SyntheticConfig, generate_clip, iter_clips
+from hrp_pipeline.worlds.truth import (
     CONTACT_FIXED,
     CONTACT_NONE,
     CONTACT_PORTABLE,

@@ -1,57 +1,10 @@
 """Human play in the robot's world: a hand and forearm rendered with MuJoCo in MetaWorld's scenes.
 
-What it is: a small, controlled stand-in for human video, **not Ego4D**. Each clip is one of the
-paper's MetaWorld tasks (``SimPlayConfig.tasks``) with the task's own table, objects and lighting,
-its objects placed by the env's seeded reset, the robot hidden, and a human-like right or left
-hand (palm, four fingers of three segments, a thumb of three, a forearm running off-frame, in a
-skin tone drawn over the human range by :func:`hrp_pipeline.ingest.looks.sample_skin_tone`)
-that reaches for the task's object, touches it, and then carries it (the portable objects:
-assembly's nut, bin-picking's block, the hammer; 100DOH state 3) or keeps pressing on it (the
-fixed ones: the button, the drawer handle; state 4); in a share of clips (``p_no_contact``) it
-stops short and withdraws. A camera near the evaluation view (``top_cap2``, across the table from
-the robot) sways, turns and rolls a little like a head. The frames go through a real codec round
-trip (``codec``).
-
-How it is built (the MuJoCo side in :mod:`hrp_pipeline.ingest.sim_play_scene`, the clips here):
-the task's XML is loaded into a :class:`mujoco.MjSpec`, the CortexBench camera (for the env's own
-code) and a free ``play_cam`` camera are added, and every hand part is a *mocap* body of its own
-(palm ellipsoid, 15 capsule segments, forearm capsule with a wrist sphere). A clip's script sets
-the wrist pose and the finger flexion per frame; the forward kinematics (numpy) gives every
-part's pose, written to ``mocap_pos``/``mocap_quat``; nothing is
-simulated after the env's reset: each frame is ``mj_forward`` on the scripted poses (carried
-objects follow the hand rigidly through their free joint). So a clip is fixed by its seed.
-
-Ground truth (the :class:`~hrp_pipeline.ingest.truth.ClipTruth` contract, frame pixels, pixel
-centres at integers):
-
-* ``plane_to_frame[t]``: the homography from the table plane ``z = 0`` (plane coordinates are
-  world ``(x, y)`` in metres) to frame ``t``, from the camera's pose (``cam_xpos``/``cam_xmat``
-  after ``mj_forward``) and its ``fovy``, the same pinhole MuJoCo renders with. Hand and
-  objects stand above that plane, so for them ``P[t2] @ inv(P[t1])`` is only the table-plane
-  approximation the method itself makes (parallax of a few pixels for head motion of ~1 cm).
-* ``wrist_xy``: the projection of the wrist point (the wrist sphere's centre).
-* ``skin_rgb``: the median colour of the rendered hand (within ~5 %; the material is the tone
-  divided by the scenes' light gain), ``skin_band`` its ITA band.
-* ``hand_box``: the bounds of the palm, finger and thumb pixels of a segmentation render that
-  shows only those geoms (the forearm and everything else hidden), so it covers the hand where
-  the object hides it; ``object_box``: the bounds of the object's pixels in a segmentation render
-  without the hand (the object as the scene shows it, also where the hand covers it).
-* ``contact_state``: the clip's kind in frames where MuJoCo's contact list (after
-  ``mj_forward``) has a hand geom within :data:`~hrp_pipeline.ingest.sim_play_scene.CONTACT_DIST` of an object geom, else 0;
-  ``contact_points``: those contacts' positions projected into the frame (a few points, not a
-  dense patch as in the synthetic source). Every clip is checked before rendering (wrist,
-  fingertip and object in view in every frame; contact never ends once begun; none at all in
-  no-contact clips) and redrawn when a check fails.
-
-What it cannot show: real hands (no skin texture, nails or wrinkles; rigid capsules interpenetrate
-the object a few millimetres instead of deforming), real grasps (carried objects are glued to
-the hand), real heads (the motion is a smooth random walk), real scenes (one of five MetaWorld
-tables, no clutter, MuJoCo's simple lighting with shadows off). It tests the pipeline on a
-skin-coloured hand over a wood-toned table and on a 3-D scene with parallax, not on Ego4D.
-
-Randomness: clip ``k`` draws from ``np.random.SeedSequence(seed, spawn_key=(k,))``; the env's
-reset seed comes from it too, so the clip does not depend on ``n_clips`` or on what the process
-rendered before.
+A small, controlled stand-in for human video, not Ego4D: a scripted hand reaches for a MetaWorld task's
+object and carries it or presses on it, seen by a head-like camera, with exact ground truth.
+Entry points: :func:`generate_clip`, :class:`SimPlayConfig`, :class:`SimPlayClip` (the MuJoCo side:
+:mod:`hrp_pipeline.worlds.sim_play_scene`).
+Design notes (how it is built, its truth, its limits): docs/design.md, section hrp_pipeline/worlds/sim_play.py.
 """
 
 from __future__ import annotations
@@ -61,9 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hrp_pipeline.ingest import looks, realism
-from hrp_pipeline.ingest.realism import CODECS
-from hrp_pipeline.ingest.sim_play_scene import (
+from hrp_pipeline.worlds import looks, realism
+from hrp_pipeline.worlds.realism import CODECS
+from hrp_pipeline.worlds.sim_play_scene import (
     CAMERA_POS,
     TASK_OBJECTS,
     TOUCH_LOCAL,
@@ -75,7 +28,7 @@ from hrp_pipeline.ingest.sim_play_scene import (
     scene_for,
     unit,
 )
-from hrp_pipeline.ingest.truth import CONTACT_NONE, CONTACT_PORTABLE, ClipTruth
+from hrp_pipeline.worlds.truth import CONTACT_NONE, CONTACT_PORTABLE, ClipTruth
 from hrp_pipeline.sim.metaworld_env import TASKS
 
 __all__ = ["TASK_OBJECTS", "SimPlayClip", "SimPlayConfig", "SimPlayScene", "generate_clip",

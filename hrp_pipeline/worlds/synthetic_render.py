@@ -3,8 +3,8 @@
 Table textures and objects (procedural, or a photo crop with a look in the realistic world), the
 hand's skin, shading and shadows, and :class:`SceneRenderer`, which draws every frame of a clip
 in plane coordinates and warps it into the frame with the camera's homography, with the truth
-masks, boxes and contact points. The scene it draws is :mod:`hrp_pipeline.ingest.synthetic_scene`;
-the world is described in :mod:`hrp_pipeline.ingest.synthetic`.
+masks, boxes and contact points. The scene it draws is :mod:`hrp_pipeline.worlds.synthetic_scene`;
+the world is described in :mod:`hrp_pipeline.worlds.synthetic`.
 """
 
 from __future__ import annotations
@@ -16,12 +16,12 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from hrp_pipeline.ingest import looks, photos, realism
-from hrp_pipeline.ingest.synthetic_scene import CREASES, HAND_PARTS, Layout, apply_homography, arm_part, to_plane
-from hrp_pipeline.ingest.truth import CONTACT_NONE, SEG_ARM, SEG_HAND, SEG_OBJECT, SEG_TABLE, ClipTruth
+from hrp_pipeline.worlds import looks, photos, realism
+from hrp_pipeline.worlds.synthetic_scene import CREASES, HAND_PARTS, Layout, apply_homography, arm_part, to_plane
+from hrp_pipeline.worlds.truth import CONTACT_NONE, SEG_ARM, SEG_HAND, SEG_OBJECT, SEG_TABLE, ClipTruth
 
 if TYPE_CHECKING:
-    from hrp_pipeline.ingest.synthetic import SyntheticConfig
+    from hrp_pipeline.worlds.synthetic_config import SyntheticConfig
 
 
 _SHIFT = 4  # fixed-point bits for sub-pixel cv2 drawing
@@ -33,7 +33,7 @@ _MIN_CONTACT_POINTS = 12
 
 # --------------------------------------------------------------------------------------------
 # Colours. Rule for everything that must not look like skin: B >= R + 8 (the procedural world,
-# :mod:`hrp_pipeline.ingest.synthetic`).
+# :mod:`hrp_pipeline.worlds.synthetic`).
 
 
 def _not_skin(rgb: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ and segmentation, the robot hidden) and what the ground truth needs: the hand-ob
 (:data:`CONTACT_DIST`), the camera's projection and the table plane's homography. One scene per
 task and process (:func:`scene_for`).
 
-The clips themselves (scripts, checks, ground truth) are :mod:`hrp_pipeline.ingest.sim_play`.
+The clips themselves (scripts, checks, ground truth) are :mod:`hrp_pipeline.worlds.sim_play`.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS  # noqa: E402
 
-from hrp_pipeline.ingest.truth import CONTACT_FIXED, CONTACT_PORTABLE  # noqa: E402
+from hrp_pipeline.worlds.truth import CONTACT_FIXED, CONTACT_PORTABLE  # noqa: E402
 from hrp_pipeline.sim.metaworld_env import ADDED_CAMERAS, assert_not_blank  # noqa: E402
 
 __all__ = ["ARM_GROUP", "CAMERA_POS", "CONTACT_DIST", "HAND_GROUP", "PLAY_CAMERA", "TASK_OBJECTS", "TOUCH_LOCAL",

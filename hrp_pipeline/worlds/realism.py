@@ -1,33 +1,9 @@
 """Camera effects of the realistic synthetic world: lighting changes, motion blur, a video codec.
 
-All three act on rendered frames and leave the ground truth as it is (they move no pixel's
-content: lighting scales colours, blur kernels are centred, the codec is a round trip).
-
-Lighting (``SyntheticConfig.lighting``, 0 = off) per frame ``t``: a global gain
-``exp(lighting * (s * (sigmoid((t - t0) / w) - 1/2) + 0.08 z1(t)))`` (one smooth step of
-``|s|`` = 15-35 % at a random moment: a light switched, a cloud, a turn towards a window; plus a
-slow wander), a colour-temperature drift ``(1 + c, 1, 1 - c)`` with ``c`` running linearly over
-the clip by 4-10 % (warmer or cooler) and a soft spatial ramp (a shadow or a lamp's fall-off)
-``1 - 0.3 * lighting * sigmoid(...)`` whose direction and offset drift slowly; ``z`` are smooth
-unit-variance noise over ~10 frames. The gain is then
-lowered where needed so that at most 1 % of a frame's pixels would clip at 255.
-
-Motion blur (``SyntheticConfig.motion_blur``, 0 = off): the image motion of the frame centre
-between the previous and the next frame, halved (the central difference: the motion during one
-frame interval), times ``motion_blur``, is the length of a line kernel centred on the pixel. A
-symmetric kernel moves no intensity centroid, so the truth (positions at mid-exposure) holds.
-Camera motion is slow (about 1 px per frame at 128 px); the hand's own motion is blurred in
-plane coordinates by the renderer with the same kernel (:func:`line_kernel`).
-
-Codec (``SyntheticConfig.codec``): the clip is written to a temporary file with OpenCV's
-VideoWriter and read back (``mp4v``: MPEG-4 Part 2 in .mp4 at OpenCV's fixed bitrate; it takes
-no quality setting), or every frame goes through JPEG at ``codec_quality`` (``jpeg``), or
-nothing (``none``). Measured here (opencv-python-headless 4.x, 128x128, 64 frames): VideoWriter
-opens ``mp4v``, ``MJPG``, ``XVID``, ``DIVX`` and ``FFV1`` (lossless) but not ``avc1``/``H264``;
-quality cannot be set for any of them. ``mp4v`` gives 33-37 dB PSNR (median 34.6 dB over the default 16
-clips: blocky, ringing at edges, smeared fine texture: visible but mild, like phone video); JPEG
-at quality 30 gives 30-36 dB (median 32.0 dB). Both are deterministic (same bytes for the same frames); the decoded frame
-count is checked against the encoded one.
+:class:`Lighting` (per-frame gain, colour drift, spatial ramp), :func:`camera_blur` and :func:`line_kernel`
+(motion blur) and :func:`apply_codec` (an ``mp4v`` or ``jpeg`` round trip, or ``none``); none of them
+moves the ground truth.
+Design notes (the formulas, the codecs measured): docs/design.md, section hrp_pipeline/worlds/realism.py.
 """
 
 from __future__ import annotations
@@ -54,7 +30,7 @@ def smooth_noise(rng: np.random.Generator, n: int, dims: int, sigma: float) -> n
 
 
 class Lighting:
-    """Per-frame multiplicative lighting of one clip (see the module docstring)."""
+    """Per-frame multiplicative lighting of one clip (see docs/design.md)."""
 
     def __init__(self, rng: np.random.Generator, n_frames: int, frame_hw: tuple[int, int], strength: float) -> None:
         self.strength = float(strength)

@@ -3,8 +3,8 @@
 The hand model (palm, fingers, thumb and forearm as polygons in hand-local units), the camera's
 smooth random walk (``plane_to_frame`` per frame) and the clip's layout and timeline (poses of
 hand and object per frame, checked against the view). How it all looks and is drawn is
-:mod:`hrp_pipeline.ingest.synthetic_render`; the world itself is described in
-:mod:`hrp_pipeline.ingest.synthetic`.
+:mod:`hrp_pipeline.worlds.synthetic_render`; the world itself is described in
+:mod:`hrp_pipeline.worlds.synthetic`.
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hrp_pipeline.ingest import realism
-from hrp_pipeline.ingest.truth import CONTACT_FIXED, CONTACT_NONE, CONTACT_PORTABLE
+from hrp_pipeline.worlds import realism
+from hrp_pipeline.worlds.truth import CONTACT_FIXED, CONTACT_NONE, CONTACT_PORTABLE
 
 if TYPE_CHECKING:
-    from hrp_pipeline.ingest.synthetic import SyntheticConfig
+    from hrp_pipeline.worlds.synthetic_config import SyntheticConfig
 
 
 # --------------------------------------------------------------------------------------------

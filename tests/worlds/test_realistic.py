@@ -14,11 +14,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hrp_pipeline import contract
-from hrp_pipeline.ingest import looks, photos, realism
+from hrp_pipeline.worlds import looks, photos, realism
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.pipeline import run_ingest
-from hrp_pipeline.ingest.synthetic import SyntheticConfig, generate_clip
-from hrp_pipeline.ingest.truth import SEG_HAND, SEG_OBJECT, SEG_TABLE
+from hrp_pipeline.worlds.synthetic import SyntheticConfig, generate_clip
+from hrp_pipeline.worlds.truth import SEG_HAND, SEG_OBJECT, SEG_TABLE
 
 REAL = SyntheticConfig(n_clips=3, frames_per_clip=40, frame_size=(128, 128), seed=5)
 

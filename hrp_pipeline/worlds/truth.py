@@ -1,8 +1,8 @@
 """The ground truth a generated source records per clip: :class:`ClipTruth`, the 100DOH contact
 codes it uses and the visible layers of ``ClipTruth.segmentation``.
 
-Shared by the synthetic world (:mod:`hrp_pipeline.ingest.synthetic`, whose module docstring
-defines every field) and sim_play (:mod:`hrp_pipeline.ingest.sim_play`); ingest writes it to
+Shared by the synthetic world (:mod:`hrp_pipeline.worlds.synthetic`; docs/design.md defines every
+field) and sim_play (:mod:`hrp_pipeline.worlds.sim_play`); ingest writes it to
 ``ground_truth.parquet``.
 """
 
@@ -32,7 +32,7 @@ SEG_ARM = 3
 @dataclass(frozen=True)
 class ClipTruth:
     """Exact per-frame ground truth of a generated clip (frame pixels; fields defined in the
-    :mod:`hrp_pipeline.ingest.synthetic` docstring)."""
+    :mod:`hrp_pipeline.worlds.synthetic` docstring)."""
 
     plane_to_frame: np.ndarray  # (T, 3, 3) float64: table-plane coords -> frame pixels
     wrist_xy: np.ndarray  # (T, 2) float32 (x, y), inside the frame

@@ -19,7 +19,7 @@ import math
 import cv2
 import numpy as np
 
-from hrp_pipeline.ingest.photos import Photo, crop_photo
+from hrp_pipeline.worlds.photos import Photo, crop_photo
 
 __all__ = ["SKIN_BANDS", "hsv_to_rgb", "ita", "object_patch", "sample_skin_tone", "skin_band"]
 

@@ -8,10 +8,10 @@ from typer.testing import CliRunner
 
 from hrp_pipeline import load_clips, read_ground_truth, read_rejects
 from hrp_pipeline.config import ConfigError
-from hrp_pipeline.ingest import sim_play, sim_play_scene
+from hrp_pipeline.worlds import sim_play, sim_play_scene
 from hrp_pipeline.ingest.config import IngestConfig, split_counts
-from hrp_pipeline.ingest.sim_play import SimPlayConfig, pose_frame, scene_for
-from hrp_pipeline.ingest.sim_play_scene import ARM_GROUP, CONTACT_DIST
+from hrp_pipeline.worlds.sim_play import SimPlayConfig, pose_frame, scene_for
+from hrp_pipeline.worlds.sim_play_scene import ARM_GROUP, CONTACT_DIST
 from stages.cli import app
 
 mujoco = sim_play_scene.mujoco  # not imported directly: hrp_pipeline picks MUJOCO_GL before mujoco loads
