@@ -277,6 +277,43 @@ def write_gif(frames: list[np.ndarray], path: Path, every: int = 4, fps: int = 1
                                                                loop=0))
 
 
+def _write_json(path: Path, payload, indent: int = 2) -> None:
+    """A metrics file, whole or not at all (a killed evaluate leaves the previous one)."""
+    text = json.dumps(payload, indent=indent) + "\n"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic.replace_atomically(path, lambda tmp: tmp.write_text(text))
+
+
+def episode_rows(rows: list[dict]) -> list[dict]:
+    """One row per rollout (``metrics/eval_episodes.json``): encoder, task (without ``-v3``), the
+    policy seed, the episode's index and start seed, success (0/1) and steps."""
+    return [{"encoder": r["encoder"], "task": r["task"].removesuffix("-v3"), "policy_seed": r["seed"],
+             "episode": i, "start_seed": start, "success": int(s), "steps": steps}
+            for r in rows for i, (s, steps, start) in enumerate(zip(r["successes"], r["steps"], r["seeds"]))]
+
+
+def rows_from_episodes(episodes: list[dict]) -> list[dict]:
+    """:func:`episode_rows` inverted: the per-(encoder, task, seed) rows the tables are made from."""
+    grouped: dict[tuple, dict] = {}
+    for e in episodes:  # in the file's order, which is evaluate's (encoders, then tasks, seeds, episodes)
+        key = (e["encoder"], f"{e['task']}-v3", e["policy_seed"])
+        row = grouped.setdefault(key, {"encoder": key[0], "task": key[1], "seed": key[2], "successes": [],
+                                       "steps": [], "seeds": []})
+        row["successes"].append(bool(e["success"]))
+        row["steps"].append(e["steps"])
+        row["seeds"].append(e["start_seed"])
+    return list(grouped.values())
+
+
+def tables_from_episodes(episodes: list[dict]) -> tuple[dict, dict]:
+    """The success table and the paired tables, recomputed from the per-rollout rows alone
+    (what evaluate writes to metrics/eval.json and metrics/eval_paired.json)."""
+    rows = rows_from_episodes(episodes)
+    encoders = list(dict.fromkeys(r["encoder"] for r in rows))
+    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    return add_gap_closed(eval_table(rows, encoders, tasks)), paired_tables(rows, tasks)
+
+
 def policy_dir(policies_root: Path, encoder: str, task: str, seed: int) -> Path:
     """Where ``train_policy`` writes the policy of (encoder, task, seed): one stage per (encoder,
     seed) in dvc.yaml's matrix, one folder per task inside."""
@@ -315,17 +352,10 @@ def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, 
     rows = evaluate_rows(config, seeds, everything, policies_root, record=names[-1])
     table = add_gap_closed(eval_table(rows, list(everything), tasks))
     paired = paired_tables(rows, tasks)
-    metrics_path = Path(metrics_path)
-    metrics_path.parent.mkdir(parents=True, exist_ok=True)
-    metrics_path.write_text(json.dumps(table, indent=2) + "\n")
+    _write_json(Path(metrics_path), table)
     if paired_path is not None:
-        Path(paired_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(paired_path).write_text(json.dumps(paired, indent=2) + "\n")
-    plot_rows = [{"encoder": r["encoder"], "task": r["task"].removesuffix("-v3"), "policy_seed": r["seed"],
-                  "episode": i, "start_seed": start, "success": int(s), "steps": steps}
-                 for r in rows for i, (s, steps, start) in enumerate(zip(r["successes"], r["steps"], r["seeds"]))]
-    Path(plot_rows_path).parent.mkdir(parents=True, exist_ok=True)
-    Path(plot_rows_path).write_text(json.dumps(plot_rows, indent=1) + "\n")
+        _write_json(Path(paired_path), paired)
+    _write_json(Path(plot_rows_path), episode_rows(rows), indent=1)
     bar_chart(table, tasks, Path(chart_path))
     for r in rows:
         if r["frames"]:

@@ -14,21 +14,29 @@ def main(
     paired: Annotated[Path, typer.Option(help="The evaluate stage's paired test (HRP minus base).")] = Path(
         "metrics/eval_paired.json"),
     probe: Annotated[Path, typer.Option(help="The probe stage's R^2 table.")] = Path("metrics/probe.json"),
+    episodes: Annotated[Path | None, typer.Option(
+        help="Recompute the success table and the paired tests from these per-rollout rows (evaluate's "
+             "metrics/eval_episodes.json, or a study's kept copy) instead of reading --metrics and --paired.")] = None,
 ) -> None:
     """Print success rates per encoder and task, mean ± standard error, the share of the gap from no
     image to the true pose each row closes, the paired HRP-minus-base test and the probe's R^2."""
-    from hrp_pipeline.evaluation import format_paired, format_table
+    from hrp_pipeline.evaluation import format_paired, format_table, tables_from_episodes
     from hrp_pipeline.probe import format_probe
 
-    if not metrics.exists():
-        typer.secho(f"error: {metrics} does not exist (run `dvc repro` first)", fg=typer.colors.RED, err=True)
+    source = episodes if episodes is not None else metrics
+    if not source.exists():
+        typer.secho(f"error: {source} does not exist (run `dvc repro` first)", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
-    table = json.loads(metrics.read_text())
+    if episodes is not None:
+        table, pairs = tables_from_episodes(json.loads(episodes.read_text()))
+    else:
+        table = json.loads(metrics.read_text())
+        pairs = json.loads(paired.read_text()) if paired.exists() else {}
     tasks = [k for k in next(iter(table.values())) if k != "average"]
     n = next(iter(table.values()))[tasks[0]]["n"]
     typer.echo(f"MetaWorld success rate, mean ± standard error over {n} rollouts (seeds x episodes) per task:")
     typer.echo(format_table(table, tasks))
-    if paired.exists() and (pairs := json.loads(paired.read_text())):
+    if pairs:
         typer.echo("Paired over (seed, start) pairs (exact McNemar, Newcombe 95% interval), then the seed-aware test:")
         typer.echo(format_paired(pairs, tasks))
     if probe.exists() and (probes := json.loads(probe.read_text())):
