@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export PATH := $(abspath $(BIN)):$(PATH)
 
-.PHONY: setup system-deps run test clean-venv
+.PHONY: setup system-deps run test study clean-venv
 
 setup: $(STAMP) system-deps
 
@@ -27,6 +27,17 @@ run: setup
 
 test: setup
 	$(BIN)/python -m pytest
+
+# The robot study of docs/experiments.md ("The study"): after `make run`, more policy seeds and
+# episodes with the random-init control, on detected and on true labels; the results and the
+# per-rollout rows are then kept in reports/study/ (git), where the README's study numbers come from.
+STUDY := -S 'seeds=[0,1,2]' -S sim.eval_episodes=20 -S 'sim.references=[proprio,pose,random]'
+study: setup
+	dvc exp run -n study $(STUDY)
+	dvc exp run -n study-truth $(STUDY) -S detect.detector=truth
+	$(BIN)/python scripts/keep_experiment.py study study-truth
+	@hrp-pipeline show-results --episodes reports/study/study/eval_episodes.json --probe reports/study/study/probe.json
+	@hrp-pipeline show-results --episodes reports/study/study-truth/eval_episodes.json --probe reports/study/study-truth/probe.json
 
 clean-venv:
 	rm -rf $(VENV)

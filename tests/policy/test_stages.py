@@ -2,6 +2,8 @@
 on one task, tiny everything."""
 
 import json
+import subprocess
+import sys
 
 import safetensors.torch
 
@@ -12,6 +14,7 @@ from typer.testing import CliRunner
 from hrp_pipeline.encoders.checkpoints import save_native
 from hrp_pipeline.encoders.vit import VisionTransformer
 from stages.cli import app
+from tests.conftest import REPO
 
 pytestmark = [pytest.mark.render, pytest.mark.slow]
 TASK = "button-press-topdown-v3"
@@ -92,6 +95,27 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     result = runner.invoke(app, ["show-results", "--metrics", str(out / "eval.json"), "--paired", str(out / "paired.json")])
     assert result.exit_code == 0 and "button-press-topdown" in result.output and "hrp" in result.output
     assert "exact McNemar" in result.output and "proprio" in result.output
+    # Every number again from the per-rollout rows alone.
+    again = runner.invoke(app, ["show-results", "--episodes", str(out / "rows.json"), "--probe", str(out / "none")])
+    assert again.exit_code == 0 and again.output == result.output
+
+    # evaluate killed mid-run leaves the complete metrics of the last run; run again, the same bytes.
+    before = {name: (out / name).read_bytes() for name in ("eval.json", "paired.json", "rows.json")}
+    args = ["evaluate", "--params", params, "--encoder", f"base={tmp_path / 'base'}", "--encoder",
+            f"hrp={tmp_path / 'hrp'}", "--policies", str(tmp_path / "policies"), "--metrics", str(out / "eval.json"),
+            "--plot-rows", str(out / "rows.json"), "--paired", str(out / "paired.json"), "--chart",
+            str(out / "eval.png"), "--gifs", str(out / "gifs")]
+    proc = subprocess.Popen([sys.executable, "-m", "stages.cli", *args], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    seen = b""
+    while b"policy rollouts" not in seen and proc.poll() is None:
+        seen += proc.stderr.read(1)
+    proc.kill()
+    proc.wait()
+    assert {name: (out / name).read_bytes() for name in before} == before
+    assert not [p.name for p in out.iterdir() if ".tmp-" in p.name]
+    assert evaluate(params).exit_code == 0
+    assert {name: (out / name).read_bytes() for name in before} == before
 
 
 def test_one_stage_trains_every_tasks_policy_the_same_in_any_number_of_workers(tmp_path):

@@ -1,0 +1,42 @@
+"""scripts/keep_experiment.py copies an experiment's results out of its git ref (refs/exps/...)."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+
+import pytest
+
+from tests.conftest import REPO
+
+_spec = importlib.util.spec_from_file_location("keep_experiment", REPO / "scripts" / "keep_experiment.py")
+keep_experiment = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(keep_experiment)
+
+
+def git(root, *args):
+    return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@x", *args], cwd=root, check=True,
+                          capture_output=True, text=True).stdout.strip()
+
+
+def test_the_newest_experiment_of_a_name_is_kept(tmp_path):
+    root = tmp_path / "repo"
+    (root / "metrics").mkdir(parents=True)
+    git(root, "init", "-q", "-b", "main")
+    (root / "params.yaml").write_text("seeds: [0]\n")
+    git(root, "add", "-A")
+    git(root, "commit", "-qm", "baseline")
+    baseline = git(root, "rev-parse", "HEAD")
+    for episodes in ("[1]", "[1, 0]"):  # two runs of the same name: the newer one counts
+        (root / "metrics").mkdir(exist_ok=True)
+        (root / "metrics" / "eval_episodes.json").write_text(episodes + "\n")
+        (root / "metrics" / "eval.json").write_text("{}\n")
+        git(root, "add", "-A")
+        git(root, "commit", "-qm", f"exp {episodes}")
+        git(root, "update-ref", f"refs/exps/{baseline[:2]}/{baseline[2:]}/study", "HEAD")
+        git(root, "reset", "-q", "--hard", baseline)
+    out = keep_experiment.keep("study", root / "reports" / "study", root)
+    assert (out / "eval_episodes.json").read_text() == "[1, 0]\n" and (out / "params.yaml").exists()
+    assert not (out / "probe.json").exists()  # not in that experiment: skipped
+    with pytest.raises(SystemExit, match="no experiment named 'nope'"):
+        keep_experiment.keep("nope", root / "reports" / "study", root)
