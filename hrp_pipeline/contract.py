@@ -37,8 +37,12 @@ class DamagedStoreError(RuntimeError):
     """An artifact's file exists but cannot be read (truncated, overwritten, disk error)."""
 
     def __init__(self, path: Path, reason: str) -> None:
+        self.path, self.reason = path, reason
         super().__init__(f"{path} is damaged ({reason}); `hrp-pipeline verify --repair` restores it from the DVC "
                          f"cache or re-runs its stage (or re-run it yourself: `dvc repro`)")
+
+    def __reduce__(self):  # raised in worker processes: pickled with its own arguments
+        return type(self), (self.path, self.reason)
 
 
 # ---------------------------------------------------------------------------------------------

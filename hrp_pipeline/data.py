@@ -74,14 +74,20 @@ class ClipStore:
         n = int(row.n_frames)
         stop = n if stop is None else min(stop, n)
         offset = int(row.frame_offset)
-        return self.frame_array[offset + start : offset + stop]
+        return self._read(slice(offset + start, offset + stop))
 
     def frame(self, clip_id: str, index: int) -> np.ndarray:
         """One frame of a clip, (H, W, 3) uint8 RGB."""
         row = self.clip(clip_id)
         if not 0 <= index < int(row.n_frames):
             raise IndexError(f"clip {clip_id!r} has {int(row.n_frames)} frames, asked for frame {index}")
-        return self.frame_array[int(row.frame_offset) + index]
+        return self._read(int(row.frame_offset) + index)
+
+    def _read(self, where) -> np.ndarray:
+        try:
+            return self.frame_array[where]
+        except (ValueError, RuntimeError, OSError) as err:  # zarr: a shard's checksum, a short file
+            raise contract.DamagedStoreError(self.layout.frames, str(err).split(". ")[0]) from err
 
     def ground_truth(self) -> pd.DataFrame:
         return read_ground_truth(self.root)

@@ -15,9 +15,12 @@ from tests.detect.test_stage import project  # noqa: F401 - the stage fixture
 
 
 def one_line(result) -> str:
+    """The one error line (progress bars that had started may stand before it), no traceback."""
     lines = [line for line in result.output.strip().splitlines() if line.strip()]
-    assert result.exit_code == 1 and len(lines) == 1 and lines[0].startswith("error: "), result.output
-    return lines[0]
+    errors = [line for line in lines if line.startswith("error: ")]
+    assert result.exit_code == 1 and len(errors) == 1 and lines[-1] == errors[0], result.output
+    assert "Traceback" not in result.output and not any(line.startswith("  File ") for line in lines)
+    return errors[0]
 
 
 def _wrong_keys(path):
@@ -54,4 +57,14 @@ def test_a_damaged_clip_store_is_named_with_the_command_that_rebuilds_it(project
     (root / "clips" / "manifest.parquet").write_bytes(b"PAR1 damaged")
     line = one_line(detect(params))
     assert "manifest.parquet" in line and "dvc repro" in line
+    assert not (root / "dets").exists()
+
+
+def test_a_damaged_frame_shard_is_named_as_damaged_from_a_worker_process(project):
+    root, setup, detect = project
+    params = setup(ingest=short(2), detect={"detector": "classical", "workers": 2})
+    shard = max((p for p in (root / "clips" / "frames.zarr").rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+    shard.write_bytes(shard.read_bytes()[: shard.stat().st_size // 2])
+    line = one_line(detect(params))
+    assert "frames.zarr is damaged" in line and "hrp-pipeline verify --repair" in line
     assert not (root / "dets").exists()

@@ -17,6 +17,8 @@ from hrp_pipeline.zarr_stores import FrameCodec
 from hrp_pipeline.worlds.synthetic import SyntheticConfig
 
 SOURCES = ("synthetic", "sim_play", "video_dir", "ego4d")
+#: Largest side of a stored frame: 4.6x the paper's 224 px, and 0.9 GB per 30-s clip in memory at 10 fps.
+MAX_FRAME_SIDE = 1024
 _SHARE_TOLERANCE = 1e-6
 #: The scenes sim_play has an object script for (hrp_pipeline.worlds.sim_play.TASK_OBJECTS).
 SIM_PLAY_TASKS = ("assembly-v3", "bin-picking-v3", "button-press-topdown-v3", "drawer-open-v3", "hammer-v3")
@@ -116,6 +118,12 @@ class IngestConfig:
             raise ValueError(f"fps must be positive, got {self.fps}")
         if min(self.frame_size) < 16:
             raise ValueError(f"frame_size sides must be at least 16 px, got {self.frame_size}")
+        if max(self.frame_size) > MAX_FRAME_SIDE:
+            h, w = self.frame_size
+            raise ValueError(
+                f"frame_size sides must be at most {MAX_FRAME_SIDE} px, got {self.frame_size}: the encoders read "
+                f"112-224 px, and a clip is held whole in memory, {h * w * 3 * 300 / 1e9:.1f} GB for 30 s at "
+                f"10 fps per worker at this size (docs/real-data.md, section 4: disk per 1K clips)")
         if self.future_offset < 1:
             raise ValueError(f"future_offset must be at least 1, got {self.future_offset}")
         if self.synthetic.frame_size != self.frame_size:

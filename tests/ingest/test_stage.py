@@ -177,6 +177,10 @@ def test_config_errors_are_one_clear_line(write_params, tmp_path):
     assert result.exit_code == 1 and "unknown ingest key 'fsp' (did you mean 'fps'?)" in result.output
     result = ingest(write_params({"synthetic": {"n_clip": 2}}), tmp_path / "clips")
     assert result.exit_code == 1 and "unknown ingest.synthetic key 'n_clip' (did you mean 'n_clips'?)" in result.output
+    result = ingest(write_params({"frame_size": [4096, 4096]}), tmp_path / "clips")
+    assert result.exit_code == 1 and "frame_size sides must be at most 1024 px" in result.output
+    assert "GB for 30 s at 10 fps per worker" in result.output and len(result.output.strip().splitlines()) == 1
+    assert not (tmp_path / "clips").exists()
 
 
 def test_readers_check_the_schema_version(write_params, tmp_path):
