@@ -16,7 +16,7 @@ test, Newcombe interval: :mod:`hrp_pipeline.sim.paired`), goes to ``metrics/eval
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -38,33 +38,40 @@ class EvalJob:
     record: str  # the name whose first episode is recorded for the GIF ("" = none)
 
 
-def _envs(task: str, render: bool, count: int) -> list:
-    """This worker's ``count`` envs of ``task`` (kept across jobs; one task at a time per kind)."""
-    from hrp_pipeline.sim.evaluate import close_envs
-    from hrp_pipeline.sim.metaworld_env import make_env
+@dataclass
+class _Worker:
+    """What each worker process needs (parallel.map_in_workers' context), and the envs it keeps."""
 
-    config = _WORKER["config"]
-    cached_task, envs = _WORKER["envs"].get(render, ("", []))
-    if cached_task != task:
-        close_envs(envs)  # closed and collected before the next renderer exists (docs/reference.md section 8)
-    while len(envs) < count:
-        envs.append(make_env(task, seed=config.seed, image_size=config.image_size, camera=config.camera,
-                             render=render))
-    _WORKER["envs"][render] = (task, envs)
-    return envs[:count]
+    config: SimConfig
+    envs: dict = field(default_factory=dict)  # render -> (task, envs), filled in the worker
+
+    def envs_for(self, task: str, render: bool, count: int) -> list:
+        """This worker's ``count`` envs of ``task`` (kept across jobs; one task at a time per kind)."""
+        from hrp_pipeline.sim.evaluate import close_envs
+        from hrp_pipeline.sim.metaworld_env import make_env
+
+        config = self.config
+        cached_task, envs = self.envs.get(render, ("", []))
+        if cached_task != task:
+            close_envs(envs)  # closed and collected before the next renderer exists (docs/reference.md section 8)
+        while len(envs) < count:
+            envs.append(make_env(task, seed=config.seed, image_size=config.image_size, camera=config.camera,
+                                 render=render))
+        self.envs[render] = (task, envs)
+        return envs[:count]
 
 
-def _run_job(job: EvalJob) -> list[dict]:
+def _run_job(worker: _Worker, job: EvalJob) -> list[dict]:
     import hrp_pipeline  # noqa: F401  (headless GL before mujoco)
     from hrp_pipeline.policy.train import load_policy
     from hrp_pipeline.sim.evaluate import eval_starts, run_episodes
 
-    config = _WORKER["config"]
+    config = worker.config
     starts = eval_starts(config.seed, config.eval_episodes, job.seed)
     rows = []
     for name, policy_path, encoder_path in job.policies:
         policy = load_policy(Path(policy_path), Path(encoder_path) if encoder_path else None)
-        envs = _envs(job.task, policy.needs_image, min(config.eval_batch, len(starts)))
+        envs = worker.envs_for(job.task, policy.needs_image, min(config.eval_batch, len(starts)))
         results = run_episodes(envs, policy, starts, record_first=name == job.record)
         rows.append({"encoder": name, "task": job.task, "seed": job.seed, "successes": [r.success for r in results],
                      "steps": [r.steps for r in results], "seeds": [r.seed for r in results],
@@ -72,19 +79,13 @@ def _run_job(job: EvalJob) -> list[dict]:
     return rows
 
 
-_WORKER: dict = {}
-
-
-def _init(config: SimConfig) -> None:
+def _init() -> None:
     import torch
 
     from hrp_pipeline.rendering import single_threaded_rasteriser
 
     single_threaded_rasteriser()
-
     torch.set_num_threads(1)  # also inline (workers: 1): small batches on 2 threads only spin
-    _WORKER["config"] = config
-    _WORKER["envs"] = {}
 
 
 #: The comparisons evaluate makes where both rows exist: the method against its base, and what
@@ -336,8 +337,15 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
                                   str(encoders[n]) if encoders[n] is not None else ""),),
                     record if seed == seeds[0] else "")
             for task in tasks for seed in seeds for n in names]
-    return [row for rows in map_in_workers(_run_job, jobs, config.workers, "evaluate: policy rollouts", _init,
-                                           (config,), unit="policy") for row in rows]
+    worker = _Worker(config)
+    try:
+        return [row for rows in map_in_workers(_run_job, jobs, config.workers, "evaluate: policy rollouts", _init,
+                                               unit="policy", context=worker) for row in rows]
+    finally:  # inline (workers: 1) the envs live here: closed before the next renderer exists
+        from hrp_pipeline.sim.evaluate import close_envs
+
+        for _, envs in worker.envs.values():
+            close_envs(envs)
 
 
 def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path], policies_root: Path,

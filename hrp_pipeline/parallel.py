@@ -1,7 +1,9 @@
-"""Per-clip work in a pool of worker processes, with a progress bar."""
+"""Per-item work in a pool of worker processes, with a progress bar; the one place that hands a
+stage's config to its worker processes (``context``: sent once to each worker, passed to every call)."""
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -16,13 +18,23 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 
-def _single_threaded(initializer: Callable[..., None] | None, *initargs: Any) -> None:
+_NO_CONTEXT = object()  # map_in_workers' default: fn takes the item alone (never sent to a worker)
+#: This worker process's context (set once per worker by :func:`_start_worker`).
+_CONTEXT: list = [None]
+
+
+def _start_worker(context: Any, initializer: Callable[..., None] | None, *initargs: Any) -> None:
     # The pool provides the parallelism; OpenCV's and BLAS's own threads would oversubscribe the cores.
     cv2.setNumThreads(1)
     threadpool_limits(limits=1)
     torch.set_num_threads(1)
     if initializer is not None:
         initializer(*initargs)
+    _CONTEXT[0] = context
+
+
+def _call(fn: Callable, with_context: bool, item: Any) -> Any:
+    return fn(_CONTEXT[0], item) if with_context else fn(item)
 
 
 def map_in_workers(
@@ -33,20 +45,26 @@ def map_in_workers(
     initializer: Callable[..., None] | None = None,
     initargs: tuple = (),
     unit: str = "clip",
+    context: Any = _NO_CONTEXT,
 ) -> Iterator[R]:
     """``fn`` over ``items`` in input order: inline for one worker or item, else in a pool.
 
+    ``context`` (any picklable object, e.g. the stage's config and input paths) reaches each
+    worker once and every call as ``fn(context, item)``; without it, ``fn(item)``. A context
+    opens what it needs lazily (a ``functools.cached_property``), in the worker that uses it.
     Workers are spawned, not forked: the parent holds Zarr's I/O thread, which a forked child
-    must not inherit. ``initializer(*initargs)`` runs once per worker (and once inline).
-    ``fn`` and ``initializer`` must be module-level functions (picklable).
+    must not inherit. ``initializer(*initargs)`` runs once per worker (and once inline), for
+    process-wide settings. ``fn`` and ``initializer`` must be module-level functions (picklable).
     """
     if workers <= 1 or len(items) <= 1:
         if initializer is not None:
             initializer(*initargs)
         for item in tqdm(items, desc=desc, unit=unit):
-            yield fn(item)
+            yield fn(item) if context is _NO_CONTEXT else fn(context, item)
         return
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=context,
-                             initializer=_single_threaded, initargs=(initializer, *initargs)) as pool:
-        yield from tqdm(pool.map(fn, items), total=len(items), desc=desc, unit=unit)
+    mp_context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=mp_context,
+                             initializer=_start_worker, initargs=(None if context is _NO_CONTEXT else context,
+                                                                  initializer, *initargs)) as pool:
+        call = functools.partial(_call, fn, context is not _NO_CONTEXT)
+        yield from tqdm(pool.map(call, items), total=len(items), desc=desc, unit=unit)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import json
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import pandas as pd
 
 from hrp_pipeline import atomic, contract
-
 from hrp_pipeline.data import load_clips, read_detections
 from hrp_pipeline.detect.base import ClipInfo, Detector, to_columns
 from hrp_pipeline.detect.cache import DetectionCache, cache_key
@@ -83,17 +83,26 @@ class DetectSummary:
         return lines
 
 
-# Each worker process opens the clip store once, in the pool initializer.
-_WORKER: dict = {}
+@dataclass
+class _Worker:
+    """What each worker process needs (parallel.map_in_workers' context); it opens the store itself."""
+
+    detector: Detector
+    clips_dir: str
+    cache_root: str
+
+    @cached_property
+    def store(self):
+        return load_clips(self.clips_dir)
+
+    @cached_property
+    def cache(self) -> DetectionCache:
+        return DetectionCache(Path(self.cache_root))
 
 
-def _init_worker(detector: Detector, clips_dir: str, cache_root: str) -> None:
-    _WORKER.update(detector=detector, store=load_clips(clips_dir), cache=DetectionCache(Path(cache_root)))
-
-
-def _detect_and_cache(job: tuple[ClipInfo, str]) -> str:
+def _detect_and_cache(worker: _Worker, job: tuple[ClipInfo, str]) -> str:
     clip, key = job
-    _WORKER["cache"].put(key, _WORKER["detector"].detect(clip, _WORKER["store"]))
+    worker.cache.put(key, worker.detector.detect(clip, worker.store))
     return clip.clip_id
 
 
@@ -127,8 +136,8 @@ def run_detect(
 
     desc = f"detect ({detector.name}): {len(misses)} clips to detect, {summary.cache_hits} cached"
     jobs = [(clip, keys[clip.clip_id]) for clip in misses]
-    for _ in map_in_workers(_detect_and_cache, jobs, workers, desc, _init_worker,
-                            (detector, str(clips_dir), str(cache_dir))):
+    for _ in map_in_workers(_detect_and_cache, jobs, workers, desc,
+                            context=_Worker(detector, str(clips_dir), str(cache_dir))):
         pass
 
     parts = [drop_implausible(cache.get(keys[clip.clip_id], clip.clip_id), clip.frame_hw, max_hand_box_share)

@@ -5,17 +5,16 @@ from __future__ import annotations
 import hashlib
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from hrp_pipeline import atomic, contract
-
 from hrp_pipeline.config import result_fields
-from hrp_pipeline.data import load_clips
+from hrp_pipeline.data import load_clips, read_detections
 from hrp_pipeline.detect.metrics import by_group, with_source
-from hrp_pipeline.data import read_detections
 from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.coverage import CoverageReport, assess_coverage, pooled_homography_share
 from hrp_pipeline.extract.labels import ClipLabels, clip_labels
@@ -73,17 +72,21 @@ class ExtractSummary:
         ]
 
 
-_WORKER: dict = {}
+@dataclass
+class _Worker:
+    """What each worker process needs (parallel.map_in_workers' context); it opens the store itself."""
+
+    clips_dir: str
+    config: ExtractConfig
+
+    @cached_property
+    def store(self):
+        return load_clips(self.clips_dir)
 
 
-def _init_worker(clips_dir: str, config: ExtractConfig) -> None:
-    _WORKER.update(store=load_clips(clips_dir), config=config)
-
-
-def _extract_clip(job: tuple[str, pd.DataFrame, np.ndarray | None]) -> ClipLabels:
+def _extract_clip(worker: _Worker, job: tuple[str, pd.DataFrame, np.ndarray | None]) -> ClipLabels:
     clip_id, detections, truth = job
-    frames = _WORKER["store"].frames(clip_id)
-    return clip_labels(clip_id, frames, detections, _WORKER["config"], truth)
+    return clip_labels(clip_id, worker.store.frames(clip_id), detections, worker.config, truth)
 
 
 def run_extract(
@@ -107,7 +110,7 @@ def run_extract(
     jobs = [(clip_id, inputs.detections.get(clip_id, inputs.empty), inputs.planes.get(clip_id))
             for clip_id in shard_of(inputs.store.clip_ids, shard_index, num_shards)]
     results = list(map_in_workers(_extract_clip, jobs, config.workers, "extract: labelling clips",
-                                  _init_worker, (str(clips_dir), config)))
+                                  context=_Worker(str(clips_dir), config)))
     clip_ids = [job[0] for job in jobs]
     if num_shards == 1:
         return _write_output(config, inputs, clip_ids, results, Path(out_dir), Path(metrics_path), Path(qa_path))

@@ -92,7 +92,8 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     result = evaluate(str(missing))
     assert result.exit_code == 1 and "no trained policy in" in result.output and "seed-2" in result.output
     assert (out / "eval.png").stat().st_size > 1000 and (out / "gifs" / f"{TASK}-hrp.gif").exists()
-    result = runner.invoke(app, ["show-results", "--metrics", str(out / "eval.json"), "--paired", str(out / "paired.json")])
+    result = runner.invoke(app, ["show-results", "--metrics", str(out / "eval.json"), "--paired", str(out / "paired.json"),
+                                 "--probe", str(out / "none")])
     assert result.exit_code == 0 and "button-press-topdown" in result.output and "hrp" in result.output
     assert "exact McNemar" in result.output and "proprio" in result.output
     # Every number again from the per-rollout rows alone.
