@@ -32,6 +32,31 @@ TOP_LEVEL = (
 )
 
 
+# Keys more than one stage reads, defined once (their defaults and checks).
+#: The label horizon k (frames): the hand label of frame t is the wrist at t + k; ingest drops clips
+#: with at most k frames, extract labels with it.
+FUTURE_OFFSET = 30
+#: The paper's loss weights (its section 3), the defaults of lambda_ct, lambda_hand, lambda_obj.
+PAPER_LAMBDAS = {"lambda_ct": 0.005, "lambda_hand": 0.5, "lambda_obj": 0.05}
+
+
+def check_future_offset(value: int) -> None:
+    if value < 1:
+        raise ValueError(f"future_offset must be at least 1, got {value}")
+
+
+def section_with_top_level(params: Mapping[str, Any], section: str, *keys: str) -> dict[str, Any]:
+    """params[section] with the top-level ``keys`` filled in, which the section itself may not set
+    (a key other stages read lives at the top level only, so that it cannot differ between them)."""
+    out = dict(params.get(section) or {})
+    for key in keys:
+        if key in out:
+            raise ConfigError(f"{section}.{key}: {key} is a top-level key (more than one stage reads it); set it there")
+        if key in params:
+            out[key] = params[key]
+    return out
+
+
 def unknown_keys(keys, known, where: str) -> str | None:
     """The message for keys of a mapping that are not in ``known``, each with its closest known key
     ("unknown top-level key 'lamda_hand' (did you mean 'lambda_hand'?)"); None when all are known."""

@@ -27,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from hrp_pipeline.config import PAPER_LAMBDAS
 from hrp_pipeline.sim.paired import POLICY_WORDS, describe, mcnemar_view
 from hrp_pipeline.sim.state import PROBE_TARGETS
 
@@ -34,7 +35,6 @@ from hrp_pipeline.sim.state import PROBE_TARGETS
 PARAMS = ("future_offset", "lambda_ct", "lambda_hand", "lambda_obj", "finetune_scheme", "seeds", "ingest", "detect",
           "extract", "encoder", "pretrain", "sim", "policy", "probe")
 #: The paper's loss weights (Eq. 1): the "Ours" condition of its loss ablation.
-PAPER_LAMBDAS = {"lambda_ct": 0.005, "lambda_hand": 0.5, "lambda_obj": 0.05}
 DROPPED = {"lambda_ct": "No Contact", "lambda_hand": "No Hand", "lambda_obj": "No Object"}
 FORMAT_NAMES = {"mae": "MAE", "vc1": "VC-1", "mvp": "MVP", "dino": "DINO", "clip": "CLIP", "hrp": "HRP (released)",
                 "timm": "timm ViT", "native": "native"}

@@ -163,6 +163,25 @@ def test_every_stage_refuses_an_unknown_top_level_key_in_one_line_before_work(st
     assert sorted(p.name for p in tmp_path.iterdir()) == ["params.yaml"]  # nothing written
 
 
+def test_cross_stage_keys_are_defined_once_and_params_yaml_ships_their_defaults(tmp_path):
+    from hrp_pipeline.config import FUTURE_OFFSET, PAPER_LAMBDAS, ConfigError
+    from hrp_pipeline.extract.config import ExtractConfig
+    from hrp_pipeline.ingest.config import IngestConfig
+    from hrp_pipeline.pretrain.config import PretrainConfig
+
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    assert params["future_offset"] == FUTURE_OFFSET == IngestConfig().future_offset == ExtractConfig().future_offset
+    assert {k: params[k] for k in PAPER_LAMBDAS} == PAPER_LAMBDAS
+    lambdas = PretrainConfig.from_params(params).lambdas
+    assert (lambdas.ct, lambdas.hand, lambdas.obj) == tuple(PAPER_LAMBDAS.values())
+    for cls, section in ((IngestConfig, "ingest"), (ExtractConfig, "extract")):
+        assert cls.from_params({**params, "future_offset": 12}).future_offset == 12
+        with pytest.raises(ConfigError, match=f"{section}.future_offset: future_offset is a top-level key"):
+            cls.from_params({**params, section: {**params[section], "future_offset": 12}})
+        with pytest.raises(ValueError, match="future_offset must be at least 1"):
+            cls.from_params({**params, "future_offset": 0})
+
+
 def test_ci_runs_the_readme_test_command():
     assert "make test" in (REPO / ".ci" / "run").read_text()
     assert "make test" in (REPO / "README.md").read_text() and "make run" in (REPO / "README.md").read_text()

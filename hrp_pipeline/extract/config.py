@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from hrp_pipeline.config import ConfigError, from_mapping
+from hrp_pipeline.config import FUTURE_OFFSET, check_future_offset, from_mapping, section_with_top_level
 from hrp_pipeline.extract.coverage import CoverageConfig
 from hrp_pipeline.extract.homography import HomographyConfig
 
@@ -15,7 +15,7 @@ SAMPLE_FRAMES = ("labelled", "all")
 
 @dataclass(frozen=True)
 class ExtractConfig:
-    future_offset: int = 30  # k: the hand label of frame t is the wrist at t + k
+    future_offset: int = FUTURE_OFFSET  # k: the hand label of frame t is the wrist at t + k
     contact_modes: int = 5  # GMM components of the contact label
     min_contact_points: int = 10  # fewer contact points (at j, or inside frame t): contact masked
     contact_search_frames: int = 5  # a graze at j: take the points from up to this many frames later
@@ -35,8 +35,7 @@ class ExtractConfig:
     PARAMS: ClassVar[tuple[str, ...]] = ("extract", "future_offset")
 
     def __post_init__(self) -> None:
-        if self.future_offset < 1:
-            raise ValueError(f"future_offset must be >= 1, got {self.future_offset}")
+        check_future_offset(self.future_offset)
         if self.contact_modes < 1:
             raise ValueError(f"contact_modes must be >= 1, got {self.contact_modes}")
         if self.min_contact_points < self.contact_modes:
@@ -57,9 +56,4 @@ class ExtractConfig:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> ExtractConfig:
-        section = dict(params.get("extract") or {})
-        if "future_offset" in section:
-            raise ConfigError("extract.future_offset: future_offset is a top-level key (ingest reads it too)")
-        if "future_offset" in params:
-            section["future_offset"] = params["future_offset"]
-        return from_mapping(cls, section, "extract")
+        return from_mapping(cls, section_with_top_level(params, "extract", "future_offset"), "extract")

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from hrp_pipeline.config import ConfigError, from_mapping
+from hrp_pipeline.config import FUTURE_OFFSET, ConfigError, check_future_offset, from_mapping, section_with_top_level
 from hrp_pipeline.zarr_stores import FrameCodec
 from hrp_pipeline.worlds.synthetic import SyntheticConfig
 
@@ -81,7 +81,7 @@ class IngestConfig:
     workers: int = 2  # decoding processes for the video sources (the output does not depend on it)
     frame_codec: str = "lossless"  # how frames.zarr stores frames: lossless | jpeg (zarr_stores.FRAME_CODECS)
     frame_quality: int = 95  # frame_codec jpeg: JPEG quality 1..100
-    future_offset: int = 30  # the label horizon k: clips with at most k frames are dropped
+    future_offset: int = FUTURE_OFFSET  # the label horizon k: clips with at most k frames are dropped
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
     video_dir: VideoDirConfig = field(default_factory=VideoDirConfig)
     ego4d: Ego4DConfig = field(default_factory=Ego4DConfig)
@@ -124,8 +124,7 @@ class IngestConfig:
                 f"frame_size sides must be at most {MAX_FRAME_SIDE} px, got {self.frame_size}: the encoders read "
                 f"112-224 px, and a clip is held whole in memory, {h * w * 3 * 300 / 1e9:.1f} GB for 30 s at "
                 f"10 fps per worker at this size (docs/real-data.md, section 4: disk per 1K clips)")
-        if self.future_offset < 1:
-            raise ValueError(f"future_offset must be at least 1, got {self.future_offset}")
+        check_future_offset(self.future_offset)
         if self.synthetic.frame_size != self.frame_size:
             raise ValueError("synthetic.frame_size is derived from ingest.frame_size; do not set it")
         if "video_dir" in self.source_names and not self.video_dir.path:
@@ -150,14 +149,10 @@ class IngestConfig:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> IngestConfig:
-        section = dict(params.get("ingest") or {})
+        section = section_with_top_level(params, "ingest", "future_offset")
         synthetic = dict(section.get("synthetic") or {})
-        if "future_offset" in section:
-            raise ConfigError("ingest.future_offset: future_offset is a top-level key (extract reads it too)")
         if "frame_size" in synthetic:
             raise ConfigError("ingest.synthetic.frame_size: set ingest.frame_size instead")
         frame_size = section.get("frame_size", list(cls.frame_size))
         section["synthetic"] = {**synthetic, "frame_size": frame_size}
-        if "future_offset" in params:
-            section["future_offset"] = params["future_offset"]
         return from_mapping(cls, section, "ingest")

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from hrp_pipeline.config import PAPER_LAMBDAS
 from hrp_pipeline.encoders.vit import expected_layernorm_parameters, layernorm_parameters
 
 FINETUNE_SCHEMES = ("layernorm", "all")
@@ -14,11 +15,11 @@ FINETUNE_SCHEMES = ("layernorm", "all")
 
 @dataclass(frozen=True)
 class Lambdas:
-    """Loss weights (paper: lambda_ct 0.005, lambda_hand 0.5, lambda_obj 0.05)."""
+    """Loss weights (params lambda_ct, lambda_hand, lambda_obj; defaults: the paper's, config.PAPER_LAMBDAS)."""
 
-    ct: float = 0.005
-    hand: float = 0.5
-    obj: float = 0.05
+    ct: float = PAPER_LAMBDAS["lambda_ct"]
+    hand: float = PAPER_LAMBDAS["lambda_hand"]
+    obj: float = PAPER_LAMBDAS["lambda_obj"]
 
     def __post_init__(self) -> None:
         for name in ("ct", "hand", "obj"):
