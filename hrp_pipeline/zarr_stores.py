@@ -157,14 +157,19 @@ class FrameStoreWriter:
         self._flush(final=True)
 
 
-def open_frames(path: Path) -> zarr.Array:
-    """Open ``frames.zarr`` read-only, checking its schema version."""
+def _open_checked(path: Path, opener, artifact: str, stage: str):
+    """``opener(path, mode="r")`` of an existing store whose schema version and kind are checked."""
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist (has its stage run? try `dvc repro`).")
-    array = zarr.open_array(str(path), mode="r")
-    check_version(array.attrs.get(VERSION_KEY), "frames", array.attrs.get(ARTIFACT_KEY), path)
-    return array
+        raise FileNotFoundError(f"{path} does not exist (has {stage} run? try `dvc repro`).")
+    store = opener(str(path), mode="r")
+    check_version(store.attrs.get(VERSION_KEY), artifact, store.attrs.get(ARTIFACT_KEY), path)
+    return store
+
+
+def open_frames(path: Path) -> zarr.Array:
+    """Open ``frames.zarr`` read-only, checking its schema version."""
+    return _open_checked(path, zarr.open_array, "frames", "its stage")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -200,11 +205,7 @@ def write_demos(path: Path, images: np.ndarray, proprio: np.ndarray, actions: np
 
 
 def open_demos(path: Path) -> zarr.Group:
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist (has `demos` run? try `dvc repro`).")
-    group = zarr.open_group(str(path), mode="r")
-    check_version(group.attrs.get(VERSION_KEY), "demos", group.attrs.get(ARTIFACT_KEY), path)
+    group = _open_checked(path, zarr.open_group, "demos", "`demos`")
     missing = [name for name in DEMO_ARRAYS if name not in group]
     if missing:
         raise SchemaVersionError(f"{path} lacks arrays {missing}")
