@@ -7,6 +7,7 @@ docs/real-data.md, section 6).
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from collections.abc import Callable, Iterator
@@ -49,3 +50,11 @@ def replace_atomically(path: Path, write: Callable[[Path], object]) -> None:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def write_json(path: Path, payload, indent: int = 2) -> None:
+    """``payload`` as a JSON file (its folder made if missing), whole or not at all."""
+    text = json.dumps(payload, indent=indent) + "\n"
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    replace_atomically(path, lambda tmp: tmp.write_text(text))

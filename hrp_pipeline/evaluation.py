@@ -15,7 +15,6 @@ test, Newcombe interval: :mod:`hrp_pipeline.sim.paired`), goes to ``metrics/eval
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -278,13 +277,6 @@ def write_gif(frames: list[np.ndarray], path: Path, every: int = 4, fps: int = 1
                                                                loop=0))
 
 
-def _write_json(path: Path, payload, indent: int = 2) -> None:
-    """A metrics file, whole or not at all (a killed evaluate leaves the previous one)."""
-    text = json.dumps(payload, indent=indent) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic.replace_atomically(path, lambda tmp: tmp.write_text(text))
-
-
 def episode_rows(rows: list[dict]) -> list[dict]:
     """One row per rollout (``metrics/eval_episodes.json``): encoder, task (without ``-v3``), the
     policy seed, the episode's index and start seed, success (0/1) and steps."""
@@ -310,8 +302,11 @@ def tables_from_episodes(episodes: list[dict]) -> tuple[dict, dict]:
     """The success table and the paired tables, recomputed from the per-rollout rows alone
     (what evaluate writes to metrics/eval.json and metrics/eval_paired.json)."""
     rows = rows_from_episodes(episodes)
-    encoders = list(dict.fromkeys(r["encoder"] for r in rows))
-    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    return tables(rows, list(dict.fromkeys(r["encoder"] for r in rows)), list(dict.fromkeys(r["task"] for r in rows)))
+
+
+def tables(rows: list[dict], encoders: list[str], tasks: list[str]) -> tuple[dict, dict]:
+    """The success table (with the gap closed) and the paired tables of evaluated rows."""
     return add_gap_closed(eval_table(rows, encoders, tasks)), paired_tables(rows, tasks)
 
 
@@ -358,12 +353,12 @@ def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, 
     names = list(encoders)
     everything: dict[str, Path | None] = {**encoders, **{r: None for r in config.references}}
     rows = evaluate_rows(config, seeds, everything, policies_root, record=names[-1])
-    table = add_gap_closed(eval_table(rows, list(everything), tasks))
-    paired = paired_tables(rows, tasks)
-    _write_json(Path(metrics_path), table)
+    table, paired = tables(rows, list(everything), tasks)
+    # Each file whole or not at all: a killed evaluate leaves the previous metrics.
+    atomic.write_json(metrics_path, table)
     if paired_path is not None:
-        _write_json(Path(paired_path), paired)
-    _write_json(Path(plot_rows_path), episode_rows(rows), indent=1)
+        atomic.write_json(paired_path, paired)
+    atomic.write_json(plot_rows_path, episode_rows(rows), indent=1)
     bar_chart(table, tasks, Path(chart_path))
     for r in rows:
         if r["frames"]:

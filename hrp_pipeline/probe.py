@@ -22,7 +22,6 @@ policy's MLP may use what a linear probe misses (or fail to use what it finds).
 
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -164,10 +163,7 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
                 table[name][task] = probe_task(embed, zarr_stores.demos_path(demos_dir, task), config)
                 bar.update()
             table[name]["average"] = _mean_row([table[name][t] for t in tasks])
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(table, indent=2) + "\n"
-    atomic.replace_atomically(out_path, lambda tmp: tmp.write_text(text))
+    atomic.write_json(out_path, table)
     return table
 
 

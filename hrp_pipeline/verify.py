@@ -15,10 +15,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from hrp_pipeline import atomic
 
 CHUNK = 1 << 20
 
@@ -74,24 +77,15 @@ class Report:
             for f in self.findings]
 
 
-def locked_outputs(root: Path) -> list[Output]:
-    """Every output of every stage in dvc.lock, with whether DVC caches it (dvc.yaml)."""
+def locked_outputs(root: Path) -> tuple[list[Output], Path]:
+    """Every output of every stage in dvc.lock, with whether DVC caches it (dvc.yaml), and the
+    folder of the cache's objects."""
     from dvc.repo import Repo
 
     with Repo(str(root)) as repo:
-        outputs = []
-        for stage in repo.index.stages:
-            for out in stage.outs:
-                if out.hash_info and out.hash_info.value:
-                    outputs.append(Output(stage.addressing, out.def_path, out.hash_info.value, out.use_cache))
-        return outputs
-
-
-def cache_root(root: Path) -> Path:
-    from dvc.repo import Repo
-
-    with Repo(str(root)) as repo:
-        return Path(repo.cache.local.path)
+        outputs = [Output(stage.addressing, out.def_path, out.hash_info.value, out.use_cache)
+                   for stage in repo.index.stages for out in stage.outs if out.hash_info and out.hash_info.value]
+        return outputs, Path(repo.cache.local.path)
 
 
 def object_path(cache: Path, md5: str) -> Path:
@@ -110,8 +104,9 @@ def _check_object(cache: Path, md5: str, report: Report, seen: dict[str, bool]) 
 
 def verify(root: Path) -> Report:
     root = Path(root)
-    cache, report, seen = cache_root(root), Report(), {}
-    for out in locked_outputs(root):
+    outputs, cache = locked_outputs(root)
+    report, seen = Report(), {}
+    for out in outputs:
         report.outputs += 1
         path = root / out.path
         if not out.md5.endswith(".dir"):
@@ -144,13 +139,13 @@ def verify(root: Path) -> Report:
 
 
 def _replace(src: Path, dst: Path) -> None:
-    """Copy ``src`` over ``dst`` through a new file (never writing into ``dst``, which may be a link)."""
-    tmp = dst.with_name(dst.name + ".verify-tmp")
-    with open(src, "rb") as a, open(tmp, "wb") as b:
-        while chunk := a.read(CHUNK):
-            b.write(chunk)
-    os.chmod(tmp, 0o444)
-    os.replace(tmp, dst)
+    """Copy ``src`` over ``dst`` (a cache object, read-only as DVC keeps them) through a new file:
+    never writing into ``dst``, which may be a link."""
+    def write(tmp: Path) -> None:
+        shutil.copyfile(src, tmp)
+        os.chmod(tmp, 0o444)
+
+    atomic.replace_atomically(dst, write)
 
 
 def _dvc(root: Path, *args: str) -> subprocess.CompletedProcess:

@@ -28,8 +28,9 @@ def main(
         typer.echo(line)
     if report.findings and repair:
         report = repair_outputs(root, report, echo=typer.echo)
-        for line in report.lines():
-            typer.echo(f"after repair: {line}" if line == report.lines()[0] else line)
+        first, *rest = report.lines()
+        for line in [f"after repair: {first}", *rest]:
+            typer.echo(line)
     elif report.findings:
         typer.echo("run `hrp-pipeline verify --repair` to fix them")
     raise typer.Exit(1 if report.findings else 0)

@@ -89,3 +89,13 @@ def dvc(run, *args: str) -> str:
     result = run(sys.executable, "-m", "dvc", *args)
     assert result.returncode == 0, result.stdout + result.stderr
     return result.stdout
+
+
+def load_script(name: str):
+    """``scripts/<name>.py`` as a module (the scripts are not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

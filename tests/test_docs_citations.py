@@ -1,6 +1,6 @@
-"""Citations of docs resolve inside the repository: no file points at the outside REFERENCE.md,
-every ``docs/reference.md section N`` names a section that docs/reference.md has, and every
-``docs/<name>.md`` a module mentions exists."""
+"""Citations of docs resolve inside the repository: no tracked file names the reference notes kept
+outside it (a clone does not have them), every ``docs/reference.md section N`` names a section
+that docs/reference.md has, and every ``docs/<name>.md`` a module mentions exists."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-THIS = Path(__file__).resolve().relative_to(REPO).as_posix()
 REFERENCE = REPO / "docs" / "reference.md"
 
 #: "docs/reference.md section 8", "... sections 7 and 8", "... sections 1, 2 and 6".
@@ -57,8 +56,8 @@ def test_citation_pattern():
 
 
 def test_no_file_cites_the_outside_reference(texts):
-    needle = "REFERENCE" + ".md"  # spelled apart, although this file is skipped anyway
-    offenders = [f"{name}:{i}" for name, text in texts.items() if name != THIS
+    needle = "REFERENCE" + ".md"  # spelled apart, so that this file does not name it either
+    offenders = [f"{name}:{i}" for name, text in texts.items()
                  for i, line in enumerate(text.splitlines(), 1) if needle in line]
     assert not offenders, f"cite docs/reference.md instead of {needle}: {offenders}"
 

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 
 import pytest
 
-from tests.conftest import REPO
+from tests.helpers import load_script
 
-_spec = importlib.util.spec_from_file_location("keep_experiment", REPO / "scripts" / "keep_experiment.py")
-keep_experiment = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(keep_experiment)
+keep_experiment = load_script("keep_experiment")
 
 
 def git(root, *args):

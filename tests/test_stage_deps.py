@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import yaml
 
-ROOT = Path(__file__).resolve().parent.parent
-_spec = importlib.util.spec_from_file_location("stage_deps", ROOT / "scripts" / "stage_deps.py")
-stage_deps = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(stage_deps)
+from tests.helpers import REPO as ROOT
+from tests.helpers import load_script
+
+stage_deps = load_script("stage_deps")
 
 STAGES = yaml.safe_load((ROOT / "dvc.yaml").read_text())["stages"]
 
