@@ -19,10 +19,12 @@ stages:
       - hrp_pipeline/vision/skin.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/worlds
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:
+      - threads
       - future_offset
       - ingest
     outs:
@@ -44,9 +46,11 @@ stages:
       - hrp_pipeline/shards.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:
+      - threads
       - detect
     outs:
       - data/detections
@@ -78,9 +82,11 @@ stages:
       - hrp_pipeline/shards.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:
+      - threads
       - future_offset
       - extract
     outs:
@@ -108,9 +114,11 @@ stages:
       - hrp_pipeline/rendering.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:
+      - threads
       - encoder
     outs:
       - models/base
@@ -139,9 +147,11 @@ stages:
       - hrp_pipeline/rendering.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:
+      - threads
       - pretrain
       - lambda_ct
       - lambda_hand
@@ -166,9 +176,11 @@ stages:
       - hrp_pipeline/data.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:
+      - threads
       - sim.tasks
       - sim.camera
       - sim.image_size
@@ -204,9 +216,11 @@ stages:
       - hrp_pipeline/sim/state.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:
+      - threads
       - policy
       - sim.tasks
     outs:
@@ -238,9 +252,11 @@ stages:
       - hrp_pipeline/sim/state.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:
+      - threads
       - policy
       - sim.tasks
     outs:
@@ -267,9 +283,11 @@ stages:
       - hrp_pipeline/training.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:
+      - threads
       - sim.tasks
       - sim.camera
       - sim.image_size
@@ -320,9 +338,11 @@ stages:
       - hrp_pipeline/training.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:
+      - threads
       - probe
       - policy.embed_bf16
       - sim.tasks
@@ -365,6 +385,7 @@ stages:
       - hrp_pipeline/training.py
       - stages/__init__.py
       - stages/common.py
+      - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
     params:

@@ -5,6 +5,11 @@
 # clips with at most k frames; extract reads it too.
 future_offset: 30
 
+# Threads each process computes with: auto (the cores this process may use, divided by the worker
+# processes that share them; HRP_PIPELINE_JOBS=N when N pipelines share the machine, e.g.
+# `dvc queue start -j N`) or a number per process (never above the cores).
+threads: auto
+
 ingest:
   source: synthetic        # synthetic | sim_play | video_dir | ego4d (one source; see sources for a mix)
   sources: []              # a mix instead, e.g. [{source: synthetic, share: 0.5}, {source: sim_play, share: 0.5}]:

@@ -28,8 +28,10 @@ class ConfigError(ValueError):
 # than one stage reads. tests/test_cli.py checks this against params.yaml and dvc.yaml.
 TOP_LEVEL = (
     "future_offset", "ingest", "detect", "extract", "lambda_ct", "lambda_hand", "lambda_obj", "finetune_scheme",
-    "seeds", "encoder", "pretrain", "sim", "probe", "policy",
+    "seeds", "encoder", "pretrain", "sim", "probe", "policy", "threads",
 )
+#: The top-level keys every compute stage reads besides its own (report reads none of them).
+RUN_PARAMS = ("threads",)
 
 
 # Keys more than one stage reads, defined once (their defaults and checks).

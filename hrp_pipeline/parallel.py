@@ -9,10 +9,9 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
 
-import cv2
-import torch
-from threadpoolctl import threadpool_limits
 from tqdm import tqdm
+
+from hrp_pipeline import threads as threads_
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -23,11 +22,9 @@ _NO_CONTEXT = object()  # map_in_workers' default: fn takes the item alone (neve
 _CONTEXT: list = [None]
 
 
-def _start_worker(context: Any, initializer: Callable[..., None] | None, *initargs: Any) -> None:
-    # The pool provides the parallelism; OpenCV's and BLAS's own threads would oversubscribe the cores.
-    cv2.setNumThreads(1)
-    threadpool_limits(limits=1)
-    torch.set_num_threads(1)
+def _start_worker(context: Any, threads: int, initializer: Callable[..., None] | None, *initargs: Any) -> None:
+    # The pool's workers share the cores: each computes with its share (threads.for_workers).
+    threads_.apply(threads)
     if initializer is not None:
         initializer(*initargs)
     _CONTEXT[0] = context
@@ -55,6 +52,7 @@ def map_in_workers(
     Workers are spawned, not forked: the parent holds Zarr's I/O thread, which a forked child
     must not inherit. ``initializer(*initargs)`` runs once per worker (and once inline), for
     process-wide settings. ``fn`` and ``initializer`` must be module-level functions (picklable).
+    Each worker computes with its share of the cores (:func:`hrp_pipeline.threads.for_workers`).
     """
     if workers <= 1 or len(items) <= 1:
         if initializer is not None:
@@ -63,8 +61,9 @@ def map_in_workers(
             yield fn(item) if context is _NO_CONTEXT else fn(context, item)
         return
     mp_context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(items)), mp_context=mp_context,
-                             initializer=_start_worker, initargs=(None if context is _NO_CONTEXT else context,
-                                                                  initializer, *initargs)) as pool:
+    size = min(workers, len(items))
+    with ProcessPoolExecutor(max_workers=size, mp_context=mp_context, initializer=_start_worker,
+                             initargs=(None if context is _NO_CONTEXT else context, threads_.for_workers(size),
+                                       initializer, *initargs)) as pool:
         call = functools.partial(_call, fn, context is not _NO_CONTEXT)
         yield from tqdm(pool.map(call, items), total=len(items), desc=desc, unit=unit)

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import CLIPS_DIR
-from stages.common import ParamsOption, user_errors
+from stages.common import ParamsOption, stage_params, user_errors
 
 
 def main(
@@ -20,13 +20,12 @@ def main(
 ) -> None:
     """Build the base encoder (encoder.init: mae | random | checkpoint) and save it in the native format."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
-    from hrp_pipeline.config import load_params
     from hrp_pipeline.encoders.checkpoints import CheckpointError
     from hrp_pipeline.pretrain.config import EncoderConfig
     from hrp_pipeline.pretrain.run import run_base_encoder
 
     with user_errors(CheckpointError):
         base = params.resolve().parent
-        config = EncoderConfig.from_params(load_params(params))
+        config = EncoderConfig.from_params(stage_params(params))
         source = run_base_encoder(config, clips, out, base_dir=base, plots_dir=plots)
     typer.echo(f"base encoder ({source['init']}) written to {out}")

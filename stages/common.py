@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from hrp_pipeline.config import ConfigError
+from hrp_pipeline.config import ConfigError, load_params
 from hrp_pipeline.contract import DamagedStoreError, SchemaVersionError
 
 ParamsOption = Annotated[
@@ -24,6 +24,19 @@ def user_errors(*extra: type[Exception]):
     except (ConfigError, SchemaVersionError, DamagedStoreError, FileNotFoundError, *extra) as err:
         typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from err
+
+
+def stage_params(path: Path) -> dict:
+    """params.yaml, read once by a compute stage, which also sets its process's threads from the
+    top-level ``threads`` key (:mod:`hrp_pipeline.threads`)."""
+    from hrp_pipeline import threads
+
+    params = load_params(path)
+    try:
+        threads.configure(params.get("threads", threads.AUTO))
+    except ValueError as err:
+        raise ConfigError(f"{path}: {err}") from err
+    return params
 
 
 # Cluster job arrays: every per-clip stage (ingest, detect, extract) takes the same three options.

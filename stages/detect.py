@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import CLIPS_DIR, DETECTIONS_DIR
-from stages.common import MergeOption, NumShardsOption, ParamsOption, ShardIndexOption, user_errors
+from stages.common import MergeOption, NumShardsOption, ParamsOption, ShardIndexOption, stage_params, user_errors
 
 
 def main(
@@ -26,7 +26,6 @@ def main(
 ) -> None:
     """Detect hands, contact and active objects in every frame (detect.detector), cached per clip."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
-    from hrp_pipeline.config import load_params
     from hrp_pipeline.detect.config import DetectConfig
     from hrp_pipeline.detect.doh import DetectionInputError
     from hrp_pipeline.detect.doh_net.checkpoint import CheckpointError
@@ -35,7 +34,7 @@ def main(
 
     with user_errors(DetectionInputError, ShardError, CheckpointError):
         check_shard(shard_index, num_shards)
-        config = DetectConfig.from_params(load_params(params))
+        config = DetectConfig.from_params(stage_params(params))
         base = params.resolve().parent
         detector = config.build(base)
         shares = {"max_hand_box_share": config.max_hand_box_share,

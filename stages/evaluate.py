@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOption, user_errors
+from stages.common import ParamsOption, stage_params, user_errors
 
 
 def main(
@@ -25,12 +25,11 @@ def main(
 ) -> None:
     """Roll out every (encoder, task, seed) policy and the reference policies (sim.references)
     sim.eval_episodes times at fixed starts; print the table and the paired HRP-minus-base test."""
-    from hrp_pipeline.config import load_params
     from hrp_pipeline.evaluation import format_paired, format_table, run_evaluate
     from hrp_pipeline.sim.config import SimConfig, seeds_from_params
 
     with user_errors():
-        values = load_params(params)
+        values = stage_params(params)
         config, seeds = SimConfig.from_params(values), seeds_from_params(values)
         encoders = dict(item.split("=", 1) for item in encoder)
         table, pairs = run_evaluate(config, seeds, {k: Path(v) for k, v in encoders.items()}, policies, metrics,

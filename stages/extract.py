@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import CLIPS_DIR, DETECTIONS_DIR, LABELS_DIR
-from stages.common import MergeOption, NumShardsOption, ParamsOption, ShardIndexOption, user_errors
+from stages.common import MergeOption, NumShardsOption, ParamsOption, ShardIndexOption, stage_params, user_errors
 
 
 def main(
@@ -27,14 +27,13 @@ def main(
 ) -> None:
     """Contact points (5 GMM means), future wrist and active-object box per frame, via SIFT homographies."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
-    from hrp_pipeline.config import load_params
     from hrp_pipeline.extract.config import ExtractConfig
     from hrp_pipeline.extract.pipeline import merge_extract, run_extract
     from hrp_pipeline.shards import ShardError, check_shard
 
     with user_errors(ShardError):
         check_shard(shard_index, num_shards)
-        config = ExtractConfig.from_params(load_params(params))
+        config = ExtractConfig.from_params(stage_params(params))
         if merge:
             summary, quality = merge_extract(config, clips, detections, out, metrics, qa, num_shards)
         else:

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import CLIPS_DIR
-from stages.common import MergeOption, NumShardsOption, ParamsOption, ShardIndexOption, user_errors
+from stages.common import MergeOption, NumShardsOption, ParamsOption, ShardIndexOption, stage_params, user_errors
 
 
 def main(
@@ -20,14 +20,13 @@ def main(
 ) -> None:
     """Decode or generate clips (ingest.source) into a Zarr frame store + Parquet manifest."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
-    from hrp_pipeline.config import load_params
     from hrp_pipeline.ingest.config import IngestConfig
     from hrp_pipeline.ingest.pipeline import IngestError, merge_ingest, run_ingest
     from hrp_pipeline.shards import ShardError, check_shard
 
     with user_errors(IngestError, ShardError):
         check_shard(shard_index, num_shards)
-        config = IngestConfig.from_params(load_params(params))
+        config = IngestConfig.from_params(stage_params(params))
         base = params.resolve().parent
         if merge:
             summary = merge_ingest(config, out, num_shards, base_dir=base)

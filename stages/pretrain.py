@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import CLIPS_DIR, LABELS_DIR
-from stages.common import ParamsOption, user_errors
+from stages.common import ParamsOption, stage_params, user_errors
 
 
 def main(
@@ -23,13 +23,12 @@ def main(
     """Fine-tune on the contact, hand and object labels (LayerNorms only by default); run under
     `torchrun --nproc_per_node N` for data-parallel training."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
-    from hrp_pipeline.config import load_params
     from hrp_pipeline.encoders.checkpoints import CheckpointError
     from hrp_pipeline.pretrain.config import PretrainConfig
     from hrp_pipeline.pretrain.run import TRAIN_CACHE, run_pretrain
 
     with user_errors(CheckpointError):
-        config = PretrainConfig.from_params(load_params(params))
+        config = PretrainConfig.from_params(stage_params(params))
         run_pretrain(config, base, labels, clips, out, plots_dir=plots,
                      cache_root=params.resolve().parent / TRAIN_CACHE)
     typer.echo(f"HRP encoder written to {out}")

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import DEMOS_DIR
-from stages.common import ParamsOption, user_errors
+from stages.common import ParamsOption, stage_params, user_errors
 
 
 def main(
@@ -20,14 +20,13 @@ def main(
 ) -> None:
     """Cross-validated (by episode) ridge read-outs of the object, goal and hand position from the
     embedding of every demo frame, per encoder and task, with a random-init encoder as the control."""
-    from hrp_pipeline.config import load_params
     from hrp_pipeline.encoders.checkpoints import CheckpointError
     from hrp_pipeline.policy.train import PolicyConfig
     from hrp_pipeline.probe import ProbeConfig, format_probe, run_probe
     from hrp_pipeline.sim.config import SimConfig
 
     with user_errors(CheckpointError):
-        values = load_params(params)
+        values = stage_params(params)
         config, tasks = ProbeConfig.from_params(values), list(SimConfig.from_params(values).tasks)
         encoders = {k: Path(v) for k, v in (item.split("=", 1) for item in encoder)}
         table = run_probe(config, encoders, demos, tasks, metrics, PolicyConfig.from_params(values).embed_bf16)

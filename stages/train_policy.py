@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import DEMOS_DIR
-from stages.common import ParamsOption, user_errors
+from stages.common import ParamsOption, stage_params, user_errors
 
 
 def main(
@@ -26,13 +26,12 @@ def main(
 ) -> None:
     """Embed each task's demos with the encoder (frozen) or fine-tune it (finetune) and train a GMM
     policy per task, policy.workers tasks at a time (the same policies for any number)."""
-    from hrp_pipeline.config import load_params
     from hrp_pipeline.encoders.checkpoints import CheckpointError
     from hrp_pipeline.policy.train import PolicyConfig, train_policies
     from hrp_pipeline.sim.config import SimConfig
 
     with user_errors(CheckpointError):
-        values = load_params(params)
+        values = stage_params(params)
         config = PolicyConfig.from_params(values)
         tasks = list(task) if task else list(SimConfig.from_params(values).tasks)
         metas = train_policies(config, encoder, demos, tasks, out, seed=seed, reference=reference, plots=plots)

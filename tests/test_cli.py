@@ -55,8 +55,11 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
              "train_policy": PolicyConfig.PARAMS, "train_reference": PolicyConfig.PARAMS,
              "evaluate": SimConfig.EVAL_PARAMS, "probe": ProbeConfig.PARAMS, "report": REPORT_PARAMS}
     assert set(stages) == set(reads), "every stage's params must be checked here"
+    from hrp_pipeline.config import RUN_PARAMS
+
     for name, keys in reads.items():
-        assert sorted(stages[name]["params"]) == sorted(keys), name
+        run = RUN_PARAMS if name != "report" else ()  # every compute stage also reads how it runs
+        assert sorted(stages[name]["params"]) == sorted((*keys, *run)), name
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     IngestConfig.from_params(params)  # the shipped params are valid
     DetectConfig.from_params(params)

@@ -1,0 +1,111 @@
+"""How many threads a process computes with: the cores it may use, shared by the jobs beside it.
+
+The top-level param ``threads`` takes ``auto`` (the default) or a number. ``auto`` is the cores
+this process may use (its CPU affinity: taskset, cpusets, a cluster's allocation; and a cgroup
+CPU quota such as ``docker --cpus``) divided by the jobs that share them: the worker processes of
+the stage's own pool (``*.workers``) and, set by hand, ``HRP_PIPELINE_JOBS`` for jobs the
+pipeline cannot see (``dvc queue start -j 2``: export ``HRP_PIPELINE_JOBS=2``). A number is
+taken as it is, never above the cores. Each stage sets its process's threads once
+(:func:`configure`); its worker processes get theirs from :func:`for_workers`. The choice is
+set for torch (intra-op), OpenCV and the BLAS/OpenMP pools numpy and scikit-learn use.
+Measured in docs/experiments.md, section "Threads".
+
+    >>> resolve_threads("auto", jobs=2, cores=16)
+    8
+    >>> resolve_threads("auto", jobs=4, cores=2)
+    1
+    >>> resolve_threads(8, jobs=1, cores=2)
+    2
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from pathlib import Path
+
+__all__ = ["AUTO", "JOBS_ENV", "apply", "available_cores", "check_threads", "configure", "for_workers",
+           "resolve_threads"]
+
+AUTO = "auto"
+#: Jobs beside this one that share the machine's cores and that the pipeline cannot see.
+JOBS_ENV = "HRP_PIPELINE_JOBS"
+
+#: This process's ``threads`` param, as :func:`configure` set it (the pool's workers follow it).
+_SETTING: list = [AUTO]
+
+
+def check_threads(value: int | str) -> None:
+    """Raise ``ValueError`` unless ``value`` is ``"auto"`` or a positive integer."""
+    if value != AUTO and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+        raise ValueError(f"threads must be auto or a positive integer, got {value!r}")
+
+
+def _cgroup_quota(root: Path = Path("/sys/fs/cgroup")) -> float | None:
+    """The cgroup v2 CPU quota in cores (``cpu.max``: ``"200000 100000"`` is 2), None without one."""
+    try:
+        quota, period = (root / "cpu.max").read_text().split()[:2]
+    except (OSError, ValueError):
+        return None
+    return None if quota == "max" else int(quota) / int(period)
+
+
+def available_cores() -> int:
+    """The cores this process may use: its CPU affinity, within a cgroup CPU quota if there is one."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    quota = _cgroup_quota()
+    if quota is not None:
+        cores = min(cores, max(1, math.floor(quota)))
+    return max(1, cores)
+
+
+def _outside_jobs() -> int:
+    value = os.environ.get(JOBS_ENV, "").strip()
+    if not value:
+        return 1
+    if not value.isdigit() or int(value) < 1:
+        raise ValueError(f"{JOBS_ENV} must be a positive integer (jobs sharing this machine), got {value!r}")
+    return int(value)
+
+
+def resolve_threads(setting: int | str, jobs: int = 1, cores: int | None = None) -> int:
+    """Threads for one of ``jobs`` processes that share ``cores`` (default: :func:`available_cores`
+    and ``HRP_PIPELINE_JOBS``): ``auto`` is ``cores // jobs``, a number is itself, each at least 1
+    and at most ``cores``."""
+    check_threads(setting)
+    if cores is None:
+        cores, jobs = available_cores(), jobs * _outside_jobs()
+    if setting == AUTO:
+        return max(1, cores // max(1, jobs))
+    return max(1, min(int(setting), cores))
+
+
+def apply(threads: int) -> None:
+    """Compute with ``threads`` threads in this process: torch, OpenCV and the BLAS/OpenMP pools."""
+    import cv2
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+    threadpool_limits(limits=threads)
+
+
+def configure(setting: int | str = AUTO, announce: bool = True) -> int:
+    """Set this process's threads from the ``threads`` param (a stage calls this once, at its
+    start) and remember the setting for the stage's worker pools; returns the number."""
+    threads = resolve_threads(setting)
+    _SETTING[0] = setting
+    apply(threads)
+    if announce:
+        why = "auto: " if setting == AUTO else "threads param, "
+        jobs = _outside_jobs()
+        print(f"threads: {threads} ({why}{available_cores()} cores"
+              f"{f' / {jobs} jobs ({JOBS_ENV})' if jobs > 1 else ''})", file=sys.stderr, flush=True)
+    return threads
+
+
+def for_workers(pool_size: int) -> int:
+    """Threads for each of ``pool_size`` worker processes of this process's stage."""
+    return resolve_threads(_SETTING[0], jobs=pool_size)
