@@ -14,6 +14,7 @@ stages:
       - hrp_pipeline/__init__.py
       - hrp_pipeline/data.py
       - hrp_pipeline/shards.py
+      - hrp_pipeline/per_clip.py
       - hrp_pipeline/sim/__init__.py
       - hrp_pipeline/vision/__init__.py
       - hrp_pipeline/vision/skin.py
@@ -44,6 +45,7 @@ stages:
       - hrp_pipeline/__init__.py
       - hrp_pipeline/rendering.py
       - hrp_pipeline/shards.py
+      - hrp_pipeline/per_clip.py
       - stages/__init__.py
       - stages/common.py
       - hrp_pipeline/threads.py
@@ -80,6 +82,7 @@ stages:
       - hrp_pipeline/hashing.py
       - hrp_pipeline/rendering.py
       - hrp_pipeline/shards.py
+      - hrp_pipeline/per_clip.py
       - stages/__init__.py
       - stages/common.py
       - hrp_pipeline/threads.py

@@ -33,7 +33,7 @@ def stage_params(path: Path) -> dict:
 
     params = load_params(path)
     try:
-        threads.configure(params.get("threads", threads.AUTO))
+        threads.configure(params.get("threads", threads.AUTO), announce=False)
     except ValueError as err:
         raise ConfigError(f"{path}: {err}") from err
     return params

@@ -29,7 +29,7 @@ def main(
     from hrp_pipeline.detect.config import DetectConfig
     from hrp_pipeline.detect.doh import DetectionInputError
     from hrp_pipeline.detect.doh_net.checkpoint import CheckpointError
-    from hrp_pipeline.detect.pipeline import merge_detect, run_detect, write_detect_metrics
+    from hrp_pipeline.detect.pipeline import run_detect, write_detect_metrics
     from hrp_pipeline.shards import ShardError, check_shard
 
     with user_errors(DetectionInputError, ShardError, CheckpointError):
@@ -39,11 +39,8 @@ def main(
         detector = config.build(base)
         shares = {"max_hand_box_share": config.max_hand_box_share,
                   "max_implausible_share": config.max_implausible_share}
-        if merge:
-            summary = merge_detect(detector, clips, out, num_shards, **shares)
-        else:
-            summary = run_detect(detector, clips, out, config.cache_path(base), workers=config.workers,
-                                 shard_index=shard_index, num_shards=num_shards, **shares)
+        summary = run_detect(detector, clips, out, config.cache_path(base), workers=config.workers,
+                             shard_index=shard_index, num_shards=num_shards, merge=merge, **shares)
         for line in summary.lines():
             typer.echo(line)
         if merge or num_shards == 1:

@@ -28,16 +28,13 @@ def main(
     """Contact points (5 GMM means), future wrist and active-object box per frame, via SIFT homographies."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
     from hrp_pipeline.extract.config import ExtractConfig
-    from hrp_pipeline.extract.pipeline import merge_extract, run_extract
+    from hrp_pipeline.extract.pipeline import run_extract
     from hrp_pipeline.shards import ShardError, check_shard
 
     with user_errors(ShardError):
         check_shard(shard_index, num_shards)
         config = ExtractConfig.from_params(stage_params(params))
-        if merge:
-            summary, quality = merge_extract(config, clips, detections, out, metrics, qa, num_shards)
-        else:
-            summary, quality = run_extract(config, clips, detections, out, metrics, qa, shard_index, num_shards)
+        summary, quality = run_extract(config, clips, detections, out, metrics, qa, shard_index, num_shards, merge)
     for line in summary.lines():
         typer.echo(line)
     if quality is not None:

@@ -21,17 +21,14 @@ def main(
     """Decode or generate clips (ingest.source) into a Zarr frame store + Parquet manifest."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
     from hrp_pipeline.ingest.config import IngestConfig
-    from hrp_pipeline.ingest.pipeline import IngestError, merge_ingest, run_ingest
+    from hrp_pipeline.ingest.pipeline import IngestError, run_ingest
     from hrp_pipeline.shards import ShardError, check_shard
 
     with user_errors(IngestError, ShardError):
         check_shard(shard_index, num_shards)
         config = IngestConfig.from_params(stage_params(params))
         base = params.resolve().parent
-        if merge:
-            summary = merge_ingest(config, out, num_shards, base_dir=base)
-        else:
-            summary = run_ingest(config, out, base_dir=base, shard_index=shard_index, num_shards=num_shards)
+        summary = run_ingest(config, out, base_dir=base, shard_index=shard_index, num_shards=num_shards, merge=merge)
     for line in summary.lines():
         typer.echo(line)
     typer.echo(f"wrote {out}")

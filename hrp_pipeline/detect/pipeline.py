@@ -10,14 +10,13 @@ from pathlib import Path
 
 import pandas as pd
 
-from hrp_pipeline import atomic, contract
+from hrp_pipeline import atomic, contract, per_clip
 from hrp_pipeline.data import load_clips, read_detections
 from hrp_pipeline.detect.base import ClipInfo, Detector, to_columns
 from hrp_pipeline.detect.cache import DetectionCache, cache_key
 from hrp_pipeline.detect.metrics import by_group, detection_metrics, with_source
 from hrp_pipeline.detect.types import ClipDetections
 from hrp_pipeline.parallel import map_in_workers
-from hrp_pipeline.shards import check_partition, fingerprint, read_records, shard_of, write_record
 
 
 #: Prefixes of the ``skipped`` reasons that mean "the detector could not tell" (frames without a
@@ -106,6 +105,97 @@ def _detect_and_cache(worker: _Worker, job: tuple[ClipInfo, str]) -> str:
     return clip.clip_id
 
 
+@dataclass
+class _ClipResult:
+    """One clip's detections as table columns, and what the detector skipped there."""
+
+    columns: dict[str, list]
+    skipped: Counter
+
+
+class _DetectStage(per_clip.PerClipStage[ClipInfo, _ClipResult]):
+    """``detect`` for :func:`hrp_pipeline.per_clip.run`: the cache first, the detector for the rest."""
+
+    name = "detect"
+    work = _detect_and_cache
+
+    def __init__(self, detector: Detector, clips_dir: Path, out_dir: Path, cache_dir: Path | None, workers: int,
+                 max_hand_box_share: float, max_implausible_share: float) -> None:
+        super().__init__(out_dir, workers)
+        self.detector, self.clips_dir, self.cache_dir = detector, Path(clips_dir), cache_dir
+        self.max_hand_box_share, self.max_implausible_share = max_hand_box_share, max_implausible_share
+        self.clips = [ClipInfo.from_row(row) for _, row in load_clips(clips_dir).manifest.iterrows()]
+        self.summary = DetectSummary(detector.name, max_implausible_share=max_implausible_share)
+        self.summary.warnings.extend(detector.check_inputs(self.clips))  # before the first frame
+
+    def items(self) -> list[ClipInfo]:
+        return self.clips
+
+    def item_id(self, clip: ClipInfo) -> str:
+        return clip.clip_id
+
+    def fingerprint(self) -> tuple:
+        detector = self.detector
+        return (detector.name, detector.version, detector.cache_config(),
+                [(c.clip_id, c.content_hash) for c in self.clips], self.max_hand_box_share, self.max_implausible_share)
+
+    def context(self) -> _Worker:
+        return _Worker(self.detector, str(self.clips_dir), str(self.cache_dir))
+
+    def process(self, clips: list[ClipInfo]) -> list[_ClipResult]:
+        cache = DetectionCache(self.cache_dir)
+        keys = {clip.clip_id: cache_key(self.detector, clip) for clip in clips}
+        misses = [clip for clip in clips if keys[clip.clip_id] not in cache]
+        self.summary.cache_misses, self.summary.cache_hits = len(misses), len(clips) - len(misses)
+        desc = f"detect ({self.detector.name}): {len(misses)} clips to detect, {self.summary.cache_hits} cached"
+        jobs = [(clip, keys[clip.clip_id]) for clip in misses]
+        for _ in map_in_workers(_detect_and_cache, jobs, self.workers, desc, context=self.context()):
+            pass
+        results = []
+        for clip in clips:
+            detections = drop_implausible(cache.get(keys[clip.clip_id], clip.clip_id), clip.frame_hw,
+                                          self.max_hand_box_share)
+            results.append(_ClipResult(to_columns(detections), detections.skipped))
+        return results
+
+    def _summarise(self, clips: list[ClipInfo], results: list[_ClipResult]) -> DetectSummary:
+        summary = self.summary
+        summary.n_clips = len(clips)
+        for clip, result in zip(clips, results):
+            summary.n_hands += len(result.columns["clip_id"])
+            summary.skipped.update(result.skipped)
+            summary.n_frames += clip.n_frames
+            summary.implausible[clip.clip_id] = min(clip.n_frames, sum(
+                n for reason, n in result.skipped.items() if reason.startswith(CANNOT_TELL)))
+        return summary
+
+    def write(self, clips: list[ClipInfo], results) -> DetectSummary:
+        results = list(results)
+        summary = self._summarise(clips, results)
+        with atomic.atomic_directory(self.root) as tmp:
+            layout = contract.DetectionsLayout(tmp)
+            contract.write_table(layout.part(), "detections", _concat([r.columns for r in results]))
+            contract.write_json(layout.summary, summary.as_dict())
+        return summary
+
+    def write_part(self, shard_index: int, num_shards: int, clips: list[ClipInfo], results) -> tuple[dict, DetectSummary]:
+        results = list(results)
+        layout = contract.DetectionsLayout(self.root)
+        layout.root.mkdir(parents=True, exist_ok=True)
+        contract.write_table(layout.part(shard_index, num_shards), "detections", _concat([r.columns for r in results]))
+        return {"skipped": [dict(r.skipped) for r in results]}, self._summarise(clips, results)
+
+    def read_part(self, record: dict, num_shards: int) -> list[_ClipResult]:
+        table = contract.read_table(contract.DetectionsLayout(self.root).part(record["shard_index"], num_shards),
+                                    "detections").to_pandas()
+        rows = dict(tuple(table.groupby("clip_id", sort=False)))
+        names = contract.DETECTIONS_SCHEMA.names
+        empty = {name: [] for name in names}
+        return [_ClipResult({name: [_plain(v) for v in rows[clip_id][name]] for name in names} if clip_id in rows
+                            else empty, Counter(skipped))
+                for clip_id, skipped in zip(record["item_ids"], record["skipped"])]
+
+
 def run_detect(
     detector: Detector,
     clips_dir: Path,
@@ -116,109 +206,24 @@ def run_detect(
     num_shards: int = 1,
     max_hand_box_share: float = 0.5,
     max_implausible_share: float = 0.2,
+    merge: bool = False,
 ) -> DetectSummary:
-    """Detect every clip of this shard (cache first) and write its part of ``out_dir``.
+    """Detect every clip (cache first) into ``out_dir``: one run, one shard of ``num_shards`` or,
+    with ``merge``, the merge of their parts (:mod:`hrp_pipeline.per_clip`).
 
     A single run (``num_shards=1``) replaces ``out_dir`` atomically. A shard run writes only its
     own part file and its record into ``out_dir`` (atomically), so the shards of a job array can
-    share it; :func:`merge_detect` then writes what the single run writes.
+    share it; the merge then writes what the single run writes. Raises
+    :class:`~hrp_pipeline.shards.ShardError` when a merge finds a part missing, duplicated, or
+    from other clips or params.
     """
-    store = load_clips(clips_dir)
-    all_clips = [ClipInfo.from_row(row) for _, row in store.manifest.iterrows()]
-    clips = shard_of(all_clips, shard_index, num_shards)
-    summary = DetectSummary(detector.name, n_clips=len(clips), max_implausible_share=max_implausible_share)
-    summary.warnings.extend(detector.check_inputs(all_clips))
-    cache = DetectionCache(cache_dir)
-    keys = {clip.clip_id: cache_key(detector, clip) for clip in clips}
-    misses = [clip for clip in clips if keys[clip.clip_id] not in cache]
-    summary.cache_misses = len(misses)
-    summary.cache_hits = len(clips) - len(misses)
-
-    desc = f"detect ({detector.name}): {len(misses)} clips to detect, {summary.cache_hits} cached"
-    jobs = [(clip, keys[clip.clip_id]) for clip in misses]
-    for _ in map_in_workers(_detect_and_cache, jobs, workers, desc,
-                            context=_Worker(detector, str(clips_dir), str(cache_dir))):
-        pass
-
-    parts = [drop_implausible(cache.get(keys[clip.clip_id], clip.clip_id), clip.frame_hw, max_hand_box_share)
-             for clip in clips]
-    for clip, detections in zip(clips, parts):
-        summary.n_hands += len(detections.hands)
-        summary.skipped.update(detections.skipped)
-        summary.n_frames += clip.n_frames
-        summary.implausible[clip.clip_id] = min(clip.n_frames, sum(
-            n for reason, n in detections.skipped.items() if reason.startswith(CANNOT_TELL)))
-    columns = _concat([to_columns(d) for d in parts])
-
-    if num_shards == 1:
-        _write_output(Path(out_dir), columns, summary)
-    else:
-        layout = contract.DetectionsLayout(Path(out_dir))
-        layout.root.mkdir(parents=True, exist_ok=True)
-        contract.write_table(layout.part(shard_index, num_shards), "detections", columns)
-        write_record(layout.root, "detect", shard_index, num_shards,
-                     _fingerprint(detector, all_clips, max_hand_box_share, max_implausible_share), {
-                         "clip_ids": [clip.clip_id for clip in clips],
-                         "n_frames": summary.n_frames, "n_hand_detections": summary.n_hands,
-                         "skipped": dict(summary.skipped), "implausible": summary.implausible,
-                         "warnings": summary.warnings})
-    return summary
-
-
-def merge_detect(
-    detector: Detector,
-    clips_dir: Path,
-    out_dir: Path,
-    num_shards: int,
-    max_hand_box_share: float = 0.5,
-    max_implausible_share: float = 0.2,
-) -> DetectSummary:
-    """The parts of a ``num_shards`` job array in ``out_dir`` as the single run's output (atomically).
-
-    Raises :class:`~hrp_pipeline.shards.ShardError` when a part is missing, duplicated, or from
-    other clips or params than this merge's.
-    """
-    store = load_clips(clips_dir)
-    all_clips = [ClipInfo.from_row(row) for _, row in store.manifest.iterrows()]
-    layout = contract.DetectionsLayout(Path(out_dir))
-    records = read_records(layout.root, "detect", num_shards,
-                           _fingerprint(detector, all_clips, max_hand_box_share, max_implausible_share),
-                           "hrp-pipeline detect")
-    check_partition([r["clip_ids"] for r in records], [clip.clip_id for clip in all_clips])
-    summary = DetectSummary(detector.name, n_clips=len(all_clips), max_implausible_share=max_implausible_share,
-                            warnings=records[0]["warnings"])
-    rows: dict[str, pd.DataFrame] = {}
-    for record in records:
-        summary.n_frames += record["n_frames"]
-        summary.n_hands += record["n_hand_detections"]
-        summary.skipped.update(record["skipped"])
-        table = contract.read_table(layout.part(record["shard_index"], num_shards), "detections").to_pandas()
-        rows.update((clip_id, part) for clip_id, part in table.groupby("clip_id", sort=False))
-    implausible = {k: v for r in records for k, v in r["implausible"].items()}
-    summary.implausible = {clip.clip_id: implausible[clip.clip_id] for clip in all_clips}
-    names = contract.DETECTIONS_SCHEMA.names
-    ordered = [rows[clip.clip_id] for clip in all_clips if clip.clip_id in rows]
-    table = pd.concat(ordered, ignore_index=True) if ordered else pd.DataFrame(columns=names)
-    _write_output(layout.root, {name: [_plain(v) for v in table[name]] for name in names}, summary)
-    return summary
+    stage = _DetectStage(detector, clips_dir, out_dir, cache_dir, workers, max_hand_box_share, max_implausible_share)
+    return per_clip.run(stage, shard_index, num_shards, merge)
 
 
 def _plain(value):
     """A cell read back from Parquet as the Python value the detector wrote (lists, not arrays)."""
     return value.tolist() if hasattr(value, "tolist") else value
-
-
-def _fingerprint(detector: Detector, clips: list[ClipInfo], max_hand_box_share: float,
-                 max_implausible_share: float) -> str:
-    return fingerprint("detect", detector.name, detector.version, detector.cache_config(),
-                       [(c.clip_id, c.content_hash) for c in clips], max_hand_box_share, max_implausible_share)
-
-
-def _write_output(out_dir: Path, columns: dict[str, list], summary: DetectSummary) -> None:
-    with atomic.atomic_directory(out_dir) as tmp:
-        layout = contract.DetectionsLayout(tmp)
-        contract.write_table(layout.part(), "detections", columns)
-        contract.write_json(layout.summary, summary.as_dict())
 
 
 def drop_implausible(detections: ClipDetections, frame_hw: tuple[int, int], max_hand_box_share: float) -> ClipDetections:

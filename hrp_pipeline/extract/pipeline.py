@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hrp_pipeline import atomic, contract
+from hrp_pipeline import atomic, contract, per_clip
 from hrp_pipeline.config import result_fields
 from hrp_pipeline.data import load_clips, read_detections
 from hrp_pipeline.detect.metrics import by_group, with_source
@@ -19,8 +19,6 @@ from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.coverage import CoverageReport, assess_coverage, pooled_homography_share
 from hrp_pipeline.extract.labels import ClipLabels, clip_labels
 from hrp_pipeline.extract.qa import label_qa
-from hrp_pipeline.parallel import map_in_workers
-from hrp_pipeline.shards import check_partition, fingerprint, read_records, shard_of, write_record
 
 LABEL_NAMES = ("contact", "hand", "object")
 
@@ -89,6 +87,76 @@ def _extract_clip(worker: _Worker, job: tuple[str, pd.DataFrame, np.ndarray | No
     return clip_labels(clip_id, worker.store.frames(clip_id), detections, worker.config, truth)
 
 
+class _ExtractStage(per_clip.PerClipStage[str, ClipLabels]):
+    """``extract`` for :func:`hrp_pipeline.per_clip.run`: one clip's labels per item."""
+
+    name = "extract"
+    work = _extract_clip
+
+    def __init__(self, config: ExtractConfig, clips_dir: Path, detections_dir: Path, out_dir: Path,
+                 metrics_path: Path, qa_path: Path) -> None:
+        super().__init__(out_dir, config.workers)
+        self.config, self.clips_dir, self.detections_dir = config, Path(clips_dir), Path(detections_dir)
+        self.metrics_path, self.qa_path = Path(metrics_path), Path(qa_path)
+        self.inputs = _Inputs.read(clips_dir, detections_dir)
+        self.quality: dict | None = None
+
+    def items(self) -> list[str]:
+        return list(self.inputs.store.clip_ids)
+
+    def item_id(self, clip_id: str) -> str:
+        return clip_id
+
+    def fingerprint(self) -> tuple:
+        detections = [hashlib.sha256(p.read_bytes()).hexdigest()
+                      for p in contract.DetectionsLayout(self.detections_dir).parts()]
+        manifest = self.inputs.store.manifest
+        return result_fields(self.config, "workers"), list(zip(manifest.clip_id, manifest.content_hash)), detections
+
+    def describe(self, clip_ids) -> str:
+        return "extract: labelling clips"
+
+    def context(self) -> _Worker:
+        return _Worker(str(self.clips_dir), self.config)
+
+    def job(self, clip_id: str) -> tuple:
+        inputs = self.inputs
+        return clip_id, inputs.detections.get(clip_id, inputs.empty), inputs.planes.get(clip_id)
+
+    def write(self, clip_ids: list[str], results) -> ExtractSummary:
+        summary, self.quality = _write_output(self.config, self.inputs, clip_ids, list(results), self.root,
+                                              self.metrics_path, self.qa_path)
+        return summary
+
+    def write_part(self, shard_index: int, num_shards: int, clip_ids: list[str], results) -> tuple[dict, ExtractSummary]:
+        results = list(results)
+        layout = contract.LabelsLayout(self.root)
+        layout.root.mkdir(parents=True, exist_ok=True)
+        names = contract.LABELS_PART_SCHEMA.names
+        contract.write_table(layout.part(shard_index, num_shards), "labels_part",
+                             {n: [v for r in results for v in r.columns[n]] for n in names})
+        clips = [{"n_rows": len(r.columns["clip_id"]), "contact_frame": r.contact_frame, "hand_side": r.hand_side,
+                  "counts": dict(r.counts), "homography_errors_px": r.homography_errors_px, "stats": r.stats}
+                 for r in results]
+        summary = ExtractSummary(n_clips=len(results), n_frames=sum(r.stats["n_frames"] for r in results),
+                                 n_samples=sum(c["n_rows"] for c in clips),
+                                 n_labels={name: sum(r.stats[f"{name}_labels"] for r in results) for name in LABEL_NAMES},
+                                 clips_with_contact=sum(r.contact_frame >= 0 for r in results))
+        return {"clips": clips}, summary
+
+    def read_part(self, record: dict, num_shards: int) -> list[ClipLabels]:
+        table = contract.read_table(contract.LabelsLayout(self.root).part(record["shard_index"], num_shards),
+                                    "labels_part").to_pydict()
+        results, start = [], 0
+        for clip in record["clips"]:
+            stop = start + clip["n_rows"]
+            results.append(ClipLabels({name: values[start:stop] for name, values in table.items()},
+                                      clip["contact_frame"], clip["hand_side"], Counter(clip["counts"]),
+                                      clip["homography_errors_px"], stats=clip["stats"]))
+            start = stop
+        return results
+
+
 def run_extract(
     config: ExtractConfig,
     clips_dir: Path,
@@ -98,72 +166,20 @@ def run_extract(
     qa_path: Path,
     shard_index: int = 0,
     num_shards: int = 1,
+    merge: bool = False,
 ) -> tuple[ExtractSummary, dict | None]:
     """Labels for every clip into ``out_dir`` shards; counts and (synthetic) QA as JSON metrics.
 
     With ``num_shards`` > 1 this job labels only every ``num_shards``-th clip of the manifest and
     writes its part of ``out_dir`` (labels and a record of each clip's counts and statistics), no
-    metrics; :func:`merge_extract` then writes what the single run writes. Returns the summary
-    and the QA (None without ground truth, or for a shard).
+    metrics; with ``merge``, the parts are written as the single run writes them
+    (:mod:`hrp_pipeline.per_clip`). Returns the summary and the QA (None without ground truth,
+    or for a shard). Raises :class:`~hrp_pipeline.shards.ShardError` when a merge finds a part
+    missing, duplicated, or from other clips, detections or params.
     """
-    inputs = _Inputs.read(clips_dir, detections_dir)
-    jobs = [(clip_id, inputs.detections.get(clip_id, inputs.empty), inputs.planes.get(clip_id))
-            for clip_id in shard_of(inputs.store.clip_ids, shard_index, num_shards)]
-    results = list(map_in_workers(_extract_clip, jobs, config.workers, "extract: labelling clips",
-                                  context=_Worker(str(clips_dir), config)))
-    clip_ids = [job[0] for job in jobs]
-    if num_shards == 1:
-        return _write_output(config, inputs, clip_ids, results, Path(out_dir), Path(metrics_path), Path(qa_path))
-    layout = contract.LabelsLayout(Path(out_dir))
-    layout.root.mkdir(parents=True, exist_ok=True)
-    names = contract.LABELS_PART_SCHEMA.names
-    contract.write_table(layout.part(shard_index, num_shards), "labels_part",
-                         {n: [v for r in results for v in r.columns[n]] for n in names})
-    clips = [{"clip_id": clip_id, "n_rows": len(r.columns["clip_id"]), "contact_frame": r.contact_frame,
-              "hand_side": r.hand_side, "counts": dict(r.counts), "homography_errors_px": r.homography_errors_px,
-              "stats": r.stats} for clip_id, r in zip(clip_ids, results)]
-    write_record(layout.root, "extract", shard_index, num_shards, _fingerprint(config, inputs, detections_dir),
-                 {"clip_ids": clip_ids, "clips": clips})
-    summary = ExtractSummary(n_clips=len(results), n_frames=sum(r.stats["n_frames"] for r in results),
-                             n_samples=sum(c["n_rows"] for c in clips),
-                             n_labels={name: sum(r.stats[f"{name}_labels"] for r in results) for name in LABEL_NAMES},
-                             clips_with_contact=sum(r.contact_frame >= 0 for r in results))
-    return summary, None
-
-
-def merge_extract(
-    config: ExtractConfig,
-    clips_dir: Path,
-    detections_dir: Path,
-    out_dir: Path,
-    metrics_path: Path,
-    qa_path: Path,
-    num_shards: int,
-) -> tuple[ExtractSummary, dict | None]:
-    """The parts of a ``num_shards`` job array in ``out_dir`` as the single run's output and metrics.
-
-    Raises :class:`~hrp_pipeline.shards.ShardError` when a part is missing, duplicated, or from
-    other clips, detections or params than this merge's.
-    """
-    inputs = _Inputs.read(clips_dir, detections_dir)
-    layout = contract.LabelsLayout(Path(out_dir))
-    records = read_records(layout.root, "extract", num_shards, _fingerprint(config, inputs, detections_dir),
-                           "hrp-pipeline extract")
-    check_partition([r["clip_ids"] for r in records], inputs.store.clip_ids)
-    by_clip: dict[str, ClipLabels] = {}
-    for record in records:
-        table = contract.read_table(layout.part(record["shard_index"], num_shards), "labels_part").to_pydict()
-        start = 0
-        for clip in record["clips"]:
-            stop = start + clip["n_rows"]
-            columns = {name: values[start:stop] for name, values in table.items()}
-            by_clip[clip["clip_id"]] = ClipLabels(columns, clip["contact_frame"], clip["hand_side"],
-                                                  Counter(clip["counts"]), clip["homography_errors_px"],
-                                                  stats=clip["stats"])
-            start = stop
-    clip_ids = list(inputs.store.clip_ids)
-    return _write_output(config, inputs, clip_ids, [by_clip[c] for c in clip_ids], layout.root, Path(metrics_path),
-                         Path(qa_path))
+    stage = _ExtractStage(config, clips_dir, detections_dir, out_dir, metrics_path, qa_path)
+    summary = per_clip.run(stage, shard_index, num_shards, merge)
+    return summary, stage.quality
 
 
 @dataclass
@@ -188,13 +204,6 @@ class _Inputs:
                 planes[clip_id] = np.stack([np.asarray(p, float).reshape(3, 3)
                                             for p in rows.sort_values("frame_index").plane_to_frame])
         return cls(store, by_clip, detections.iloc[0:0], truth, planes)
-
-
-def _fingerprint(config: ExtractConfig, inputs: _Inputs, detections_dir: Path) -> str:
-    detections = [hashlib.sha256(p.read_bytes()).hexdigest()
-                  for p in contract.DetectionsLayout(Path(detections_dir)).parts()]
-    return fingerprint("extract", result_fields(config, "workers"), list(zip(inputs.store.manifest.clip_id, inputs.store.manifest.content_hash)),
-                       detections)
 
 
 def _write_output(config: ExtractConfig, inputs: _Inputs, clip_ids: list[str], results: list[ClipLabels],

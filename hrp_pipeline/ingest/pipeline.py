@@ -8,22 +8,18 @@ import heapq
 from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
-from functools import partial
-from itertools import groupby
+from functools import cached_property, partial
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
-from hrp_pipeline import atomic, contract, zarr_stores
+from hrp_pipeline import atomic, contract, per_clip, zarr_stores
 from hrp_pipeline.config import result_fields
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.sources import ClipSpec, ListingReject, list_ego4d, list_video_dir
 from hrp_pipeline.worlds.synthetic import generate_clip
 from hrp_pipeline.worlds.truth import ClipTruth
 from hrp_pipeline.ingest.video import ClipRejected, decode_interval
-from hrp_pipeline.parallel import map_in_workers
-from hrp_pipeline.shards import check_partition, fingerprint, read_records, shard_of, write_record
 
 
 class IngestError(RuntimeError):
@@ -71,6 +67,8 @@ class IngestSummary:
 
 @dataclass(frozen=True)
 class _Clip:
+    """A clip made by a worker (a single run's result; a merge reads :class:`_PartClip` instead)."""
+
     clip_id: str
     source: str
     video_path: str | None
@@ -78,6 +76,34 @@ class _Clip:
     end_sec: float
     frames: np.ndarray
     truth: ClipTruth | None = None
+
+    def meta(self) -> dict:
+        return {"clip_id": self.clip_id, "source": self.source, "video_path": self.video_path,
+                "start_sec": self.start_sec, "end_sec": self.end_sec, "n_frames": len(self.frames)}
+
+    def pixels(self) -> np.ndarray:
+        return self.frames
+
+    def truth_writer(self) -> Callable[[dict], None] | None:
+        return None if self.truth is None else partial(append_truth_rows, self.clip_id, self.truth)
+
+
+@dataclass(frozen=True)
+class _PartClip:
+    """A clip of a shard's part, read back by the merge (frames only if the clip is kept)."""
+
+    meta_: dict
+    frames: Callable[[], np.ndarray]
+    truth_rows: dict[str, list] | None
+
+    def meta(self) -> dict:
+        return self.meta_
+
+    def pixels(self) -> np.ndarray:
+        return self.frames()
+
+    def truth_writer(self) -> Callable[[dict], None] | None:
+        return None if self.truth_rows is None else partial(_extend, self.truth_rows)
 
 
 def _resolve(path: str, base_dir: Path) -> Path:
@@ -134,35 +160,44 @@ def _list_candidates(config: IngestConfig, base_dir: Path, summary: IngestSummar
     return candidates, listing_rejects
 
 
-def _iter_clips(config: IngestConfig, candidates: list[_Candidate], base_dir: Path) -> Iterator[tuple]:
-    """``(key, clip, None)`` or ``(key, None, reject row)`` for each candidate, in their order."""
-    for _, group in groupby(candidates, key=lambda c: c.key[0]):
-        group = list(group)
-        source = group[0].source
-        if source == "synthetic":
-            synthetic = config.synthetic
-            if synthetic.backgrounds:  # a relative folder is relative to the repository root
-                synthetic = replace(synthetic, backgrounds=str(_resolve(synthetic.backgrounds, base_dir)))
-            for candidate in tqdm(group, desc="ingest: generating synthetic clips", unit="clip"):
-                clip = generate_clip(synthetic, candidate.index)
-                duration = len(clip.frames) / config.fps
-                yield candidate.key, _Clip(clip.clip_id, "synthetic", None, 0.0, duration, clip.frames, clip.truth), None
-        elif source == "sim_play":
-            play = sim_play_config(config)
-            jobs = [(play, candidate.index) for candidate in group]
-            results = map_in_workers(_generate_sim_play, jobs, config.workers, "ingest: rendering sim_play clips")
-            for candidate, (clip_id, frames, truth) in zip(group, results):
-                yield candidate.key, _Clip(clip_id, "sim_play", None, 0.0, len(frames) / config.fps, frames, truth), None
-        else:
-            jobs = [(candidate.spec, config.fps, config.frame_size) for candidate in group]
-            results = map_in_workers(_decode, jobs, config.workers, f"ingest: decoding {source} clips")
-            for candidate, (spec, decoded, reject) in zip(group, results):
-                if reject is not None:
-                    yield candidate.key, None, _reject_row(spec.clip_id, spec.source, spec.video_path,
-                                                           spec.start_sec, spec.end_sec, *reject)
-                    continue
-                frames, start, end = decoded
-                yield candidate.key, _Clip(spec.clip_id, spec.source, str(spec.video_path), start, end, frames), None
+@dataclass
+class _Maker:
+    """What each worker process needs to make a clip (parallel.map_in_workers' context)."""
+
+    config: IngestConfig
+    base_dir: str
+
+    @cached_property
+    def synthetic(self):
+        synthetic = self.config.synthetic
+        if synthetic.backgrounds:  # a relative folder is relative to the repository root
+            synthetic = replace(synthetic, backgrounds=str(_resolve(synthetic.backgrounds, Path(self.base_dir))))
+        return synthetic
+
+    @cached_property
+    def sim_play(self):
+        return sim_play_config(self.config)
+
+
+def _make_clip(maker: _Maker, candidate: _Candidate) -> _Clip | dict:
+    """One candidate's clip (generated or decoded), or its reject row."""
+    config = maker.config
+    if candidate.source == "synthetic":
+        clip = generate_clip(maker.synthetic, candidate.index)
+        return _Clip(clip.clip_id, "synthetic", None, 0.0, len(clip.frames) / config.fps, clip.frames, clip.truth)
+    if candidate.source == "sim_play":
+        from hrp_pipeline.worlds.sim_play import generate_clip as generate_sim_play
+
+        clip = generate_sim_play(maker.sim_play, candidate.index)
+        return _Clip(clip.clip_id, "sim_play", None, 0.0, len(clip.frames) / config.fps, clip.frames, clip.truth)
+    spec = candidate.spec
+    try:
+        frames, start, end = decode_interval(spec.video_path, spec.start_sec, spec.end_sec, config.fps,
+                                             config.frame_size)
+    except ClipRejected as err:
+        return _reject_row(spec.clip_id, spec.source, spec.video_path, spec.start_sec, spec.end_sec, err.reason,
+                           err.detail)
+    return _Clip(spec.clip_id, spec.source, str(spec.video_path), start, end, frames)
 
 
 def sim_play_config(config: IngestConfig):
@@ -170,23 +205,6 @@ def sim_play_config(config: IngestConfig):
     from hrp_pipeline.worlds.sim_play import SimPlayConfig
 
     return SimPlayConfig(frame_size=config.frame_size, **dataclasses.asdict(config.sim_play))
-
-
-def _generate_sim_play(job):
-    """One sim_play clip (in a worker process when ``ingest.workers`` > 1)."""
-    from hrp_pipeline.worlds.sim_play import generate_clip as generate_sim_play
-
-    clip = generate_sim_play(*job)
-    return clip.clip_id, clip.frames, clip.truth
-
-
-def _decode(job: tuple[ClipSpec, float, tuple[int, int]]):
-    """One clip's frames (in a worker process when ``ingest.workers`` > 1), or (reason, detail)."""
-    spec, fps, frame_size = job
-    try:
-        return spec, decode_interval(spec.video_path, spec.start_sec, spec.end_sec, fps, frame_size), None
-    except ClipRejected as err:
-        return spec, None, (err.reason, err.detail)
 
 
 def _reject_row(clip_id, source, video_path, start_sec, end_sec, reason, detail) -> dict:
@@ -278,111 +296,102 @@ class _Output:
         contract.write_json(layout.summary, summary.as_dict())
 
 
-def _meta(clip: _Clip) -> dict:
-    return {"clip_id": clip.clip_id, "source": clip.source, "video_path": clip.video_path,
-            "start_sec": clip.start_sec, "end_sec": clip.end_sec, "n_frames": len(clip.frames)}
+class _IngestStage(per_clip.PerClipStage[_Candidate, "_Clip | _PartClip | dict"]):
+    """``ingest`` for :func:`hrp_pipeline.per_clip.run`: one candidate clip per item; the listing's
+    own rejects join the output in their place, in the single run and in the merge alike."""
 
+    name = "ingest"
+    work = _make_clip
 
-def _events(config: IngestConfig, candidates: list[_Candidate], listing_rejects: list, base_dir: Path) -> Iterator:
-    """The listing's rejects and the candidates' outcomes, in run order."""
-    return heapq.merge(((key, None, row) for key, row in listing_rejects), _iter_clips(config, candidates, base_dir),
-                       key=lambda event: event[0])
+    def __init__(self, config: IngestConfig, out_dir: Path, base_dir: Path) -> None:
+        super().__init__(out_dir, config.workers)
+        self.config, self.base_dir = config, Path(base_dir)
+        self.summary = IngestSummary("+".join(config.source_names))
+        self.candidates, self.listing_rejects = _list_candidates(config, self.base_dir, self.summary)
 
+    def items(self) -> list[_Candidate]:
+        return self.candidates
 
-def _fingerprint(config: IngestConfig, candidates: list[_Candidate], listing_rejects: list) -> str:
-    return fingerprint("ingest", result_fields(config, "workers"), [c.describe() for c in candidates], listing_rejects)
+    def item_id(self, candidate: _Candidate) -> str:
+        return str(list(candidate.key))
+
+    def fingerprint(self) -> tuple:
+        return (result_fields(self.config, "workers"), [c.describe() for c in self.candidates],
+                self.listing_rejects)
+
+    def describe(self, candidates) -> str:
+        return f"ingest ({self.summary.source}): making {len(candidates)} clips"
+
+    def context(self) -> _Maker:
+        return _Maker(self.config, str(self.base_dir))
+
+    def write(self, candidates: list[_Candidate], results) -> IngestSummary:
+        """The run's clips and rejects in run order (raises :class:`IngestError` when no clip is usable)."""
+        events = heapq.merge(self.listing_rejects, ((c.key, r) for c, r in zip(candidates, results)),
+                             key=lambda event: event[0])
+        with atomic.atomic_directory(self.root) as tmp:
+            output = _Output(self.config, self.summary, tmp)
+            for _, result in events:
+                if isinstance(result, dict):
+                    output.reject(result)
+                else:
+                    output.clip(result.meta(), result.pixels, result.truth_writer())
+            output.close()
+        return self.summary
+
+    def write_part(self, shard_index: int, num_shards: int, candidates: list[_Candidate], results
+                   ) -> tuple[dict, IngestSummary]:
+        """This shard's clips into ``out_dir/ingest-shard-IIIII-of-NNNNN`` (frames and truth of every clip
+        long enough to keep). The part's frames are lossless whatever ``ingest.frame_codec`` says:
+        the merge compresses them once, as the single run does, so that a lossy codec is applied
+        once and gives the single run's bytes."""
+        config, summary, events = self.config, self.summary, []
+        with atomic.atomic_directory(contract.ClipsLayout(self.root).part(shard_index, num_shards)) as tmp:
+            layout = contract.ClipsLayout(tmp)
+            writer = zarr_stores.FrameStoreWriter(layout.frames, *config.frame_size, zarr_stores.LOSSLESS)
+            truth = {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}
+            for result in results:
+                if isinstance(result, dict):
+                    events.append({"reject": result})
+                    summary.rejected[result["reason"]] += 1
+                    continue
+                event = {"clip": result.meta(), "offset": None}
+                if len(result.frames) > config.future_offset:
+                    event["offset"] = writer.append(result.frames)
+                    if result.truth is not None:
+                        append_truth_rows(result.clip_id, result.truth, truth)
+                    summary.n_clips += 1
+                    summary.n_frames += len(result.frames)
+                events.append(event)
+            writer.close()
+            contract.write_table(layout.ground_truth, "ground_truth", truth)
+        return {"events": events}, summary
+
+    def read_part(self, record: dict, num_shards: int) -> Iterator[_PartClip | dict]:
+        layout = contract.ClipsLayout(contract.ClipsLayout(self.root).part(record["shard_index"], num_shards))
+        frames = zarr_stores.open_frames(layout.frames)
+        truth = _truth_by_clip(layout.ground_truth)
+        for event in record["events"]:
+            if "reject" in event:
+                yield event["reject"]
+                continue
+            meta, start = event["clip"], event["offset"]
+            yield _PartClip(meta, lambda a=start, n=meta["n_frames"]: frames[a:a + n], truth.get(meta["clip_id"]))
 
 
 def run_ingest(config: IngestConfig, out_dir: Path, base_dir: Path = Path("."), shard_index: int = 0,
-               num_shards: int = 1) -> IngestSummary:
+               num_shards: int = 1, merge: bool = False) -> IngestSummary:
     """Ingest every clip of ``config.source`` (or of the ``config.sources`` mix) into ``out_dir``, atomically.
 
     Relative paths in ``config`` are taken relative to ``base_dir`` (the repository root).
     Raises :class:`IngestError` when no clip is usable. With ``num_shards`` > 1 this job makes
     only every ``num_shards``-th clip of the listing and writes them as its part of ``out_dir``
-    (a folder ``ingest-shard-IIIII-of-NNNNN`` and its record); :func:`merge_ingest` then writes
-    what the single run writes.
+    (a folder ``ingest-shard-IIIII-of-NNNNN`` and its record); with ``merge``, the parts are
+    written as the single run writes them (:mod:`hrp_pipeline.per_clip`; a
+    :class:`~hrp_pipeline.shards.ShardError` when a part is missing, duplicated, or from another
+    listing or other params).
     """
-    summary = IngestSummary("+".join(config.source_names))
-    candidates, listing_rejects = _list_candidates(config, Path(base_dir), summary)
-    if num_shards > 1:
-        return _run_shard(config, candidates, listing_rejects, Path(out_dir), Path(base_dir), shard_index,
-                          num_shards, summary)
-    with atomic.atomic_directory(Path(out_dir)) as tmp:
-        output = _Output(config, summary, tmp)
-        for _, clip, reject in _events(config, candidates, listing_rejects, Path(base_dir)):
-            if reject is not None:
-                output.reject(reject)
-            else:
-                output.clip(_meta(clip), lambda clip=clip: clip.frames,
-                            None if clip.truth is None else partial(append_truth_rows, clip.clip_id, clip.truth))
-        output.close()
-    return summary
-
-
-def _run_shard(config: IngestConfig, candidates: list[_Candidate], listing_rejects: list, out_dir: Path,
-               base_dir: Path, shard_index: int, num_shards: int, summary: IngestSummary) -> IngestSummary:
-    """This shard's clips into ``out_dir/ingest-shard-IIIII-of-NNNNN`` (frames and truth of every clip
-    long enough to keep) and its record, each event with its place in the run. The part's frames
-    are lossless whatever ``ingest.frame_codec`` says: the merge compresses them once, as the
-    single run does, so that a lossy codec is applied once and gives the single run's bytes."""
-    mine = shard_of(candidates, shard_index, num_shards)
-    listed = listing_rejects if shard_index == 0 else []  # the listing's rejects: shard 0 keeps them
-    events = []
-    with atomic.atomic_directory(contract.ClipsLayout(out_dir).part(shard_index, num_shards)) as tmp:
-        layout = contract.ClipsLayout(tmp)
-        writer = zarr_stores.FrameStoreWriter(layout.frames, *config.frame_size, zarr_stores.LOSSLESS)
-        truth = {name: [] for name in contract.GROUND_TRUTH_SCHEMA.names}
-        for key, clip, reject in _events(config, mine, listed, base_dir):
-            if reject is not None:
-                events.append({"key": key, "reject": reject})
-                summary.rejected[reject["reason"]] += 1
-                continue
-            stored = len(clip.frames) > config.future_offset
-            event = {"key": key, "clip": _meta(clip), "offset": None}
-            if stored:
-                event["offset"] = writer.append(clip.frames)
-                if clip.truth is not None:
-                    append_truth_rows(clip.clip_id, clip.truth, truth)
-                summary.n_clips += 1
-                summary.n_frames += len(clip.frames)
-            events.append(event)
-        writer.close()
-        contract.write_table(layout.ground_truth, "ground_truth", truth)
-    write_record(out_dir, "ingest", shard_index, num_shards, _fingerprint(config, candidates, listing_rejects),
-                 {"keys": [list(c.key) for c in mine], "ego4d_filtered": summary.ego4d_filtered, "events": events})
-    return summary
-
-
-def merge_ingest(config: IngestConfig, out_dir: Path, num_shards: int, base_dir: Path = Path(".")) -> IngestSummary:
-    """The parts of a ``num_shards`` job array in ``out_dir`` as the single run's output (atomically).
-
-    Raises :class:`~hrp_pipeline.shards.ShardError` when a part is missing, duplicated, or from
-    another listing or other params than this merge's; :class:`IngestError` when no clip is usable.
-    """
-    out_dir = Path(out_dir)
-    summary = IngestSummary("+".join(config.source_names))
-    candidates, listing_rejects = _list_candidates(config, Path(base_dir), summary)
-    records = read_records(out_dir, "ingest", num_shards, _fingerprint(config, candidates, listing_rejects),
-                           "hrp-pipeline ingest")
-    check_partition([map(str, r["keys"]) for r in records], [str(list(c.key)) for c in candidates], "candidate clip")
-    events = sorted(((tuple(e["key"]), r["shard_index"], e) for r in records for e in r["events"]),
-                    key=lambda item: item[0])
-    parts = {i: contract.ClipsLayout(contract.ClipsLayout(out_dir).part(i, num_shards)) for i in range(num_shards)}
-    frames = {i: zarr_stores.open_frames(layout.frames) for i, layout in parts.items()}
-    truth = {i: _truth_by_clip(layout.ground_truth) for i, layout in parts.items()}
-    with atomic.atomic_directory(out_dir) as tmp:
-        output = _Output(config, summary, tmp)
-        for _, shard, event in events:
-            if "reject" in event:
-                output.reject(event["reject"])
-                continue
-            meta, start = event["clip"], event["offset"]
-            rows = truth[shard].get(meta["clip_id"])
-            output.clip(meta, lambda s=shard, a=start, n=meta["n_frames"]: frames[s][a:a + n],
-                        None if rows is None else partial(_extend, rows))
-        output.close()
-    return summary
+    return per_clip.run(_IngestStage(config, out_dir, base_dir), shard_index, num_shards, merge)
 
 
 def _truth_by_clip(path: Path) -> dict[str, dict[str, list]]:
