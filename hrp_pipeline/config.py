@@ -2,16 +2,19 @@
 
 Library code never opens ``params.yaml``; a stage reads it once (:func:`load_params`) and builds
 its config with :func:`from_mapping`, which rejects unknown keys so that a typo fails loudly
-instead of silently running the default.
+instead of silently running the default. A section is a :func:`section` dataclass whose fields
+declare their own constraints (``steps: Annotated[int, at_least(1)] = 2000``), checked whenever
+one is built; its ``__post_init__`` keeps only the checks that relate two fields.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -47,10 +50,72 @@ def check_future_offset(value: int) -> None:
         raise ValueError(f"future_offset must be at least 1, got {value}")
 
 
+@dataclasses.dataclass(frozen=True)
+class Check:
+    """A constraint declared on one field of a params section: ``Annotated[int, at_least(1)]``."""
+
+    holds: Callable[[Any], bool]
+    expected: str  # what the message says the value must be, e.g. "must be >= 1"
+
+    def __call__(self, name: str, value: Any) -> None:
+        if not self.holds(value):
+            raise ValueError(f"{name} {self.expected}, got {value!r}")
+
+
+def at_least(low: float) -> Check:
+    return Check(lambda v: v >= low, f"must be >= {low}")
+
+
+def within(low: float, high: float, low_open: bool = True, high_open: bool = False) -> Check:
+    """``low < v <= high`` by default; the brackets of the message say which ends are open."""
+    def holds(v) -> bool:
+        return (low < v if low_open else low <= v) and (v < high if high_open else v <= high)
+    return Check(holds, f"must be in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}")
+
+
+def one_of(choices: Sequence[str]) -> Check:
+    return Check(lambda v: v in choices, f"must be one of {', '.join(choices)}")
+
+
+def all_of(choices: Sequence[str]) -> Check:
+    """A non-empty list of distinct names from ``choices``."""
+    return Check(lambda v: bool(v) and len(set(v)) == len(v) and all(x in choices for x in v),
+                 f"must be a non-empty list of distinct names of {', '.join(choices)}")
+
+
+#: A number above zero (a learning rate, a rate).
+POSITIVE = Check(lambda v: v > 0, "must be positive")
+#: A precision switch (hrp_pipeline.precision): true, false or auto.
+TRUE_FALSE_AUTO = Check(lambda v: isinstance(v, bool) or v == "auto", "must be true, false or auto")
+
+
+@functools.cache
+def _field_checks(cls: type) -> tuple[tuple[str, tuple[Check, ...]], ...]:
+    hints = typing.get_type_hints(cls, include_extras=True)
+    return tuple((f.name, tuple(m for m in getattr(hints[f.name], "__metadata__", ()) if isinstance(m, Check)))
+                 for f in dataclasses.fields(cls))
+
+
+def section(cls: type[T]) -> type[T]:
+    """``@dataclass(frozen=True)`` for a params section: every field's declared :class:`Check` runs
+    when one is built (from params.yaml or in code), then the class's own ``__post_init__``."""
+    own = cls.__dict__.get("__post_init__")
+
+    def __post_init__(self) -> None:
+        for name, checks in _field_checks(type(self)):
+            for check in checks:
+                check(name, getattr(self, name))
+        if own is not None:
+            own(self)
+
+    cls.__post_init__ = __post_init__
+    return dataclasses.dataclass(frozen=True)(cls)
+
+
 def section_with_top_level(params: Mapping[str, Any], section: str, *keys: str) -> dict[str, Any]:
     """params[section] with the top-level ``keys`` filled in, which the section itself may not set
     (a key other stages read lives at the top level only, so that it cannot differ between them)."""
-    out = dict(params.get(section) or {})
+    out = dict(as_mapping(params.get(section), section))
     for key in keys:
         if key in out:
             raise ConfigError(f"{section}.{key}: {key} is a top-level key (more than one stage reads it); set it there")
@@ -73,12 +138,29 @@ def unknown_keys(keys, known, where: str) -> str | None:
     return f"unknown {where} {noun} {', '.join(parts)}; known: {', '.join(known)}"
 
 
+def as_mapping(value: Any, where: str) -> Mapping[str, Any]:
+    """A params section as a mapping (None: empty); anything else is refused."""
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"{where} must be a mapping of keys to values, got {value!r}")
+    return value
+
+
 def load_params(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"params file {path} does not exist")
-    with path.open() as f:
-        params = yaml.safe_load(f) or {}
+    if not path.is_file():
+        raise ConfigError(f"params file {path} is not a file")
+    try:
+        params = yaml.safe_load(path.read_text()) or {}
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path} is not a text file (YAML): {err.reason} at byte {err.start}") from err
+    except yaml.YAMLError as err:
+        where = getattr(err, "problem_mark", None)
+        at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
+        raise ConfigError(f"{path} is not valid YAML{at}: {getattr(err, 'problem', None) or err}") from err
     if not isinstance(params, dict):
         raise ConfigError(f"{path} must hold a mapping at the top level")
     message = unknown_keys(params, TOP_LEVEL, "top-level")
@@ -113,7 +195,9 @@ def _convert(value: Any, annotation: Any, where: str) -> Any:
             return value
         names = " or ".join(getattr(a, "__name__", str(a)) for a in inner)
         raise ConfigError(f"{where} must be of type {names}, got {value!r}")
-    if annotation is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} must be a number, got {value!r}")
         return float(value)
     if annotation is int and isinstance(value, bool):
         raise ConfigError(f"{where} must be an integer, got {value!r}")
@@ -131,7 +215,7 @@ def result_fields(config: Any, *run_only: str) -> dict[str, Any]:
 
 def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None, where: str) -> T:
     """Build dataclass ``cls`` from a params mapping; missing keys take the field default."""
-    mapping = dict(mapping or {})
+    mapping = dict(as_mapping(mapping, where))
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     message = unknown_keys(mapping, list(fields), f"{where}")

@@ -45,6 +45,18 @@ class DamagedStoreError(RuntimeError):
         return type(self), (self.path, self.reason)
 
 
+def read_json(path: Path, kind: type = dict, allow_empty: bool = False):
+    """A JSON output of the pipeline (metrics, records) of type ``kind``, or DamagedStoreError naming it."""
+    path = Path(path)
+    try:
+        value = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError, IsADirectoryError) as err:
+        raise DamagedStoreError(path, f"not a JSON file: {type(err).__name__}") from err
+    if not isinstance(value, kind) or not (value or allow_empty):
+        raise DamagedStoreError(path, f"expected a non-empty JSON {kind.__name__}, got {type(value).__name__}")
+    return value
+
+
 # ---------------------------------------------------------------------------------------------
 # Paths. Stage outputs live under data/ (DVC-tracked, git-ignored).
 # ---------------------------------------------------------------------------------------------

@@ -90,6 +90,9 @@ def run(stage: PerClipStage, shard_index: int = 0, num_shards: int = 1, merge: b
     part missing, duplicated, stale or of other inputs or params.
     """
     shards.check_shard(shard_index, num_shards)
+    if stage.root.exists() and not stage.root.is_dir():
+        raise NotADirectoryError(f"{stage.root} (the {stage.name} output) is a file, not a folder: remove it or "
+                                 f"choose another --out")
     items = stage.items()
     fingerprint = shards.fingerprint(stage.name, *stage.fingerprint())
     if merge:

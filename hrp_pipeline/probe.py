@@ -23,13 +23,12 @@ policy's MLP may use what a linear probe misses (or fail to use what it finds).
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
 import numpy as np
 
-from hrp_pipeline.config import from_mapping
+from hrp_pipeline.config import Check, at_least, from_mapping, section
 from hrp_pipeline.sim.state import PROBE_TARGETS as TARGETS
 from hrp_pipeline.sim.state import probe_targets
 
@@ -37,21 +36,13 @@ MIN_EPISODES = 3  # folds by episode need at least this many demos
 RANDOM_PROBE_SEED = 0  # the control encoder's weights: random_encoder_like(base, this + the policies' offset)
 
 
-@dataclass(frozen=True)
+@section
 class ProbeConfig:
-    folds: int = 5  # episode folds (at most the number of demos)
-    alphas: tuple[float, ...] = (0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0)  # ridge penalties tried
-    frame_stride: int = 4  # every n-th demo frame (neighbours are nearly the same picture)
+    folds: Annotated[int, at_least(2)] = 5  # episode folds (at most the number of demos)
+    alphas: Annotated[tuple[float, ...], Check(lambda a: bool(a) and min(a) > 0, "must be positive")] = (0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0)  # ridge penalties tried
+    frame_stride: Annotated[int, at_least(1)] = 4  # every n-th demo frame (neighbours are nearly the same picture)
 
     PARAMS: ClassVar[tuple[str, ...]] = ("probe", "policy.embed_bf16", "sim.tasks")
-
-    def __post_init__(self) -> None:
-        if self.folds < 2:
-            raise ValueError(f"folds must be >= 2, got {self.folds}")
-        if not self.alphas or any(a <= 0 for a in self.alphas):
-            raise ValueError(f"alphas must be positive, got {list(self.alphas)}")
-        if self.frame_stride < 1:
-            raise ValueError(f"frame_stride must be >= 1, got {self.frame_stride}")
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> ProbeConfig:

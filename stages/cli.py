@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from stages.common import one_line_errors
 from stages import (
     base_encoder,
     demos,
@@ -29,21 +30,14 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-app.command("ingest")(ingest.main)
-app.command("detect")(detect.main)
-app.command("extract")(extract.main)
-app.command("base-encoder")(base_encoder.main)
-app.command("pretrain")(pretrain.main)
-app.command("demos")(demos.main)
-app.command("train-policy")(train_policy.main)
-app.command("evaluate")(evaluate.main)
-app.command("probe")(probe.main)
-app.command("report")(report.main)
-app.command("show-clips")(show_clips.main)
-app.command("show-labels")(show_labels.main)
-app.command("show-cameras")(show_cameras.main)
-app.command("show-results")(show_results.main)
-app.command("verify")(verify.main)
+COMMANDS = {
+    "ingest": ingest, "detect": detect, "extract": extract, "base-encoder": base_encoder, "pretrain": pretrain,
+    "demos": demos, "train-policy": train_policy, "evaluate": evaluate, "probe": probe, "report": report,
+    "show-clips": show_clips, "show-labels": show_labels, "show-cameras": show_cameras,
+    "show-results": show_results, "verify": verify,
+}
+for name, module in COMMANDS.items():
+    app.command(name)(one_line_errors(module.main))
 
 if __name__ == "__main__":
     app()

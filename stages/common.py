@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+import os
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
@@ -21,7 +24,7 @@ def user_errors(*extra: type[Exception]):
     """Print a known failure as one clear line and exit 1, instead of a traceback."""
     try:
         yield
-    except (ConfigError, SchemaVersionError, DamagedStoreError, FileNotFoundError, *extra) as err:
+    except (ConfigError, SchemaVersionError, DamagedStoreError, FileNotFoundError, NotADirectoryError, *extra) as err:
         typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from err
 
@@ -37,6 +40,42 @@ def stage_params(path: Path) -> dict:
     except ValueError as err:
         raise ConfigError(f"{path}: {err}") from err
     return params
+
+
+#: Set to 1 to see the traceback of an unexpected error instead of its one line.
+TRACEBACK_ENV = "HRP_PIPELINE_TRACEBACK"
+
+
+def one_line_errors(command: Callable) -> Callable:
+    """``command`` (a Typer command) with any exception its own checks did not name ending in one
+    line and exit code 1, like theirs, instead of a traceback; ``HRP_PIPELINE_TRACEBACK=1`` shows it."""
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        try:
+            return command(*args, **kwargs)
+        except (typer.Exit, typer.Abort, KeyboardInterrupt, SystemExit):
+            raise
+        except Exception as err:  # noqa: BLE001 - the safety net under the stages' own checks
+            if os.environ.get(TRACEBACK_ENV, "") not in ("", "0"):
+                raise
+            text = " ".join(str(err).split()) or "(no message)"
+            typer.secho(f"error: {type(err).__name__}: {text} (unexpected: {TRACEBACK_ENV}=1 shows the traceback)",
+                        fg=typer.colors.RED, err=True)
+            raise typer.Exit(1) from err
+    return wrapper
+
+
+def encoder_options(items: list[str]) -> dict[str, Path]:
+    """``--encoder name=path`` options as {name: path}; a malformed or repeated name is a ConfigError."""
+    out: dict[str, Path] = {}
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise ConfigError(f"--encoder {item!r}: expected name=path, e.g. base=models/base")
+        if name in out:
+            raise ConfigError(f"--encoder {name!r} is given twice")
+        out[name] = Path(path)
+    return out
 
 
 # Cluster job arrays: every per-clip stage (ingest, detect, extract) takes the same three options.

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOption, stage_params, user_errors
+from stages.common import ParamsOption, encoder_options, stage_params, user_errors
 
 
 def main(
@@ -28,11 +28,13 @@ def main(
     from hrp_pipeline.evaluation import format_paired, format_table, run_evaluate
     from hrp_pipeline.sim.config import SimConfig, seeds_from_params
 
-    with user_errors():
+    from hrp_pipeline.encoders.checkpoints import CheckpointError
+
+    with user_errors(CheckpointError):
         values = stage_params(params)
         config, seeds = SimConfig.from_params(values), seeds_from_params(values)
-        encoders = dict(item.split("=", 1) for item in encoder)
-        table, pairs = run_evaluate(config, seeds, {k: Path(v) for k, v in encoders.items()}, policies, metrics,
+        encoders = encoder_options(encoder)
+        table, pairs = run_evaluate(config, seeds, encoders, policies, metrics,
                                     plot_rows, chart, gifs, paired)
     typer.echo(f"MetaWorld success rate, mean ± standard error over {len(seeds)} seed(s) x "
                f"{config.eval_episodes} episodes:")

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import DEMOS_DIR
-from stages.common import ParamsOption, stage_params, user_errors
+from stages.common import ParamsOption, encoder_options, stage_params, user_errors
 
 
 def main(
@@ -28,7 +28,7 @@ def main(
     with user_errors(CheckpointError):
         values = stage_params(params)
         config, tasks = ProbeConfig.from_params(values), list(SimConfig.from_params(values).tasks)
-        encoders = {k: Path(v) for k, v in (item.split("=", 1) for item in encoder)}
+        encoders = encoder_options(encoder)
         table = run_probe(config, encoders, demos, tasks, metrics, PolicyConfig.from_params(values).embed_bf16)
     typer.echo("How well a linear read-out of the embedding finds each position (R^2 on held-out episodes):")
     typer.echo(format_probe(table, tasks))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -21,24 +20,28 @@ def main(
     """Print success rates per encoder and task, mean ± standard error, the share of the gap from no
     image to the true pose each row closes, the paired HRP-minus-base test and the probe's R^2."""
     from hrp_pipeline.evaluation import format_paired, format_table, tables_from_episodes
+    from hrp_pipeline.contract import read_json
     from hrp_pipeline.probe import format_probe
+    from stages.common import user_errors
 
     source = episodes if episodes is not None else metrics
     if not source.exists():
         typer.secho(f"error: {source} does not exist (run `dvc repro` first)", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
-    if episodes is not None:
-        table, pairs = tables_from_episodes(json.loads(episodes.read_text()))
-    else:
-        table = json.loads(metrics.read_text())
-        pairs = json.loads(paired.read_text()) if paired.exists() else {}
-    tasks = [k for k in next(iter(table.values())) if k != "average"]
-    n = next(iter(table.values()))[tasks[0]]["n"]
+    with user_errors():
+        if episodes is not None:
+            table, pairs = tables_from_episodes(read_json(episodes, list))
+        else:
+            table = read_json(metrics)
+            pairs = read_json(paired, allow_empty=True) if paired.exists() else {}
+        tasks = [k for k in next(iter(table.values())) if k != "average"]
+        n = next(iter(table.values()))[tasks[0]]["n"]
+        probes = read_json(probe, allow_empty=True) if probe.exists() else {}
     typer.echo(f"MetaWorld success rate, mean ± standard error over {n} rollouts (seeds x episodes) per task:")
     typer.echo(format_table(table, tasks))
     if pairs:
         typer.echo("Paired over (seed, start) pairs (exact McNemar, Newcombe 95% interval), then the seed-aware test:")
         typer.echo(format_paired(pairs, tasks))
-    if probe.exists() and (probes := json.loads(probe.read_text())):
+    if probes:
         typer.echo("Probe: R^2 of a ridge read-out of each position from the frozen embedding, on held-out episodes:")
         typer.echo(format_probe(probes, tasks))

@@ -2,13 +2,25 @@
 
 Beside each stage's own tests of its inputs (tests/*/test_stage.py) and the params checks of
 tests/test_cli.py, the cases here cross stages: the 100DOH checkpoint checked in the main process
-before the first frame (with worker processes too), and a damaged store named as damaged.
+before the first frame (with worker processes too), a damaged store named as damaged, params that
+are not YAML or not a mapping, values of the wrong type or out of their declared range, malformed
+options, an output path that is a file, and the safety net under them all (an unexpected error in
+one line, its traceback on request).
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
+import typer
+import yaml
+from typer.testing import CliRunner
+
+from stages.cli import app
+from stages.common import TRACEBACK_ENV, one_line_errors
+from tests.conftest import REPO
 
 from tests.detect.test_doh_detector import doh_params, short, write_checkpoint
 from tests.detect.test_stage import project  # noqa: F401 - the stage fixture
@@ -68,3 +80,114 @@ def test_a_damaged_frame_shard_is_named_as_damaged_from_a_worker_process(project
     line = one_line(detect(params))
     assert "frames.zarr is damaged" in line and "hrp-pipeline verify --repair" in line
     assert not (root / "dets").exists()
+
+
+# --- params and options: one line, before any work, whichever stage reads them ---------------------
+
+def _params(tmp_path, edit) -> Path:
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    edit(params)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params))
+    return path
+
+
+def _invoke(*args):
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+_STAGE_ARGS = {"train-policy": ["--encoder", "enc"]}  # besides --params and --out
+
+
+@pytest.mark.parametrize("stage, edit, message", [
+    ("detect", lambda p: p.update(detect="abc"), "detect must be a mapping of keys to values, got 'abc'"),
+    ("extract", lambda p: p["extract"].update(max_wrist_jump="lots"),
+     "extract.max_wrist_jump must be a number, got 'lots'"),
+    ("extract", lambda p: p["extract"].update(smoothing_polyorder=-1), "smoothing_polyorder must be >= 0, got -1"),
+    ("train-policy", lambda p: p["policy"].update(lr=-1), "lr must be positive, got -1.0"),
+    ("train-policy", lambda p: p["policy"].update(hidden=[0]), "hidden must be layer widths >= 1, got (0,)"),
+    ("train-policy", lambda p: p["policy"].update(dropout=1.5), "dropout must be in [0, 1), got 1.5"),
+    ("demos", lambda p: p["sim"].update(camera="bogus"), "camera must be one of top_cap2, topview"),
+    ("demos", lambda p: p["sim"].update(seed=-1), "seed must be >= 0, got -1"),
+    ("base-encoder", lambda p: p["encoder"]["mae"].update(decoder_heads=3),
+     "decoder_heads (3) must divide decoder_dim (128)"),
+    ("base-encoder", lambda p: p["encoder"].update(image_size=0), "image_size must be >= 16, got 0"),
+])
+def test_a_bad_param_is_one_line_naming_the_key(tmp_path, stage, edit, message):
+    params = _params(tmp_path, edit)
+    extra = [tmp_path / a if a == "enc" else a for a in _STAGE_ARGS.get(stage, [])]
+    assert message in one_line(_invoke(stage, "--params", params, "--out", tmp_path / "out", *extra))
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("text, message", [
+    ("ingest: {fps: [1,\n", "is not valid YAML at line"),
+    ("\tingest: {}\n", "is not valid YAML"),
+])
+def test_a_params_file_that_is_not_yaml_is_one_line(tmp_path, text, message):
+    path = tmp_path / "params.yaml"
+    path.write_text(text)
+    assert message in one_line(_invoke("demos", "--params", path, "--out", tmp_path / "out"))
+    path.write_bytes(b"\xff\xfe\x00binary")
+    assert "is not a text file (YAML)" in one_line(_invoke("demos", "--params", path, "--out", tmp_path / "out"))
+
+
+def test_bad_command_options_are_one_line_before_work(tmp_path):
+    params = REPO / "params.yaml"
+    line = one_line(_invoke("evaluate", "--params", params, "--encoder", "base", "--metrics", tmp_path / "m.json"))
+    assert "--encoder 'base': expected name=path" in line
+    line = one_line(_invoke("train-policy", "--params", params, "--encoder", tmp_path, "--out", tmp_path / "out",
+                            "--reference", "bogus"))
+    assert "--reference must be one of proprio, random, pose, got 'bogus'" in line
+    line = one_line(_invoke("train-policy", "--params", params, "--encoder", tmp_path, "--out", tmp_path / "out",
+                            "--task", "hammer-v3", "--task", "hammer-v3"))
+    assert "--task: tasks must be distinct names of" in line
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_text_file_as_encoder_checkpoint_is_one_line(tmp_path):
+    checkpoint = tmp_path / "mae.pth"
+    checkpoint.write_text("not a checkpoint\n")
+    params = _params(tmp_path, lambda p: p["encoder"].update(init="checkpoint", checkpoint=str(checkpoint),
+                                                             format="mae"))
+    assert "mae.pth" in one_line(_invoke("base-encoder", "--params", params, "--out", tmp_path / "out"))
+    checkpoint.write_bytes(b"")  # empty: torch raised EOFError, which click printed as just "Aborted."
+    assert "is not a readable torch checkpoint" in one_line(_invoke("base-encoder", "--params", params, "--out",
+                                                                    tmp_path / "out"))
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_output_path_that_is_a_file_is_one_line_before_work(project):
+    root, setup, detect = project
+    params = setup(ingest=short(1))
+    (root / "dets").write_text("a file where the output folder goes\n")
+    assert "is a file, not a folder" in one_line(detect(params))
+    assert (root / "dets").read_text().startswith("a file")
+
+
+def test_missing_synthetic_backgrounds_are_one_line_before_the_first_clip(tmp_path):
+    params = _params(tmp_path, lambda p: p["ingest"]["synthetic"].update(backgrounds=str(tmp_path / "photos")))
+    line = one_line(_invoke("ingest", "--params", params, "--out", tmp_path / "clips"))
+    assert "ingest.synthetic.backgrounds" in line and "is not a folder" in line
+    assert not (tmp_path / "clips").exists()
+
+
+def test_a_damaged_metrics_file_is_named_by_show_results(tmp_path):
+    metrics = tmp_path / "eval.json"
+    metrics.write_text("{not json")
+    line = one_line(_invoke("show-results", "--metrics", metrics, "--probe", tmp_path / "none.json"))
+    assert "eval.json is damaged (not a JSON file" in line
+
+
+def test_an_unexpected_error_is_one_line_and_the_traceback_on_request(monkeypatch):
+    def boom() -> None:
+        raise KeyError(101)
+
+    app = typer.Typer()
+    app.command("boom")(one_line_errors(boom))
+    app.command("other")(lambda: None)
+    result = CliRunner().invoke(app, ["boom"])
+    assert one_line(result) == f"error: KeyError: 101 (unexpected: {TRACEBACK_ENV}=1 shows the traceback)"
+    monkeypatch.setenv(TRACEBACK_ENV, "1")
+    result = CliRunner().invoke(app, ["boom"])
+    assert isinstance(result.exception, KeyError)

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
-from hrp_pipeline.config import from_mapping
+from hrp_pipeline.config import ConfigError, at_least, from_mapping, one_of, section, within
 from hrp_pipeline.data import ClipStore
 from hrp_pipeline.detect import doh_arrays, epic_hoa
 from hrp_pipeline.detect.base import ClipInfo, Detector, file_fingerprint
@@ -77,13 +77,13 @@ class EpicHoaDetector(Detector):
 DETECTORS = ("classical", "doh", "doh_arrays", "epic_hoa", "truth")
 
 
-@dataclass(frozen=True)
+@section
 class DetectConfig:
-    detector: str = "classical"  # one of DETECTORS
-    workers: int = 2  # worker processes
+    detector: Annotated[str, one_of(DETECTORS)] = "classical"
+    workers: Annotated[int, at_least(1)] = 2  # worker processes
     cache_dir: str = ".cache/detect"  # persistent per-clip cache (outside DVC outputs)
-    max_hand_box_share: float = 0.5  # any detector: a hand box over this share of the frame is dropped
-    max_implausible_share: float = 0.2  # more frames with implausible detections: the run warns
+    max_hand_box_share: Annotated[float, within(0, 1)] = 0.5  # any detector: a hand box over this share of the frame is dropped
+    max_implausible_share: Annotated[float, within(0, 1)] = 0.2  # more frames with implausible detections: the run warns
     classical: ClassicalConfig = field(default_factory=ClassicalConfig)
     doh: DohConfig = field(default_factory=DohConfig)
     doh_arrays: DohArraysConfig = field(default_factory=DohArraysConfig)
@@ -92,13 +92,6 @@ class DetectConfig:
     PARAMS: ClassVar[tuple[str, ...]] = ("detect",)
 
     def __post_init__(self) -> None:
-        if self.detector not in DETECTORS:
-            raise ValueError(f"detector must be one of {', '.join(DETECTORS)}, got {self.detector!r}")
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
-        for name in ("max_hand_box_share", "max_implausible_share"):
-            if not 0 < getattr(self, name) <= 1:
-                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
         for name in ("doh_arrays", "epic_hoa"):
             if self.detector == name and not getattr(self, name).path:
                 raise ValueError(f"detector {name!r} needs detect.{name}.path")
@@ -124,4 +117,7 @@ class DetectConfig:
 
     def cache_path(self, base_dir: Path = Path(".")) -> Path:
         path = Path(self.cache_dir)
-        return path if path.is_absolute() else Path(base_dir) / path
+        path = path if path.is_absolute() else Path(base_dir) / path
+        if path.exists() and not path.is_dir():
+            raise ConfigError(f"detect.cache_dir {path} is a file, not a folder: remove it or set another cache_dir")
+        return path

@@ -73,6 +73,9 @@ def read_checkpoint(path: str | os.PathLike) -> object:
     try:
         with torch.serialization.safe_globals(list(SAFE_GLOBALS)):
             return torch.load(path, map_location="cpu", weights_only=True)
+    except (EOFError, KeyError, ValueError, OSError) as error:  # empty, truncated or not a torch file at all
+        raise CheckpointError(f"{path} is not a readable torch checkpoint (damaged, truncated or another kind of "
+                              f"file: {type(error).__name__} {error}); download it again") from error
     except pickle.UnpicklingError as error:
         text = str(error)
         # torch's message: a long how-to, then "WeightsUnpickler error: <what was refused>".

@@ -57,13 +57,15 @@ class ExtractSummary:
             **self.coverage,
         }
 
+    def _share(self, name: str) -> float:
+        return self.n_labels.get(name, 0) / self.n_samples if self.n_samples else 0.0
+
     def lines(self) -> list[str]:
         d = self.as_dict()
         return [
             f"extract: {self.n_samples} samples from {self.n_clips} clips ({self.n_frames} frames), "
             f"{self.n_shards} shard(s); {self.clips_with_contact} clips with contact",
-            "labels: " + ", ".join(f"{name} {d[f'n_{name}_labels']} ({d[f'{name}_coverage']:.0%})"
-                                   for name in LABEL_NAMES),
+            "labels: " + ", ".join(f"{name} {d[f'n_{name}_labels']} ({self._share(name):.0%})" for name in LABEL_NAMES),
             *([f"homography on {d['homography_share']:.1%} of frame pairs; {d['n_degraded_clips']} degraded clips"]
               if self.coverage else []),
             *[f"  degraded {clip}: {why}" for clip, why in list(d.get("degraded_clips", {}).items())[:10]],

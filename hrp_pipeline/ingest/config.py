@@ -10,9 +10,10 @@ sim_play) generates that many clips (its own ``n_clips`` is then not used); a li
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
-from hrp_pipeline.config import FUTURE_OFFSET, ConfigError, check_future_offset, from_mapping, section_with_top_level
+from hrp_pipeline.config import (FUTURE_OFFSET, Check, ConfigError, as_mapping, at_least, check_future_offset,
+                                 from_mapping, one_of, section, section_with_top_level)
 from hrp_pipeline.zarr_stores import FrameCodec
 from hrp_pipeline.worlds.synthetic import SyntheticConfig
 
@@ -73,12 +74,12 @@ class Ego4DConfig:
     video_subdir: str = "v2/full_scale"  # where <video_uid>.mp4 files lie, under root
 
 
-@dataclass(frozen=True)
+@section
 class IngestConfig:
-    source: str = "synthetic"
-    fps: float = 10.0  # frames kept per second of video
+    source: Annotated[str, one_of(SOURCES)] = "synthetic"
+    fps: Annotated[float, Check(lambda v: v > 0, "must be positive")] = 10.0  # frames kept per second of video
     frame_size: tuple[int, int] = (128, 128)  # (height, width) of stored frames
-    workers: int = 2  # decoding processes for the video sources (the output does not depend on it)
+    workers: Annotated[int, at_least(1)] = 2  # decoding processes for the video sources (the output does not depend on it)
     frame_codec: str = "lossless"  # how frames.zarr stores frames: lossless | jpeg (zarr_stores.FRAME_CODECS)
     frame_quality: int = 95  # frame_codec jpeg: JPEG quality 1..100
     future_offset: int = FUTURE_OFFSET  # the label horizon k: clips with at most k frames are dropped
@@ -94,8 +95,6 @@ class IngestConfig:
 
     def __post_init__(self) -> None:
         self.frame_store_codec  # noqa: B018 - validates frame_codec and frame_quality
-        if self.source not in SOURCES:
-            raise ValueError(f"source must be one of {', '.join(SOURCES)}, got {self.source!r}")
         for entry in self.sources:
             if entry.source not in SOURCES:
                 raise ValueError(f"sources: unknown source {entry.source!r}; known: {', '.join(SOURCES)}")
@@ -112,10 +111,6 @@ class IngestConfig:
         if self.sources and 0 in split_counts(tuple(e.share for e in self.sources), self.mix_clips):
             raise ValueError(f"sources: with mix_clips {self.mix_clips} some source would get no clip; "
                              "raise mix_clips or its share")
-        if self.workers < 1:
-            raise ValueError(f"workers must be >= 1, got {self.workers}")
-        if not self.fps > 0:
-            raise ValueError(f"fps must be positive, got {self.fps}")
         if min(self.frame_size) < 16:
             raise ValueError(f"frame_size sides must be at least 16 px, got {self.frame_size}")
         if max(self.frame_size) > MAX_FRAME_SIDE:
@@ -149,10 +144,10 @@ class IngestConfig:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> IngestConfig:
-        section = section_with_top_level(params, "ingest", "future_offset")
-        synthetic = dict(section.get("synthetic") or {})
+        values = section_with_top_level(params, "ingest", "future_offset")
+        synthetic = dict(as_mapping(values.get("synthetic"), "ingest.synthetic"))
         if "frame_size" in synthetic:
             raise ConfigError("ingest.synthetic.frame_size: set ingest.frame_size instead")
-        frame_size = section.get("frame_size", list(cls.frame_size))
-        section["synthetic"] = {**synthetic, "frame_size": frame_size}
-        return from_mapping(cls, section, "ingest")
+        frame_size = values.get("frame_size", list(cls.frame_size))
+        values["synthetic"] = {**synthetic, "frame_size": frame_size}
+        return from_mapping(cls, values, "ingest")

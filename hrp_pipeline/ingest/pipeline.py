@@ -307,7 +307,21 @@ class _IngestStage(per_clip.PerClipStage[_Candidate, "_Clip | _PartClip | dict"]
         super().__init__(out_dir, config.workers)
         self.config, self.base_dir = config, Path(base_dir)
         self.summary = IngestSummary("+".join(config.source_names))
+        self._check_generators()
         self.candidates, self.listing_rejects = _list_candidates(config, self.base_dir, self.summary)
+
+    def _check_generators(self) -> None:
+        """What the generated sources will need, checked before the first clip (an IngestError)."""
+        maker = self.context()
+        try:
+            if "synthetic" in self.config.source_names and maker.synthetic.backgrounds:
+                from hrp_pipeline.worlds.photos import user_photos
+
+                user_photos(maker.synthetic.backgrounds)
+            if "sim_play" in self.config.source_names:
+                maker.sim_play  # noqa: B018 - builds (and so checks) the SimPlayConfig
+        except (ValueError, TypeError) as err:
+            raise IngestError(f"ingest: {err}") from err
 
     def items(self) -> list[_Candidate]:
         return self.candidates

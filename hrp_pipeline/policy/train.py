@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
 import numpy as np
 import safetensors.torch
@@ -33,11 +33,12 @@ import torch
 
 
 from hrp_pipeline import atomic, zarr_stores
-from hrp_pipeline.config import from_mapping, result_fields
+from hrp_pipeline.config import (POSITIVE, TRUE_FALSE_AUTO, Check, ConfigError, at_least, from_mapping, one_of,
+                                 result_fields, section, within)
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer
 from hrp_pipeline.parallel import map_in_workers
-from hrp_pipeline.precision import AUTO, announce, check_bf16, resolve_bf16
+from hrp_pipeline.precision import AUTO, announce, resolve_bf16
 from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, IMAGE, PROPRIO, BCPolicy, augment_seeds, bc_loss
 from hrp_pipeline.sim.state import POSE_DIM, pose_features
 from hrp_pipeline.training import LoopConfig, train_loop
@@ -50,34 +51,25 @@ RANDOM_ENCODER_DIR = "encoder"  # inside a ``random`` reference policy's directo
 RANDOM_ENCODER_SEED_OFFSET = 7_919  # its weights' seed: policy seed + this
 
 
-@dataclass(frozen=True)
+@section
 class PolicyConfig:
-    encoder_mode: str = "frozen"  # frozen | finetune
-    steps: int = 2000
-    batch_size: int = 64
-    lr: float = 1e-4  # Adam (paper: 1e-4, weight decay 1e-4)
-    weight_decay: float = 1e-4
-    hidden: tuple[int, ...] = (512, 512)
-    dropout: float = 0.2
-    modes: int = 5
+    encoder_mode: Annotated[str, one_of(ENCODER_MODES)] = "frozen"  # frozen | finetune
+    steps: Annotated[int, at_least(1)] = 2000
+    batch_size: Annotated[int, at_least(1)] = 64
+    lr: Annotated[float, POSITIVE] = 1e-4  # Adam (paper: 1e-4, weight decay 1e-4)
+    weight_decay: Annotated[float, at_least(0)] = 1e-4
+    hidden: Annotated[tuple[int, ...], Check(lambda h: all(n >= 1 for n in h), "must be layer widths >= 1")] = (512, 512)
+    dropout: Annotated[float, within(0, 1, low_open=False, high_open=True)] = 0.2
+    modes: Annotated[int, at_least(1)] = 5
     augment: bool = True  # random resized crop + blur (finetune mode; frozen embeddings are fixed)
-    bf16: bool | str = AUTO  # finetune mode: autocast; auto | true | false (hrp_pipeline.precision)
-    embed_bf16: bool | str = AUTO  # frozen mode: the encoder embeds demos and live frames in bfloat16
-    log_every: int = 100
-    checkpoint_every: int = 1000
-    workers: int = 2  # processes training the tasks' policies at once (the policies do not depend on it)
+    bf16: Annotated[bool | str, TRUE_FALSE_AUTO] = AUTO  # finetune mode: autocast (hrp_pipeline.precision)
+    embed_bf16: Annotated[bool | str, TRUE_FALSE_AUTO] = AUTO  # frozen mode: demos and live frames embedded in bf16
+    log_every: Annotated[int, at_least(1)] = 100
+    checkpoint_every: Annotated[int, at_least(1)] = 1000
+    workers: Annotated[int, at_least(1)] = 2  # processes training tasks' policies at once (same policies for any)
 
     #: What the train_policy stages read: this section, and which tasks' policies to train.
     PARAMS: ClassVar[tuple[str, ...]] = ("policy", "sim.tasks")
-
-    def __post_init__(self) -> None:
-        check_bf16(self.bf16, "bf16")
-        check_bf16(self.embed_bf16, "embed_bf16")
-        if self.encoder_mode not in ENCODER_MODES:
-            raise ValueError(f"encoder_mode must be one of {', '.join(ENCODER_MODES)}, got {self.encoder_mode!r}")
-        for name in ("steps", "batch_size", "modes", "workers"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> PolicyConfig:
@@ -188,6 +180,20 @@ def _train_one(job: tuple) -> dict:
                                 log=logger, reference=reference)
     finally:
         logger.close()
+
+
+def check_policy_options(tasks: Sequence[str], reference: str | None, seed: int = 0) -> None:
+    """A ConfigError unless ``tasks`` are distinct MetaWorld tasks, ``reference`` one of
+    :data:`REFERENCES` (or None) and ``seed`` >= 0: the command's options, checked before work."""
+    from hrp_pipeline.sim.metaworld_env import TASKS
+
+    unknown = [t for t in tasks if t not in TASKS]
+    if not tasks or len(set(tasks)) != len(tasks) or unknown:
+        raise ConfigError(f"--task: tasks must be distinct names of {', '.join(TASKS)}, got {list(tasks)}")
+    if reference is not None and reference not in REFERENCES:
+        raise ConfigError(f"--reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
+    if seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {seed}")
 
 
 def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tasks: Sequence[str], out_dir: Path,

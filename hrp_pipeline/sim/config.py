@@ -2,24 +2,27 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
-from hrp_pipeline.config import ConfigError, from_mapping
-from hrp_pipeline.sim.metaworld_env import TASKS
+from hrp_pipeline.config import ConfigError, all_of, at_least, from_mapping, one_of, section
+from hrp_pipeline.sim.metaworld_env import ADDED_CAMERAS, STOCK_CAMERAS, TASKS
 
 
-@dataclass(frozen=True)
+#: Reference policies (hrp_pipeline.policy.train.REFERENCES; not imported: no torch here).
+REFERENCES = ("proprio", "random", "pose")
+
+
+@section
 class SimConfig:
-    tasks: tuple[str, ...] = TASKS
-    camera: str = "top_cap2"
-    image_size: int = 128  # rendered frames (square)
-    demos_per_task: int = 10
-    eval_episodes: int = 10
-    eval_batch: int = 8  # envs stepping together in each evaluation worker (outcomes do not depend on it)
-    references: tuple[str, ...] = ("proprio", "pose")  # reference policies evaluated beside base and HRP
-    seed: int = 0
-    workers: int = 2
+    tasks: Annotated[tuple[str, ...], all_of(TASKS)] = TASKS
+    camera: Annotated[str, one_of((*(c.name for c in ADDED_CAMERAS), *STOCK_CAMERAS))] = "top_cap2"
+    image_size: Annotated[int, at_least(1)] = 128  # rendered frames (square)
+    demos_per_task: Annotated[int, at_least(1)] = 10
+    eval_episodes: Annotated[int, at_least(1)] = 10
+    eval_batch: Annotated[int, at_least(1)] = 8  # envs stepping together in each evaluation worker (outcomes do not depend on it)
+    references: Annotated[tuple[str, ...], all_of(REFERENCES)] = ("proprio", "pose")  # reference policies evaluated beside base and HRP
+    seed: Annotated[int, at_least(0)] = 0
+    workers: Annotated[int, at_least(1)] = 2
 
     #: What each stage reads (dvc.yaml lists exactly these).
     DEMOS_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.demos_per_task",
@@ -27,20 +30,7 @@ class SimConfig:
     EVAL_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.eval_episodes",
                                               "sim.eval_batch", "sim.references", "sim.seed", "sim.workers",
                                               "seeds")
-    #: Reference policies (hrp_pipeline.policy.train.REFERENCES; not imported: no torch here).
-    REFERENCES: ClassVar[tuple[str, ...]] = ("proprio", "random", "pose")
-
-    def __post_init__(self) -> None:
-        unknown = [t for t in self.tasks if t not in TASKS]
-        if unknown or not self.tasks:
-            raise ValueError(f"tasks must be a non-empty list of {', '.join(TASKS)}; unknown: {unknown}")
-        unknown = [r for r in self.references if r not in self.REFERENCES]
-        if unknown or len(set(self.references)) != len(self.references):
-            raise ValueError(f"references must be distinct names of {', '.join(self.REFERENCES)}, got "
-                             f"{list(self.references)}")
-        for name in ("image_size", "demos_per_task", "eval_episodes", "eval_batch", "workers"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+    REFERENCES: ClassVar[tuple[str, ...]] = REFERENCES
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> SimConfig:
