@@ -27,6 +27,7 @@ from typing import Any
 
 import yaml
 
+from hrp_pipeline import atomic
 from hrp_pipeline.config import PAPER_LAMBDAS
 from hrp_pipeline.sim.paired import POLICY_WORDS, describe, mcnemar_view
 from hrp_pipeline.sim.state import PROBE_TARGETS
@@ -394,15 +395,19 @@ def run_report(root: Path, out: Path, labels_dir: Path | None = None, clips_dir:
     if not revisions:
         raise FileNotFoundError(f"no metrics/eval.json in {root} or its git history (run `dvc repro` first)")
     out = Path(out)
+    if out.is_dir():
+        raise IsADirectoryError(f"--out {out} is a folder; the report is a markdown file (e.g. reports/results.md)")
+    # Every input read before the first file is written: a bad one leaves nothing half-made.
+    sheet = label_sheet(labels_dir, clips_dir, n=8, columns=4) if labels_dir is not None and clips_dir is not None \
+        else None
     out.parent.mkdir(parents=True, exist_ok=True)
     figures = {"experiments": f"{out.stem}-experiments.png"}
     experiments_chart(revisions, out.parent / figures["experiments"])
     if eval_chart is not None and Path(eval_chart).exists():
         figures["eval"] = os.path.relpath(eval_chart, out.parent)
-    if labels_dir is not None and clips_dir is not None:
+    if sheet is not None:
         figures["labels"] = f"{out.stem}-labels.png"
-        write_png(label_sheet(labels_dir, clips_dir, n=8, columns=4), out.parent / figures["labels"])
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    tmp.write_text(render(revisions, figures))
-    os.replace(tmp, out)
+        write_png(sheet, out.parent / figures["labels"])
+    text = render(revisions, figures)
+    atomic.replace_atomically(out, lambda tmp: tmp.write_text(text))
     return revisions
