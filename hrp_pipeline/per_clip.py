@@ -62,11 +62,21 @@ class PerClipStage(ABC, Generic[Item, Result]):
     #: The per-item function ``work(context, job) -> result``, a module-level function (picklable).
     work: ClassVar[Any]
 
-    def process(self, items: Sequence[Item]) -> Iterator[Result]:
-        """Every item's result, in order: ``work`` in ``workers`` processes. A stage with a cache
-        overrides this to map only what it lacks."""
-        return parallel.map_in_workers(type(self).work, [self.job(item) for item in items], self.workers,
-                                       self.describe(items), unit=self.unit, context=self.context())
+    def pending(self, items: Sequence[Item]) -> Sequence[Item]:
+        """The items whose work must be done (default: all; a stage with a cache: its misses)."""
+        return items
+
+    def collect(self, items: Sequence[Item], done: Iterator[Any]) -> Iterable[Result]:
+        """Every item's result from the work ``done`` on :meth:`pending`'s items (default: that work's
+        results; a stage with a cache reads every item from it once ``done`` is consumed)."""
+        return done
+
+    def process(self, items: Sequence[Item]) -> Iterable[Result]:
+        """Every item's result, in order: ``work`` on the pending items in ``workers`` processes."""
+        todo = self.pending(items)
+        done = parallel.map_in_workers(type(self).work, [self.job(item) for item in todo], self.workers,
+                                       self.describe(todo), unit=self.unit, context=self.context())
+        return self.collect(items, done)
 
     @abstractmethod
     def write(self, items: Sequence[Item], results: Iterable[Result]) -> Any:

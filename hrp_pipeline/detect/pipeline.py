@@ -16,7 +16,6 @@ from hrp_pipeline.detect.base import ClipInfo, Detector, to_columns
 from hrp_pipeline.detect.cache import DetectionCache, cache_key
 from hrp_pipeline.detect.metrics import by_group, detection_metrics, with_source
 from hrp_pipeline.detect.types import ClipDetections
-from hrp_pipeline.parallel import map_in_workers
 
 
 #: Prefixes of the ``skipped`` reasons that mean "the detector could not tell" (frames without a
@@ -127,6 +126,7 @@ class _DetectStage(per_clip.PerClipStage[ClipInfo, _ClipResult]):
         self.clips = [ClipInfo.from_row(row) for _, row in load_clips(clips_dir).manifest.iterrows()]
         self.summary = DetectSummary(detector.name, max_implausible_share=max_implausible_share)
         self.summary.warnings.extend(detector.check_inputs(self.clips))  # before the first frame
+        self.keys: dict[str, str] = {}
 
     def items(self) -> list[ClipInfo]:
         return self.clips
@@ -142,18 +142,34 @@ class _DetectStage(per_clip.PerClipStage[ClipInfo, _ClipResult]):
     def context(self) -> _Worker:
         return _Worker(self.detector, str(self.clips_dir), str(self.cache_dir))
 
-    def process(self, clips: list[ClipInfo]) -> list[_ClipResult]:
-        cache = DetectionCache(self.cache_dir)
-        keys = {clip.clip_id: cache_key(self.detector, clip) for clip in clips}
-        misses = [clip for clip in clips if keys[clip.clip_id] not in cache]
+    @cached_property
+    def cache(self) -> DetectionCache:
+        return DetectionCache(self.cache_dir)
+
+    def key(self, clip: ClipInfo) -> str:
+        """The clip's cache key (computed once: it may hash the detector's input files)."""
+        if clip.clip_id not in self.keys:
+            self.keys[clip.clip_id] = cache_key(self.detector, clip)
+        return self.keys[clip.clip_id]
+
+    def pending(self, clips: list[ClipInfo]) -> list[ClipInfo]:
+        """The clips the cache lacks."""
+        misses = [clip for clip in clips if self.key(clip) not in self.cache]
         self.summary.cache_misses, self.summary.cache_hits = len(misses), len(clips) - len(misses)
-        desc = f"detect ({self.detector.name}): {len(misses)} clips to detect, {self.summary.cache_hits} cached"
-        jobs = [(clip, keys[clip.clip_id]) for clip in misses]
-        for _ in map_in_workers(_detect_and_cache, jobs, self.workers, desc, context=self.context()):
+        return misses
+
+    def describe(self, misses: list[ClipInfo]) -> str:
+        return f"detect ({self.detector.name}): {len(misses)} clips to detect, {self.summary.cache_hits} cached"
+
+    def job(self, clip: ClipInfo) -> tuple[ClipInfo, str]:
+        return clip, self.key(clip)
+
+    def collect(self, clips: list[ClipInfo], done) -> list[_ClipResult]:
+        for _ in done:  # the workers put each missing clip into the cache
             pass
         results = []
         for clip in clips:
-            detections = drop_implausible(cache.get(keys[clip.clip_id], clip.clip_id), clip.frame_hw,
+            detections = drop_implausible(self.cache.get(self.key(clip), clip.clip_id), clip.frame_hw,
                                           self.max_hand_box_share)
             results.append(_ClipResult(to_columns(detections), detections.skipped))
         return results
