@@ -1,7 +1,7 @@
 """Benchmark of the stages' steps on a shared CPU: alone and beside competing CPU-bound processes.
 
     .venv/bin/python benchmarks/bench_contention.py [--steps mae hrp policy embed doh]
-                                                    [--competitors 0 1 2] [--seconds 4] [--wait-policies default]
+                                                    [--competitors 0 1 2] [--seconds 4] [--openmp pipeline libgomp]
 
 Each step is what a stage repeats, at the default params (ViT-Ti/16 at 112 px, grid2 pooling):
 
@@ -18,7 +18,9 @@ OpenMP's environment applies): 2 warm-up steps, then steps for ``--seconds``; th
 median step time. Competitors are plain CPU-bound Python loops, one core each. Printed: the
 median in ms alone and the ratio beside each number of competitors (target: at most 2.5x beside
 one; 2x is a fair share of two cores), in float32 and bfloat16, with the CPU's bf16 capability.
-``--wait-policies default passive`` also measures each step with ``OMP_WAIT_POLICY=PASSIVE``.
+``--openmp`` picks OpenMP's waiting: ``pipeline`` (the default: what every command sets,
+``GOMP_SPINCOUNT`` = :data:`hrp_pipeline.threads.SPIN_COUNT`), ``libgomp`` (libgomp's own
+default, 300,000 spins), ``passive`` (``OMP_WAIT_POLICY=PASSIVE``: sleep at once).
 """
 
 from __future__ import annotations
@@ -130,11 +132,15 @@ def _child(step: str, bf16: bool, seconds: float) -> None:
 
 
 def _measure(step: str, bf16: bool, seconds: float, competitors: int, wait: str) -> dict:
+    from hrp_pipeline.threads import openmp_defaults
+
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(competitors)]
     try:
-        env = dict(os.environ)
-        if wait != "default":
-            env["OMP_WAIT_POLICY"] = wait.upper()
+        env = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")}
+        if wait == "pipeline":
+            openmp_defaults(env)
+        elif wait == "passive":
+            env["OMP_WAIT_POLICY"] = "PASSIVE"
         out = subprocess.run([sys.executable, __file__, "--child", step, "--bf16", str(int(bf16)),
                               "--seconds", str(seconds)], env=env, capture_output=True, text=True, check=True)
         return json.loads(out.stdout.strip().splitlines()[-1])
@@ -150,8 +156,8 @@ def main() -> None:
     parser.add_argument("--competitors", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--seconds", type=float, default=4.0, help="timed seconds per measurement")
     parser.add_argument("--precisions", nargs="+", choices=["fp32", "bf16"], default=["fp32", "bf16"])
-    parser.add_argument("--wait-policies", nargs="+", choices=["default", "passive", "active"], default=["default"],
-                        help="OMP_WAIT_POLICY of the measured process (default: unset)")
+    parser.add_argument("--openmp", nargs="+", choices=["pipeline", "libgomp", "passive"], default=["pipeline"],
+                        help="OpenMP waiting of the measured process (default: the pipeline's own)")
     parser.add_argument("--child", choices=STEPS, help=argparse.SUPPRESS)
     parser.add_argument("--bf16", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -167,18 +173,18 @@ def main() -> None:
           f"CPU: {precision.describe(True)}")
     print("median step time alone (ms), and the ratio beside N competing CPU-bound processes")
     others = [c for c in args.competitors if c != 0]
-    header = f"{'step':<8}{'precision':>10}{'wait':>9}{'threads':>8}{'alone ms':>10}" + "".join(
+    header = f"{'step':<8}{'precision':>10}{'openmp':>10}{'threads':>8}{'alone ms':>10}" + "".join(
         f"{f'beside {c}':>10}" for c in others)
     print(header)
     worst = 0.0
     for step in args.steps:
         for name in args.precisions:
-            for wait in args.wait_policies:
+            for wait in args.openmp:
                 alone = _measure(step, name == "bf16", args.seconds, 0, wait)
                 ratios = [_measure(step, name == "bf16", args.seconds, c, wait)["ms"] / alone["ms"] for c in others]
                 if 1 in others:
                     worst = max(worst, ratios[others.index(1)])
-                print(f"{step:<8}{name:>10}{wait:>9}{alone['threads']:>8}{alone['ms']:>10.1f}"
+                print(f"{step:<8}{name:>10}{wait:>10}{alone['threads']:>8}{alone['ms']:>10.1f}"
                       + "".join(f"{r:>9.2f}x" for r in ratios), flush=True)
     if 1 in others:
         print(f"worst ratio beside one competitor: {worst:.2f}x (target <= 2.5x)")

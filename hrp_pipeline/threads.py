@@ -8,7 +8,13 @@ pipeline cannot see (``dvc queue start -j 2``: export ``HRP_PIPELINE_JOBS=2``). 
 taken as it is, never above the cores. Each stage sets its process's threads once
 (:func:`configure`); its worker processes get theirs from :func:`for_workers`. The choice is
 set for torch (intra-op), OpenCV and the BLAS/OpenMP pools numpy and scikit-learn use.
-Measured in docs/experiments.md, section "Threads".
+
+On a shared CPU the threads of one step wait for each other at every parallel region; libgomp's
+default spin before a waiting thread sleeps (300,000 spins) lets them spin on a core another
+process needs, and a 2-thread MAE step beside one competing process ran 3-6x slower than alone.
+Every command sets ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT` before torch loads
+(:func:`openmp_defaults`, unless ``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY`` is set): measured in
+docs/experiments.md, section "Threads".
 
     >>> resolve_threads("auto", jobs=2, cores=16)
     8
@@ -25,15 +31,26 @@ import os
 import sys
 from pathlib import Path
 
-__all__ = ["AUTO", "JOBS_ENV", "apply", "available_cores", "check_threads", "configure", "for_workers",
-           "resolve_threads"]
+__all__ = ["AUTO", "JOBS_ENV", "SPIN_COUNT", "apply", "available_cores", "check_threads", "configure",
+           "for_workers", "openmp_defaults", "resolve_threads"]
 
 AUTO = "auto"
 #: Jobs beside this one that share the machine's cores and that the pipeline cannot see.
 JOBS_ENV = "HRP_PIPELINE_JOBS"
 
+#: libgomp spins before a waiting thread sleeps: a step alone as fast as with libgomp's 300,000
+#: (within the noise), beside a competing process 2x its time alone instead of 3-6x.
+SPIN_COUNT = 3000
+
 #: This process's ``threads`` param, as :func:`configure` set it (the pool's workers follow it).
 _SETTING: list = [AUTO]
+
+
+def openmp_defaults(environ=os.environ) -> None:
+    """Set ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT` unless the user chose a wait policy; must run
+    before torch (and its libgomp) loads: the command line does it first thing."""
+    if "GOMP_SPINCOUNT" not in environ and "OMP_WAIT_POLICY" not in environ:
+        environ["GOMP_SPINCOUNT"] = str(SPIN_COUNT)
 
 
 def check_threads(value: int | str) -> None:

@@ -80,3 +80,26 @@ def test_a_bad_threads_param_is_one_line_before_work(tmp_path):
     line = one_line(result)
     assert "threads must be auto or a positive integer, got 0" in line
     assert not (tmp_path / "demos").exists()
+
+
+def test_openmp_waits_briefly_unless_the_user_chose(monkeypatch):
+    env = {}
+    threads.openmp_defaults(env)
+    assert env == {"GOMP_SPINCOUNT": str(threads.SPIN_COUNT)}
+    for chosen in ({"GOMP_SPINCOUNT": "300000"}, {"OMP_WAIT_POLICY": "ACTIVE"}):
+        env = dict(chosen)
+        threads.openmp_defaults(env)
+        assert env == chosen
+
+
+def test_the_command_line_sets_openmp_before_torch_loads():
+    """In a fresh interpreter: importing the CLI sets GOMP_SPINCOUNT and does not load torch."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")}
+    out = subprocess.run([sys.executable, "-c", "import os, sys, stages.cli; "
+                          "print(os.environ['GOMP_SPINCOUNT'], 'torch' in sys.modules)"],
+                         env=env, capture_output=True, text=True, check=True).stdout.split()
+    assert out == [str(threads.SPIN_COUNT), "False"]
