@@ -18,8 +18,9 @@ OpenMP's environment applies): 2 warm-up steps, then steps for ``--seconds``; th
 median step time. Competitors are plain CPU-bound Python loops, one core each. Printed: the
 median in ms alone and the ratio beside each number of competitors (target: at most 2.5x beside
 one; 2x is a fair share of two cores), in float32 and bfloat16, with the CPU's bf16 capability.
-``--openmp`` picks OpenMP's waiting: ``pipeline`` (the default: what every command sets,
-``GOMP_SPINCOUNT`` = :data:`hrp_pipeline.threads.SPIN_COUNT`), ``libgomp`` (libgomp's own
+``--openmp`` picks OpenMP's waiting: ``pipeline`` (the default: what every command decides at
+its start, :func:`hrp_pipeline.threads.openmp_defaults`: a short spin when the machine is busy,
+libgomp's default when quiet), ``short`` (the short spin always), ``libgomp`` (libgomp's own
 default, 300,000 spins), ``passive`` (``OMP_WAIT_POLICY=PASSIVE``: sleep at once).
 """
 
@@ -113,9 +114,18 @@ def _build(step: str, bf16: bool) -> Callable[[], None]:
     return hrp
 
 
-def _child(step: str, bf16: bool, seconds: float) -> None:
+def _child(step: str, bf16: bool, seconds: float, openmp: str) -> None:
     """Measure one step in this (fresh) process and print its median step time as JSON."""
     from hrp_pipeline import threads
+
+    for key in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY"):  # decided here, before torch loads, as a command does
+        os.environ.pop(key, None)
+    if openmp == "pipeline":
+        threads.openmp_defaults()
+    elif openmp == "short":
+        os.environ["GOMP_SPINCOUNT"] = str(threads.SPIN_COUNT)
+    elif openmp == "passive":
+        os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
 
     n = threads.configure(threads.AUTO, announce=False) if step in MAIN_PROCESS else threads.for_workers(POOL)
     threads.apply(n)
@@ -131,18 +141,12 @@ def _child(step: str, bf16: bool, seconds: float) -> None:
     print(json.dumps({"ms": 1000 * statistics.median(times), "steps": len(times), "threads": n}))
 
 
-def _measure(step: str, bf16: bool, seconds: float, competitors: int, wait: str) -> dict:
-    from hrp_pipeline.threads import openmp_defaults
-
+def _measure(step: str, bf16: bool, seconds: float, competitors: int, openmp: str) -> dict:
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(competitors)]
     try:
-        env = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")}
-        if wait == "pipeline":
-            openmp_defaults(env)
-        elif wait == "passive":
-            env["OMP_WAIT_POLICY"] = "PASSIVE"
-        out = subprocess.run([sys.executable, __file__, "--child", step, "--bf16", str(int(bf16)),
-                              "--seconds", str(seconds)], env=env, capture_output=True, text=True, check=True)
+        time.sleep(0.5)  # the competitors are running when the measured process starts
+        out = subprocess.run([sys.executable, __file__, "--child", step, "--bf16", str(int(bf16)), "--openmp", openmp,
+                              "--seconds", str(seconds)], capture_output=True, text=True, check=True)
         return json.loads(out.stdout.strip().splitlines()[-1])
     finally:
         for hog in hogs:
@@ -156,13 +160,14 @@ def main() -> None:
     parser.add_argument("--competitors", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--seconds", type=float, default=4.0, help="timed seconds per measurement")
     parser.add_argument("--precisions", nargs="+", choices=["fp32", "bf16"], default=["fp32", "bf16"])
-    parser.add_argument("--openmp", nargs="+", choices=["pipeline", "libgomp", "passive"], default=["pipeline"],
+    parser.add_argument("--openmp", nargs="+", choices=["pipeline", "short", "libgomp", "passive"],
+                        default=["pipeline"],
                         help="OpenMP waiting of the measured process (default: the pipeline's own)")
     parser.add_argument("--child", choices=STEPS, help=argparse.SUPPRESS)
     parser.add_argument("--bf16", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        _child(args.child, bool(args.bf16), args.seconds)
+        _child(args.child, bool(args.bf16), args.seconds, args.openmp[0])
         return
     import torch
 

@@ -39,7 +39,9 @@ RANDOM_PROBE_SEED = 0  # the control encoder's weights: random_encoder_like(base
 @section
 class ProbeConfig:
     folds: Annotated[int, at_least(2)] = 5  # episode folds (at most the number of demos)
-    alphas: Annotated[tuple[float, ...], Check(lambda a: bool(a) and min(a) > 0, "must be positive")] = (0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0)  # ridge penalties tried
+    #: ridge penalties tried
+    alphas: Annotated[tuple[float, ...], Check(lambda a: bool(a) and min(a) > 0, "must be positive")] = (
+        0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0)
     frame_stride: Annotated[int, at_least(1)] = 4  # every n-th demo frame (neighbours are nearly the same picture)
 
     PARAMS: ClassVar[tuple[str, ...]] = ("probe", "policy.embed_bf16", "sim.tasks")

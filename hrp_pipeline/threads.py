@@ -11,10 +11,12 @@ set for torch (intra-op), OpenCV and the BLAS/OpenMP pools numpy and scikit-lear
 
 On a shared CPU the threads of one step wait for each other at every parallel region; libgomp's
 default spin before a waiting thread sleeps (300,000 spins) lets them spin on a core another
-process needs, and a 2-thread MAE step beside one competing process ran 3-6x slower than alone.
-Every command sets ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT` before torch loads
-(:func:`openmp_defaults`, unless ``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY`` is set): measured in
-docs/experiments.md, section "Threads".
+process needs, and a 2-thread MAE step beside one competing process ran 4-7x slower than alone.
+A short spin (:data:`SPIN_COUNT`) keeps that near a fair share (2x) but costs 15-30% alone. So
+every command, before torch loads, looks at the machine (:func:`openmp_defaults`): busy with
+other work (or ``HRP_PIPELINE_JOBS`` > 1), it sets ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT`;
+quiet, it leaves libgomp's default; a ``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY`` of the user's
+own is kept. Waiting changes no result, only time. Measured in docs/experiments.md, "Threads".
 
     >>> resolve_threads("auto", jobs=2, cores=16)
     8
@@ -38,18 +40,43 @@ AUTO = "auto"
 #: Jobs beside this one that share the machine's cores and that the pipeline cannot see.
 JOBS_ENV = "HRP_PIPELINE_JOBS"
 
-#: libgomp spins before a waiting thread sleeps: a step alone as fast as with libgomp's 300,000
-#: (within the noise), beside a competing process 2x its time alone instead of 3-6x.
+#: libgomp's spins before a waiting thread sleeps, on a busy machine: a 2-thread step beside a
+#: competing process 1.5-1.9x its time alone with it, against 3.7-6.7x with libgomp's 300,000.
 SPIN_COUNT = 3000
+#: Cores of other work (over a short look at /proc/stat) from which the machine counts as busy.
+BUSY_CORES = 0.5
 
 #: This process's ``threads`` param, as :func:`configure` set it (the pool's workers follow it).
 _SETTING: list = [AUTO]
 
 
-def openmp_defaults(environ=os.environ) -> None:
-    """Set ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT` unless the user chose a wait policy; must run
-    before torch (and its libgomp) loads: the command line does it first thing."""
-    if "GOMP_SPINCOUNT" not in environ and "OMP_WAIT_POLICY" not in environ:
+def busy_cores(seconds: float = 0.1, stat: Path = Path("/proc/stat")) -> float:
+    """Cores busy with work other than this (sleeping) process over ``seconds``; 0.0 where
+    /proc/stat cannot be read."""
+    import time
+
+    def sample() -> tuple[int, int]:
+        fields = [int(v) for v in stat.read_text().splitlines()[0].split()[1:]]
+        idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+        return sum(fields[:8]) - idle, sum(fields[:8])  # (busy, total), guest time is in user
+    try:
+        busy0, total0 = sample()
+        time.sleep(seconds)
+        busy1, total1 = sample()
+    except (OSError, ValueError, IndexError):
+        return 0.0
+    cores = os.cpu_count() or 1
+    return cores * (busy1 - busy0) / max(1, total1 - total0)
+
+
+def openmp_defaults(environ=os.environ, busy: float | None = None) -> None:
+    """Before torch (and its libgomp) loads: a short OpenMP spin (:data:`SPIN_COUNT`) when the
+    machine is busy with other work (``busy`` cores, default :func:`busy_cores`) or shared by
+    ``HRP_PIPELINE_JOBS`` > 1 jobs; libgomp's default when quiet; the user's own choice kept."""
+    if "GOMP_SPINCOUNT" in environ or "OMP_WAIT_POLICY" in environ:
+        return
+    shared = environ.get(JOBS_ENV, "").strip() not in ("", "0", "1")
+    if shared or (busy_cores() if busy is None else busy) >= BUSY_CORES:
         environ["GOMP_SPINCOUNT"] = str(SPIN_COUNT)
 
 

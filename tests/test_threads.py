@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
 import yaml
@@ -82,23 +84,37 @@ def test_a_bad_threads_param_is_one_line_before_work(tmp_path):
     assert not (tmp_path / "demos").exists()
 
 
-def test_openmp_waits_briefly_unless_the_user_chose(monkeypatch):
+def test_openmp_waits_briefly_on_a_busy_or_shared_machine_unless_the_user_chose():
     env = {}
-    threads.openmp_defaults(env)
+    threads.openmp_defaults(env, busy=0.0)
+    assert env == {}  # quiet: libgomp's own default
+    threads.openmp_defaults(env, busy=1.0)
     assert env == {"GOMP_SPINCOUNT": str(threads.SPIN_COUNT)}
+    env = {threads.JOBS_ENV: "2"}
+    threads.openmp_defaults(env, busy=0.0)
+    assert env["GOMP_SPINCOUNT"] == str(threads.SPIN_COUNT)
     for chosen in ({"GOMP_SPINCOUNT": "300000"}, {"OMP_WAIT_POLICY": "ACTIVE"}):
         env = dict(chosen)
-        threads.openmp_defaults(env)
+        threads.openmp_defaults(env, busy=2.0)
         assert env == chosen
 
 
-def test_the_command_line_sets_openmp_before_torch_loads():
-    """In a fresh interpreter: importing the CLI sets GOMP_SPINCOUNT and does not load torch."""
-    import os
+def test_busy_cores_reads_proc_stat(tmp_path):
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  100 0 100 800 0 0 0 0 0 0\n")
+    assert threads.busy_cores(0.0, stat) == 0.0  # no time passed between the two reads
+    assert threads.busy_cores(0.0, tmp_path / "absent") == 0.0
+    assert 0.0 <= threads.busy_cores(0.05) <= (os.cpu_count() or 1)
+
+
+def test_the_command_line_decides_openmp_before_torch_loads():
+    """In a fresh interpreter: importing the CLI on a shared machine sets GOMP_SPINCOUNT, and does
+    not load torch (libgomp reads it when torch loads)."""
     import subprocess
     import sys
 
     env = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")}
+    env[threads.JOBS_ENV] = "2"
     out = subprocess.run([sys.executable, "-c", "import os, sys, stages.cli; "
                           "print(os.environ['GOMP_SPINCOUNT'], 'torch' in sys.modules)"],
                          env=env, capture_output=True, text=True, check=True).stdout.split()
