@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import cv2
@@ -52,3 +53,13 @@ def write_params(tmp_path):
 def _quiet_ffmpeg(monkeypatch):
     # Corrupt-file tests make FFmpeg print to stderr; keep the test log readable.
     monkeypatch.setitem(os.environ, "OPENCV_FFMPEG_LOGLEVEL", "-8")
+
+
+@pytest.fixture(autouse=True)
+def _denormals_back_on():
+    """DohRunner flushes denormals process-wide (a detect process's speed); a test that made one
+    must not leave that on for the next test file in the same worker (hypothesis refuses floats
+    then)."""
+    yield
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_flush_denormal(False)
