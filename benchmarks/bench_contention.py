@@ -127,8 +127,9 @@ def _child(step: str, bf16: bool, seconds: float, openmp: str) -> None:
     elif openmp == "passive":
         os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
 
-    n = threads.configure(threads.AUTO, announce=False) if step in MAIN_PROCESS else threads.for_workers(POOL)
-    threads.apply(n)
+    n = threads.configure(threads.AUTO) if step in MAIN_PROCESS else threads.for_workers(POOL)
+    if step not in MAIN_PROCESS:
+        threads.apply(n)  # as parallel's worker start does
     run = _build(step, bf16)
     for _ in range(WARMUP):
         run()

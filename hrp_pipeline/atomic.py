@@ -15,6 +15,14 @@ from contextlib import contextmanager
 from pathlib import Path
 
 
+def check_output_folder(final: Path, what: str = "") -> None:
+    """NotADirectoryError when the output folder ``final`` is a file (so checked before any work)."""
+    final = Path(final)
+    if final.exists() and not final.is_dir():
+        raise NotADirectoryError(f"{final}{f' ({what})' if what else ''} is a file, not a folder: remove it or "
+                                 f"choose another output path")
+
+
 @contextmanager
 def atomic_directory(final: Path) -> Iterator[Path]:
     """Yield a temporary sibling directory, renamed to ``final`` only if the block succeeds.
@@ -23,8 +31,7 @@ def atomic_directory(final: Path) -> Iterator[Path]:
     that a later stage could mistake for complete output.
     """
     final = Path(final)
-    if final.exists() and not final.is_dir():
-        raise NotADirectoryError(f"{final} is a file, not a folder: remove it or choose another output path")
+    check_output_folder(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)

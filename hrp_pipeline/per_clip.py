@@ -18,7 +18,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, ClassVar, Generic, TypeVar
 
-from hrp_pipeline import parallel, shards
+from hrp_pipeline import atomic, parallel, shards
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
@@ -100,9 +100,7 @@ def run(stage: PerClipStage, shard_index: int = 0, num_shards: int = 1, merge: b
     part missing, duplicated, stale or of other inputs or params.
     """
     shards.check_shard(shard_index, num_shards)
-    if stage.root.exists() and not stage.root.is_dir():
-        raise NotADirectoryError(f"{stage.root} (the {stage.name} output) is a file, not a folder: remove it or "
-                                 f"choose another --out")
+    atomic.check_output_folder(stage.root, f"the {stage.name} output")  # before any work
     items = stage.items()
     fingerprint = shards.fingerprint(stage.name, *stage.fingerprint())
     if merge:

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import torch
 
+from hrp_pipeline.config import TRUE_FALSE_AUTO
+
 __all__ = ["AUTO", "announce", "check_bf16", "cpu_bf16_features", "describe", "native_bf16", "precision_name",
            "resolve_bf16"]
 
@@ -35,8 +37,7 @@ AUTO = "auto"
 
 def check_bf16(value: bool | str, name: str = "bf16") -> None:
     """Raise ``ValueError`` unless ``value`` is ``True``, ``False`` or ``"auto"``."""
-    if not isinstance(value, bool) and value != AUTO:
-        raise ValueError(f"{name} must be true, false or auto, got {value!r}")
+    TRUE_FALSE_AUTO(name, value)
 
 
 @functools.cache

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 from pathlib import Path
 
 __all__ = ["AUTO", "JOBS_ENV", "SPIN_COUNT", "apply", "available_cores", "check_threads", "configure",
@@ -136,17 +135,12 @@ def apply(threads: int) -> None:
     threadpool_limits(limits=threads)
 
 
-def configure(setting: int | str = AUTO, announce: bool = True) -> int:
+def configure(setting: int | str = AUTO) -> int:
     """Set this process's threads from the ``threads`` param (a stage calls this once, at its
     start) and remember the setting for the stage's worker pools; returns the number."""
     threads = resolve_threads(setting)
     _SETTING[0] = setting
     apply(threads)
-    if announce:
-        why = "auto: " if setting == AUTO else "threads param, "
-        jobs = _outside_jobs()
-        print(f"threads: {threads} ({why}{available_cores()} cores"
-              f"{f' / {jobs} jobs ({JOBS_ENV})' if jobs > 1 else ''})", file=sys.stderr, flush=True)
     return threads
 
 

@@ -36,7 +36,7 @@ def stage_params(path: Path) -> dict:
 
     params = load_params(path)
     try:
-        threads.configure(params.get("threads", threads.AUTO), announce=False)
+        threads.configure(params.get("threads", threads.AUTO))
     except ValueError as err:
         raise ConfigError(f"{path}: {err}") from err
     return params

@@ -61,15 +61,15 @@ def test_each_worker_of_a_pool_computes_with_its_share(monkeypatch):
     """Real spawned workers: each reports the threads for_workers gives a pool of two."""
     before = torch.get_num_threads()
     try:
-        threads.configure(1, announce=False)
+        threads.configure(1)
         assert torch.get_num_threads() == 1
         assert list(map_in_workers(_worker_threads, [0, 1], 2, "threads")) == [1, 1]
         monkeypatch.setattr(threads, "available_cores", lambda: 4)
-        threads.configure("auto", announce=False)
+        threads.configure("auto")
         assert threads.for_workers(2) == 2
         assert list(map_in_workers(_worker_threads, [0, 1], 2, "threads")) == [2, 2]
     finally:
-        threads.configure("auto", announce=False)
+        threads.configure("auto")
         torch.set_num_threads(before)
 
 
