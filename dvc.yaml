@@ -51,6 +51,7 @@ stages:
       - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
+      - hrp_pipeline/checkpoint_files.py
     params:
       - threads
       - detect
@@ -120,6 +121,7 @@ stages:
       - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
+      - hrp_pipeline/checkpoint_files.py
     params:
       - threads
       - encoder
@@ -153,6 +155,7 @@ stages:
       - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
+      - hrp_pipeline/checkpoint_files.py
     params:
       - threads
       - pretrain
@@ -222,6 +225,7 @@ stages:
       - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
+      - hrp_pipeline/checkpoint_files.py
     params:
       - threads
       - policy
@@ -258,6 +262,7 @@ stages:
       - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
+      - hrp_pipeline/checkpoint_files.py
     params:
       - threads
       - policy
@@ -289,6 +294,7 @@ stages:
       - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
+      - hrp_pipeline/checkpoint_files.py
     params:
       - threads
       - sim.tasks
@@ -344,6 +350,7 @@ stages:
       - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
+      - hrp_pipeline/checkpoint_files.py
     params:
       - threads
       - probe
@@ -391,6 +398,7 @@ stages:
       - hrp_pipeline/threads.py
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
+      - hrp_pipeline/checkpoint_files.py
     params:
       - future_offset
       - lambda_ct

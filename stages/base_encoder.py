@@ -20,7 +20,7 @@ def main(
 ) -> None:
     """Build the base encoder (encoder.init: mae | random | checkpoint) and save it in the native format."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
-    from hrp_pipeline.encoders.checkpoints import CheckpointError
+    from hrp_pipeline.checkpoint_files import CheckpointError
     from hrp_pipeline.pretrain.config import EncoderConfig
     from hrp_pipeline.pretrain.run import run_base_encoder
 

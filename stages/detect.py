@@ -28,7 +28,7 @@ def main(
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
     from hrp_pipeline.detect.config import DetectConfig
     from hrp_pipeline.detect.doh import DetectionInputError
-    from hrp_pipeline.detect.doh_net.checkpoint import CheckpointError
+    from hrp_pipeline.checkpoint_files import CheckpointError
     from hrp_pipeline.detect.pipeline import run_detect, write_detect_metrics
     from hrp_pipeline.shards import ShardError, check_shard
 

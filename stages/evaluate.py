@@ -28,7 +28,7 @@ def main(
     from hrp_pipeline.evaluation import format_paired, format_table, run_evaluate
     from hrp_pipeline.sim.config import SimConfig, seeds_from_params
 
-    from hrp_pipeline.encoders.checkpoints import CheckpointError
+    from hrp_pipeline.checkpoint_files import CheckpointError
 
     with user_errors(CheckpointError):
         values = stage_params(params)

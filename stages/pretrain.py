@@ -23,7 +23,7 @@ def main(
     """Fine-tune on the contact, hand and object labels (LayerNorms only by default); run under
     `torchrun --nproc_per_node N` for data-parallel training."""
     # Heavy imports here, not at the top: `hrp-pipeline --help` and other stages stay fast.
-    from hrp_pipeline.encoders.checkpoints import CheckpointError
+    from hrp_pipeline.checkpoint_files import CheckpointError
     from hrp_pipeline.pretrain.config import PretrainConfig
     from hrp_pipeline.pretrain.run import TRAIN_CACHE, run_pretrain
 

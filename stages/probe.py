@@ -20,7 +20,7 @@ def main(
 ) -> None:
     """Cross-validated (by episode) ridge read-outs of the object, goal and hand position from the
     embedding of every demo frame, per encoder and task, with a random-init encoder as the control."""
-    from hrp_pipeline.encoders.checkpoints import CheckpointError
+    from hrp_pipeline.checkpoint_files import CheckpointError
     from hrp_pipeline.policy.train import PolicyConfig
     from hrp_pipeline.probe import ProbeConfig, format_probe, run_probe
     from hrp_pipeline.sim.config import SimConfig

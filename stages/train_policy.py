@@ -26,7 +26,7 @@ def main(
 ) -> None:
     """Embed each task's demos with the encoder (frozen) or fine-tune it (finetune) and train a GMM
     policy per task, policy.workers tasks at a time (the same policies for any number)."""
-    from hrp_pipeline.encoders.checkpoints import CheckpointError
+    from hrp_pipeline.checkpoint_files import CheckpointError
     from hrp_pipeline.policy.train import PolicyConfig, check_policy_options, train_policies
     from hrp_pipeline.sim.config import SimConfig
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import pytest
 import yaml
 
@@ -107,3 +108,14 @@ def test_no_import_circle_and_the_library_never_imports_the_commands():
 def test_no_library_module_is_much_over_400_lines():
     sizes = {p.relative_to(ROOT).as_posix(): len(p.read_text().splitlines()) for p in (ROOT / "hrp_pipeline").rglob("*.py")}
     assert {f: n for f, n in sizes.items() if n > 430} == {}
+
+
+def test_no_two_public_classes_share_a_name():
+    """A name means one thing: two ``CheckpointError`` classes made a caller catch one and miss
+    the other (private helper classes, ``_Worker``, may repeat per module)."""
+    where: dict[str, list[str]] = {}
+    for path in sorted((ROOT / "hrp_pipeline").rglob("*.py")):
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+                where.setdefault(node.name, []).append(path.relative_to(ROOT).as_posix())
+    assert {name: files for name, files in where.items() if len(files) > 1} == {}

@@ -18,7 +18,7 @@ from hrp_pipeline.encoders.checkpoints import (
     read_native_metadata,
     save_native,
 )
-from hrp_pipeline.encoders.files import TorchScriptState, read_torchscript
+from hrp_pipeline.checkpoint_files import TorchScriptState, read_torchscript
 from hrp_pipeline.encoders.vit import (
     IMAGENET_MEAN,
     IMAGENET_STD,

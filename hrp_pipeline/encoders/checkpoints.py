@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from hrp_pipeline.encoders.files import CheckpointError, TorchScriptState, read_checkpoint
+from hrp_pipeline.checkpoint_files import CheckpointError, TorchScriptState, read_checkpoint
 from hrp_pipeline.encoders.hf import read_hf
 from hrp_pipeline.encoders.native import NATIVE_FORMAT, NATIVE_VERSION, _native_paths, read_native_metadata, save_native
 from hrp_pipeline.encoders.vit import IMAGENET_MEAN, IMAGENET_STD, VisionTransformer, resize_pos_embed

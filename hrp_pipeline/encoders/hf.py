@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from hrp_pipeline.encoders.files import CheckpointError, read_checkpoint
+from hrp_pipeline.checkpoint_files import CheckpointError, read_checkpoint
 from hrp_pipeline.encoders.vit import IMAGENET_MEAN, IMAGENET_STD
 
 __all__ = ["HF_MODEL_TYPES", "hf_files", "read_hf"]

@@ -15,7 +15,7 @@ from pathlib import Path
 import safetensors.torch
 
 from hrp_pipeline.atomic import replace_atomically
-from hrp_pipeline.encoders.files import CheckpointError
+from hrp_pipeline.checkpoint_files import CheckpointError
 from hrp_pipeline.encoders.vit import POOLS, VisionTransformer
 
 __all__ = ["NATIVE_FORMAT", "NATIVE_VERSION", "read_native_metadata", "save_native"]

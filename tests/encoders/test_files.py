@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from hrp_pipeline.encoders import CheckpointError, load_encoder
-from hrp_pipeline.encoders.files import TorchScriptState, read_checkpoint, read_torchscript
+from hrp_pipeline.checkpoint_files import TorchScriptState, read_checkpoint, read_torchscript
 from tests.encoders.test_checkpoints import (
     CASES,
     DEPTH,

@@ -20,16 +20,13 @@ from pathlib import Path
 
 import torch
 
+from hrp_pipeline.checkpoint_files import CheckpointError
 from hrp_pipeline.detect.doh_net.model import POOLING_MODES, HandObjectNet
 from hrp_pipeline.hashing import file_sha256
 
 PUBLIC_FILE = "faster_rcnn_1_8_132028.pth"
 _OPTIONAL_SUFFIX = ".num_batches_tracked"
 _SHOW = 5
-
-
-class CheckpointError(ValueError):
-    """A checkpoint file does not hold the public detector's weights as expected."""
 
 
 def where_to_get(path: Path) -> str:

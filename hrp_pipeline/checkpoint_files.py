@@ -3,7 +3,7 @@
 :func:`read_checkpoint` reads ``.safetensors``, weights-only pickles and TorchScript archives (the latter
 by hand, :func:`read_torchscript`: the archive's code is never run); anything else is refused.
 Design notes (the three kinds of file, how an archive is read): docs/design.md,
-section hrp_pipeline/encoders/files.py.
+section hrp_pipeline/checkpoint_files.py.
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ PICKLE_SUFFIXES = (".pth", ".pt", ".bin", ".ckpt")
 
 
 class CheckpointError(ValueError):
-    """A checkpoint file does not have the layout its format promises (keys, shapes, content)."""
+    """A checkpoint file does not have the layout its format promises (keys, shapes, content): the
+    project's one error for weights files, raised by the encoder loaders and the 100DOH loader alike."""
 
 
 def _numpy_safe_globals() -> list:
