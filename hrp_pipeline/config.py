@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
+import math
+import numbers
 import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
@@ -85,15 +87,44 @@ def all_of(choices: Sequence[str]) -> Check:
 
 #: A number above zero (a learning rate, a rate).
 POSITIVE = Check(lambda v: v > 0, "must be positive")
+#: A finite number above zero (a threshold in pixels, a frame rate).
+FINITE_POSITIVE = Check(lambda v: math.isfinite(v) and v > 0, "must be a finite number > 0")
+#: A finite number >= 0 (a scale where 0 turns something off).
+FINITE_AT_LEAST_0 = Check(lambda v: math.isfinite(v) and v >= 0, "must be a finite number >= 0")
+#: A probability or a share: a number in [0, 1].
+SHARE = within(0, 1, low_open=False)
+#: A text that must not be empty (a file the stage needs).
+NOT_EMPTY = Check(bool, "must not be empty")
+
+
+def sides_at_least(low: int) -> Check:
+    """A (height, width) pair of image sides, each at least ``low`` pixels."""
+    return Check(lambda v: len(v) == 2 and all(s >= low for s in v), f"must be (height, width) with sides >= {low}")
 #: A precision switch (hrp_pipeline.precision): true, false or auto.
 TRUE_FALSE_AUTO = Check(lambda v: isinstance(v, bool) or v == "auto", "must be true, false or auto")
+
+
+#: The type check of a field whose annotation is a plain scalar, for sections built in code (from
+#: params.yaml, :func:`from_mapping` has converted the value already): numpy scalars pass, bools
+#: are not numbers.
+_TYPE_CHECKS = {
+    int: Check(lambda v: isinstance(v, numbers.Integral) and not isinstance(v, bool), "must be an integer"),
+    float: Check(lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool), "must be a number"),
+    str: Check(lambda v: isinstance(v, str), "must be a string"),
+    bool: Check(lambda v: isinstance(v, bool), "must be true or false"),
+}
 
 
 @functools.cache
 def _field_checks(cls: type) -> tuple[tuple[str, tuple[Check, ...]], ...]:
     hints = typing.get_type_hints(cls, include_extras=True)
-    return tuple((f.name, tuple(m for m in getattr(hints[f.name], "__metadata__", ()) if isinstance(m, Check)))
-                 for f in dataclasses.fields(cls))
+    out = []
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        base = typing.get_args(hint)[0] if typing.get_origin(hint) is typing.Annotated else hint
+        declared = tuple(m for m in getattr(hint, "__metadata__", ()) if isinstance(m, Check))
+        out.append((f.name, ((_TYPE_CHECKS[base],) if base in _TYPE_CHECKS else ()) + declared))
+    return tuple(out)
 
 
 def section(cls: type[T]) -> type[T]:

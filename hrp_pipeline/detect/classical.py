@@ -12,10 +12,12 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
+from hrp_pipeline.config import POSITIVE, at_least, one_of, section, within
 from hrp_pipeline.data import ClipStore
 from hrp_pipeline.detect.base import ClipInfo, Detector
 from hrp_pipeline.detect.seeds import ClipColours
@@ -28,45 +30,22 @@ from hrp_pipeline.vision.skin_model import ClipSkinModel
 BOOTSTRAPS = ("none", "clusters")
 
 
-@dataclass(frozen=True)
+@section
 class ClassicalConfig:
-    max_hands: int = 2
-    min_hand_area: float = 0.01  # share of the frame a skin component needs to count as a hand
-    hand_length_ratio: float = 1.6  # wrist-to-fingertip length / widest cross-section (palm with thumb)
-    min_object_saturation: int = 130  # HSV saturation (0-255) an object pixel needs
-    min_object_area: float = 0.01  # share of the frame an object candidate needs
-    contact_margin_px: int = 2
+    max_hands: Annotated[int, at_least(1)] = 2
+    min_hand_area: Annotated[float, within(0, 1, high_open=True)] = 0.01  # share of the frame a skin component needs to count as a hand
+    hand_length_ratio: Annotated[float, POSITIVE] = 1.6  # wrist-to-fingertip length / widest cross-section (palm with thumb)
+    min_object_saturation: Annotated[int, within(0, 255, low_open=False)] = 130  # HSV saturation (0-255) an object pixel needs
+    min_object_area: Annotated[float, within(0, 1, high_open=True)] = 0.01  # share of the frame an object candidate needs
+    contact_margin_px: Annotated[int, at_least(0)] = 2
     min_contact_area: float = 0.001  # share of the frame the hand-object touching region needs
-    max_skin_share: float = 0.5  # a frame with more skin than this: cannot tell, skipped
-    max_hand_area: float = 0.3  # share of the frame a hand with its forearm may cover
-    max_object_area: float = 0.25  # share of the frame an object candidate may cover
-    min_model_frames: int = 5  # frames with plausible hands needed to learn the clip's skin colour
-    bootstrap: str = "clusters"  # none | clusters: seed hands from colour clusters when the boxes see skin everywhere
-    max_size_change: float = 0.3  # seed-cluster hands: a box's area may differ this much from the clip median
-    max_breadth_change: float = 0.15  # a hand's breadth may differ this much from the clip's median (merged, broken)
-
-    def __post_init__(self) -> None:
-        for name in ("max_skin_share", "max_hand_area", "max_object_area"):
-            if not 0 < getattr(self, name) <= 1:
-                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
-        for name in ("max_size_change", "max_breadth_change"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if self.bootstrap not in BOOTSTRAPS:
-            raise ValueError(f"bootstrap must be one of {', '.join(BOOTSTRAPS)}, got {self.bootstrap!r}")
-        if self.min_model_frames < 1:
-            raise ValueError(f"min_model_frames must be >= 1, got {self.min_model_frames}")
-        if self.max_hands < 1:
-            raise ValueError(f"max_hands must be >= 1, got {self.max_hands}")
-        for name in ("min_hand_area", "min_object_area"):
-            if not 0 < getattr(self, name) < 1:
-                raise ValueError(f"{name} must be in (0, 1), got {getattr(self, name)}")
-        if not self.hand_length_ratio > 0:
-            raise ValueError(f"hand_length_ratio must be positive, got {self.hand_length_ratio}")
-        if not 0 <= self.min_object_saturation <= 255:
-            raise ValueError(f"min_object_saturation must be in [0, 255], got {self.min_object_saturation}")
-        if self.contact_margin_px < 0:
-            raise ValueError(f"contact_margin_px must be >= 0, got {self.contact_margin_px}")
+    max_skin_share: Annotated[float, within(0, 1)] = 0.5  # a frame with more skin than this: cannot tell, skipped
+    max_hand_area: Annotated[float, within(0, 1)] = 0.3  # share of the frame a hand with its forearm may cover
+    max_object_area: Annotated[float, within(0, 1)] = 0.25  # share of the frame an object candidate may cover
+    min_model_frames: Annotated[int, at_least(1)] = 5  # frames with plausible hands needed to learn the clip's skin colour
+    bootstrap: Annotated[str, one_of(BOOTSTRAPS)] = "clusters"  # none | clusters: seed hands from colour clusters when the boxes see skin everywhere
+    max_size_change: Annotated[float, POSITIVE] = 0.3  # seed-cluster hands: a box's area may differ this much from the clip median
+    max_breadth_change: Annotated[float, POSITIVE] = 0.15  # a hand's breadth may differ this much from the clip's median (merged, broken)
 
 
 @dataclass(frozen=True)

@@ -21,10 +21,13 @@ import os
 import re
 from collections import Counter
 from collections.abc import Iterable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+
+from hrp_pipeline.config import SHARE, section
 
 from hrp_pipeline.detect.doh import DetectionInputError, frame_hands, scale_points
 from hrp_pipeline.detect.types import LEFT, RIGHT, ClipDetections, HandDetection
@@ -38,19 +41,11 @@ _SIDES = {"left": LEFT, "right": RIGHT}
 N_JOINTS = 21  # OpenPose / MediaPipe / FrankMocap hand keypoints; joint 0 is the wrist
 
 
-@dataclass(frozen=True)
+@section
 class DohArraysConfig:
     path: str = ""  # the folder of <clip_id>.npz files, relative to the repo root or absolute
-    hand_threshold: float = 0.5  # hands kept when score >= this
-    object_threshold: float = 0.5  # objects kept (and matched) when score >= this
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.path, str):
-            raise ValueError(f"path must be a string, got {self.path!r}")
-        for name in ("hand_threshold", "object_threshold"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+    hand_threshold: Annotated[float, SHARE] = 0.5  # hands kept when score >= this
+    object_threshold: Annotated[float, SHARE] = 0.5  # objects kept (and matched) when score >= this
 
 
 def _relative(clip_id: str) -> Path:

@@ -19,12 +19,13 @@ The model is loaded lazily, once per worker process, and never pickled to the wo
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 from tqdm import tqdm
 
+from hrp_pipeline.config import NOT_EMPTY, SHARE, at_least, one_of, section
 from hrp_pipeline.data import ClipStore
 from hrp_pipeline.detect import doh_arrays
 from hrp_pipeline.detect.base import ClipInfo, Detector, file_fingerprint
@@ -37,35 +38,19 @@ DEVICES = ("auto", "cpu", "cuda")
 AUTOCAST = ("none", "bf16", "fp16")
 
 
-@dataclass(frozen=True)
+@section
 class DohConfig:
-    checkpoint: str = DEFAULT_CHECKPOINT  # the public faster_rcnn_1_8_132028.pth (relative to the repo root)
-    device: str = "auto"  # auto (cuda when available) | cpu | cuda
-    batch_size: int = 4  # frames per forward pass
-    autocast: str = "none"  # none | bf16 | fp16 (GPU only): half-precision inference
-    hand_threshold: float = 0.5  # hands kept when score >= this (the demo's thresh_hand)
-    object_threshold: float = 0.5  # objects kept when score >= this (the demo's thresh_obj)
-    scale: int = 600  # shorter image side the model sees (the demo's TEST.SCALES)
-    max_size: int = 1000  # longer side at most (the demo's TEST.MAX_SIZE)
-    rois: int = 300  # proposals per frame after the RPN's NMS (the demo's TEST.RPN_POST_NMS_TOP_N)
+    checkpoint: Annotated[str, NOT_EMPTY] = DEFAULT_CHECKPOINT  # the public faster_rcnn_1_8_132028.pth (relative to the repo root)
+    device: Annotated[str, one_of(DEVICES)] = "auto"  # auto (cuda when available) | cpu | cuda
+    batch_size: Annotated[int, at_least(1)] = 4  # frames per forward pass
+    autocast: Annotated[str, one_of(AUTOCAST)] = "none"  # none | bf16 | fp16 (GPU only): half-precision inference
+    hand_threshold: Annotated[float, SHARE] = 0.5  # hands kept when score >= this (the demo's thresh_hand)
+    object_threshold: Annotated[float, SHARE] = 0.5  # objects kept when score >= this (the demo's thresh_obj)
+    scale: Annotated[int, at_least(1)] = 600  # shorter image side the model sees (the demo's TEST.SCALES)
+    max_size: Annotated[int, at_least(1)] = 1000  # longer side at most (the demo's TEST.MAX_SIZE)
+    rois: Annotated[int, at_least(1)] = 300  # proposals per frame after the RPN's NMS (the demo's TEST.RPN_POST_NMS_TOP_N)
     save_arrays: str = ""  # folder: also write <clip_id>.npz in the doh_arrays layout ("" = no)
     wrists: str = ""  # folder of <clip_id>.wrist.npz hand keypoints ("" = hand-box centres)
-
-    def __post_init__(self) -> None:
-        for name in ("checkpoint", "save_arrays", "wrists"):
-            if not isinstance(getattr(self, name), str):
-                raise ValueError(f"{name} must be a string, got {getattr(self, name)!r}")
-        if not self.checkpoint:
-            raise ValueError("checkpoint must name the public 100DOH checkpoint file")
-        if self.device not in DEVICES:
-            raise ValueError(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
-        if self.autocast not in AUTOCAST:
-            raise ValueError(f"autocast must be one of {', '.join(AUTOCAST)}, got {self.autocast!r}")
-        for name in ("batch_size", "scale", "max_size", "rois"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        self.thresholds()  # validated by the importer's config
 
     def thresholds(self) -> DohArraysConfig:
         """The importer's config with these thresholds (one conversion path, see module doc)."""

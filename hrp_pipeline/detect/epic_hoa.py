@@ -16,11 +16,13 @@ import pickle
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import DecodeError
 
+from hrp_pipeline.config import FINITE_POSITIVE, SHARE, section
 from hrp_pipeline.detect.doh import N_COLUMNS, DetectionInputError, frame_hands
 from hrp_pipeline.detect.types import ClipDetections
 
@@ -34,23 +36,12 @@ EPIC_IMAGE_HW = (256, 456)
 _FRAME_EPS = 1e-6
 
 
-@dataclass(frozen=True)
+@section
 class EpicHoaConfig:
     path: str = ""  # the folder of <video_id>.pkl files, relative to the repo root or absolute
-    video_fps: float = 50.0  # frame rate of the original videos (EPIC-100: 50 or 60)
-    hand_threshold: float = 0.5  # hands kept when score >= this (extracted down to 0.1)
-    object_threshold: float = 0.5  # objects kept when score >= this (extracted down to 0.01)
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.path, str):
-            raise ValueError(f"path must be a string, got {self.path!r}")
-        if isinstance(self.video_fps, bool) or not isinstance(self.video_fps, (int, float)) \
-                or not (math.isfinite(self.video_fps) and self.video_fps > 0):
-            raise ValueError(f"video_fps must be a positive number, got {self.video_fps!r}")
-        for name in ("hand_threshold", "object_threshold"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+    video_fps: Annotated[float, FINITE_POSITIVE] = 50.0  # frame rate of the original videos (EPIC-100: 50 or 60)
+    hand_threshold: Annotated[float, SHARE] = 0.5  # hands kept when score >= this (extracted down to 0.1)
+    object_threshold: Annotated[float, SHARE] = 0.5  # objects kept when score >= this (extracted down to 0.01)
 
 
 # --- the schema, declared in code ----------------------------------------------------------------

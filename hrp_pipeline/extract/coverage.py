@@ -16,27 +16,23 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
+
+from hrp_pipeline.config import SHARE, section
 
 
 __all__ = ["CoverageConfig", "CoverageReport", "assess_coverage", "pooled_homography_share"]
 
 
-@dataclass(frozen=True)
+@section
 class CoverageConfig:
     """Thresholds of the coverage checks (``params.yaml``: ``extract.coverage``)."""
 
-    min_homography_share: float = 0.9  # of all consecutive frame pairs in the run (and per clip)
-    min_hand_coverage: float = 0.5  # hand labels / frames t with t + k inside their clip
-    degraded_factor: float = 0.5  # a clip below this x the run's median is degraded
-
-    def __post_init__(self) -> None:
-        for name in ("min_homography_share", "min_hand_coverage", "degraded_factor"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
-            object.__setattr__(self, name, float(value))
+    min_homography_share: Annotated[float, SHARE] = 0.9  # of all consecutive frame pairs in the run (and per clip)
+    min_hand_coverage: Annotated[float, SHARE] = 0.5  # hand labels / frames t with t + k inside their clip
+    degraded_factor: Annotated[float, SHARE] = 0.5  # a clip below this x the run's median is degraded
 
 
 @dataclass

@@ -28,13 +28,14 @@ frame ``b``; it is defined up to scale and is returned normalised to ``H[2, 2] =
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Annotated
 
 import cv2
 import numpy as np
 
+from hrp_pipeline.config import FINITE_POSITIVE, at_least, section, within
 from hrp_pipeline.extract.projection import _check_h, _normalised, is_plausible
 
 __all__ = [
@@ -56,43 +57,22 @@ _RANSAC_MAX_ITERS = 2000
 _RANSAC_CONFIDENCE = 0.995
 
 
-def _is_number(value: object) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
-
-
-@dataclass(frozen=True)
+@section
 class HomographyConfig:
     """How homographies are estimated and chained (``params.yaml``: ``extract.homography``)."""
 
-    ratio: float = 0.7  # Lowe ratio test: keep a match when d1 < ratio * d2
-    ransac_px: float = 4.0  # RANSAC reprojection threshold, pixels
-    min_inliers: int = 15  # fewer matches or inliers -> no homography (never a silent identity)
-    max_features: int = 0  # cv2.SIFT_create nfeatures (0 = all)
-    mask_margin_px: int = 4  # how far around masked boxes features are also dropped
-    max_chain: int = 60  # longest chain of consecutive homographies composed
+    ratio: Annotated[float, within(0, 1, high_open=True)] = 0.7  # Lowe ratio test: keep a match when d1 < ratio * d2
+    ransac_px: Annotated[float, FINITE_POSITIVE] = 4.0  # RANSAC reprojection threshold, pixels
+    min_inliers: Annotated[int, at_least(4)] = 15  # fewer matches or inliers -> no homography (never a silent identity)
+    max_features: Annotated[int, at_least(0)] = 0  # cv2.SIFT_create nfeatures (0 = all)
+    mask_margin_px: Annotated[int, at_least(0)] = 4  # how far around masked boxes features are also dropped
+    max_chain: Annotated[int, at_least(1)] = 60  # longest chain of consecutive homographies composed
     #: SIFT contrast threshold of the last try of a frame pair the standard one (0.04) leaves
     #: without a homography (0: no such try). On a plain or codec-flattened table (MetaWorld's
     #: wood at 128 px) 0.04 finds too few keypoints; measured on 10 sim_play clips, 280 of 630
     #: pairs failed at 0.04 and 6 at 0.01, with a lower error against the true camera motion
     #: (median 0.55 against 0.70 px). Pairs that succeed at 0.04 are left as they are.
-    low_texture_contrast: float = 0.01
-
-    def __post_init__(self) -> None:
-        if not (_is_number(self.ratio) and 0.0 < self.ratio < 1.0):
-            raise ValueError(f"ratio must be a number in (0, 1), got {self.ratio!r}")
-        if not (_is_number(self.ransac_px) and math.isfinite(self.ransac_px) and self.ransac_px > 0):
-            raise ValueError(f"ransac_px must be a finite number > 0, got {self.ransac_px!r}")
-        for name, low in (("min_inliers", 4), ("max_features", 0), ("mask_margin_px", 0), ("max_chain", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-            object.__setattr__(self, name, int(value))
-        if not (_is_number(self.low_texture_contrast) and 0.0 <= self.low_texture_contrast < SIFT_CONTRAST):
-            raise ValueError(f"low_texture_contrast must be a number in [0, {SIFT_CONTRAST}) (0: off), "
-                             f"got {self.low_texture_contrast!r}")
-        object.__setattr__(self, "ratio", float(self.ratio))
-        object.__setattr__(self, "ransac_px", float(self.ransac_px))
-        object.__setattr__(self, "low_texture_contrast", float(self.low_texture_contrast))
+    low_texture_contrast: Annotated[float, within(0, SIFT_CONTRAST, low_open=False, high_open=True)] = 0.01
 
 
 @dataclass(frozen=True)

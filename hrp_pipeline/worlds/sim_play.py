@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 
+from hrp_pipeline.config import FINITE_AT_LEAST_0, SHARE, all_of, at_least, one_of, section, sides_at_least, within
 from hrp_pipeline.worlds import looks, realism
 from hrp_pipeline.worlds.realism import CODECS
 from hrp_pipeline.worlds.sim_play_scene import (
@@ -39,42 +41,23 @@ _MAX_TRIES = 30
 _MIN_CAMERA_DISTANCE = 0.55  # metres from the camera to the touched geom
 
 
-@dataclass(frozen=True)
+@section
 class SimPlayConfig:
     """``params.yaml``: ``ingest.sim_play`` (``frame_size`` is ``ingest.frame_size``)."""
 
-    n_clips: int = 10
-    frames_per_clip: int = 64
-    frame_size: tuple[int, int] = (128, 128)
-    seed: int = 0
-    tasks: tuple[str, ...] = TASKS
-    p_no_contact: float = 0.1
-    camera_motion: float = 1.0  # scales the head-like camera motion (0 = still camera)
-    codec: str = "mp4v"  # mp4v | jpeg | none, a real encode/decode round trip
-    codec_quality: int = 30  # codec jpeg: quality 1..100
+    n_clips: Annotated[int, at_least(1)] = 10
+    frames_per_clip: Annotated[int, at_least(16)] = 64
+    frame_size: Annotated[tuple[int, int], sides_at_least(32)] = (128, 128)
+    seed: Annotated[int, at_least(0)] = 0
+    tasks: Annotated[tuple[str, ...], all_of(tuple(TASK_OBJECTS))] = TASKS
+    p_no_contact: Annotated[float, SHARE] = 0.1
+    camera_motion: Annotated[float, FINITE_AT_LEAST_0] = 1.0  # scales the head-like camera motion (0 = still camera)
+    codec: Annotated[str, one_of(CODECS)] = "mp4v"  # mp4v | jpeg | none, a real encode/decode round trip
+    codec_quality: Annotated[int, within(1, 100, low_open=False)] = 30  # codec jpeg: quality 1..100
 
-    def __post_init__(self) -> None:
+    def __post_init__(self) -> None:  # the fields check themselves; lists and numpy ints are normalised
         object.__setattr__(self, "tasks", tuple(self.tasks))
         object.__setattr__(self, "frame_size", tuple(int(s) for s in self.frame_size))
-        unknown = [t for t in self.tasks if t not in TASK_OBJECTS]
-        if unknown or not self.tasks:
-            raise ValueError(f"tasks must be a non-empty list of {', '.join(TASK_OBJECTS)}, got {list(self.tasks)}")
-        if not isinstance(self.n_clips, int) or self.n_clips < 1:
-            raise ValueError(f"n_clips must be a positive integer, got {self.n_clips!r}")
-        if not isinstance(self.frames_per_clip, int) or self.frames_per_clip < 16:
-            raise ValueError(f"frames_per_clip must be an integer >= 16, got {self.frames_per_clip!r}")
-        if len(self.frame_size) != 2 or min(self.frame_size) < 32:
-            raise ValueError(f"frame_size must be (height, width) with sides >= 32, got {self.frame_size!r}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if not 0.0 <= self.p_no_contact <= 1.0:
-            raise ValueError(f"p_no_contact must be a probability in [0, 1], got {self.p_no_contact!r}")
-        if not (math.isfinite(self.camera_motion) and self.camera_motion >= 0):
-            raise ValueError(f"camera_motion must be a finite number >= 0, got {self.camera_motion!r}")
-        if self.codec not in CODECS:
-            raise ValueError(f"codec must be one of {', '.join(CODECS)}, got {self.codec!r}")
-        if not 1 <= self.codec_quality <= 100:
-            raise ValueError(f"codec_quality must be in 1..100, got {self.codec_quality!r}")
 
 
 @dataclass(frozen=True)

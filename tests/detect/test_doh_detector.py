@@ -102,9 +102,9 @@ def test_a_missing_checkpoint_says_where_to_get_it(project):
 @pytest.mark.parametrize("bad, message", [
     ({"device": "tpu"}, "device must be one of"),
     ({"autocast": "int8"}, "autocast must be one of"),
-    ({"batch_size": 0}, "batch_size must be a positive integer"),
-    ({"hand_threshold": 1.5}, "hand_threshold must be a number in [0, 1]"),
-    ({"checkpoint": ""}, "checkpoint must name"),
+    ({"batch_size": 0}, "batch_size must be >= 1"),
+    ({"hand_threshold": 1.5}, "hand_threshold must be in [0, 1]"),
+    ({"checkpoint": ""}, "checkpoint must not be empty"),
 ])
 def test_doh_config_errors(bad, message):
     with pytest.raises(ValueError, match=message.replace("[", r"\[").replace("]", r"\]")):
