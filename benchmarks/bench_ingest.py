@@ -32,6 +32,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from hrp_pipeline.config import Params
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.pipeline import run_ingest
@@ -233,7 +234,7 @@ def main() -> None:
         wall = {}
         for workers in args.workers:
             params["ingest"]["workers"] = workers
-            config = IngestConfig.from_params(params)
+            config = IngestConfig.from_params(Params.of(params))
             out_dir = root / f"clips-{workers}"
             reset = _reset_peak_rss()
             rss_before = _peak_rss_mib()

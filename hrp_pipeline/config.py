@@ -1,10 +1,14 @@
-"""Params at the stage boundary: ``params.yaml`` sections into frozen, validated dataclasses.
+"""Params at the stage boundary: ``params.yaml`` into one checked tree of frozen dataclasses.
 
-Library code never opens ``params.yaml``; a stage reads it once (:func:`load_params`) and builds
-its config with :func:`from_mapping`, which rejects unknown keys so that a typo fails loudly
-instead of silently running the default. A section is a :func:`section` dataclass whose fields
-declare their own constraints (``steps: Annotated[int, at_least(1)] = 2000``), checked whenever
-one is built; its ``__post_init__`` keeps only the checks that relate two fields.
+Library code never opens ``params.yaml``. A stage reads it once, in one call (:meth:`Params.load`):
+unknown top-level keys are refused, the keys more than one stage reads are typed and checked
+(:class:`TopLevel`, each defined once here), and the stage takes its part of the tree with its
+section's ``from_params(params)`` (:meth:`Params.part`), which rejects unknown keys so that a typo
+fails loudly instead of silently running the default. Sections are built when a stage takes them,
+so that a stage imports (and its dvc.yaml deps list) only its own config modules. A section is a
+:func:`section` dataclass whose fields declare their own constraints (``steps: Annotated[int,
+at_least(1)] = 2000``), checked whenever one is built; its ``__post_init__`` keeps only the checks
+that relate two fields.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import yaml
 
@@ -29,27 +33,14 @@ class ConfigError(ValueError):
     """A params.yaml value is missing, unknown or invalid."""
 
 
-# The top-level keys of params.yaml: one section per stage (or group of stages) and the keys more
-# than one stage reads. tests/test_cli.py checks this against params.yaml and dvc.yaml.
-TOP_LEVEL = (
-    "future_offset", "ingest", "detect", "extract", "lambda_ct", "lambda_hand", "lambda_obj", "finetune_scheme",
-    "seeds", "encoder", "pretrain", "sim", "probe", "policy", "threads",
-)
-#: The top-level keys every compute stage reads besides its own (report reads none of them).
-RUN_PARAMS = ("threads",)
-
-
-# Keys more than one stage reads, defined once (their defaults and checks).
-#: The label horizon k (frames): the hand label of frame t is the wrist at t + k; ingest drops clips
-#: with at most k frames, extract labels with it.
-FUTURE_OFFSET = 30
 #: The paper's loss weights (its section 3), the defaults of lambda_ct, lambda_hand, lambda_obj.
 PAPER_LAMBDAS = {"lambda_ct": 0.005, "lambda_hand": 0.5, "lambda_obj": 0.05}
-
-
-def check_future_offset(value: int) -> None:
-    if value < 1:
-        raise ValueError(f"future_offset must be at least 1, got {value}")
+#: Which weights HRP fine-tunes (top-level ``finetune_scheme``).
+FINETUNE_SCHEMES = ("layernorm", "all")
+#: The stage sections of params.yaml, one per stage or group of stages.
+SECTIONS = ("ingest", "detect", "extract", "encoder", "pretrain", "sim", "probe", "policy")
+#: The top-level keys every compute stage reads besides its own (report reads none of them).
+RUN_PARAMS = ("threads",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,16 +134,77 @@ def section(cls: type[T]) -> type[T]:
     return dataclasses.dataclass(frozen=True)(cls)
 
 
-def section_with_top_level(params: Mapping[str, Any], section: str, *keys: str) -> dict[str, Any]:
-    """params[section] with the top-level ``keys`` filled in, which the section itself may not set
-    (a key other stages read lives at the top level only, so that it cannot differ between them)."""
-    out = dict(as_mapping(params.get(section), section))
-    for key in keys:
-        if key in out:
-            raise ConfigError(f"{section}.{key}: {key} is a top-level key (more than one stage reads it); set it there")
-        if key in params:
-            out[key] = params[key]
-    return out
+#: The type of ``future_offset`` wherever a config holds it (the label horizon, frames).
+FutureOffset = Annotated[int, at_least(1)]
+
+
+def _threads_ok(value: Any) -> bool:
+    return value == "auto" or (isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 1)
+
+
+#: The top-level ``threads`` (hrp_pipeline.threads): auto or a number of threads per process.
+THREADS = Check(_threads_ok, "must be auto or a positive integer")
+
+
+@section
+class TopLevel:
+    """The params.yaml keys more than one stage reads, each defined once here (its type, default
+    and check). A section may not set them: they cannot differ between the stages that read them."""
+
+    #: The label horizon k (frames): the hand label of frame t is the wrist at t + k; ingest drops
+    #: clips with at most k frames, extract labels with it.
+    future_offset: FutureOffset = 30
+    threads: Annotated[int | str, THREADS] = "auto"  # threads per process (hrp_pipeline.threads)
+    #: One policy per (encoder, task, seed), each evaluated on its own starts.
+    seeds: Annotated[tuple[int, ...], Check(lambda v: bool(v) and len(set(v)) == len(v) and min(v) >= 0,
+                                            "must be a non-empty list of distinct non-negative integers")] = (0,)
+    lambda_ct: Annotated[float, at_least(0)] = PAPER_LAMBDAS["lambda_ct"]  # HRP loss weights (paper: section 3)
+    lambda_hand: Annotated[float, at_least(0)] = PAPER_LAMBDAS["lambda_hand"]
+    lambda_obj: Annotated[float, at_least(0)] = PAPER_LAMBDAS["lambda_obj"]
+    finetune_scheme: Annotated[str, one_of(FINETUNE_SCHEMES)] = "layernorm"  # which weights HRP fine-tunes
+
+
+#: Every top-level key of params.yaml: the shared keys, then the stage sections.
+TOP_LEVEL = tuple(f.name for f in dataclasses.fields(TopLevel)) + SECTIONS
+#: The label horizon's default (TopLevel.future_offset).
+FUTURE_OFFSET = TopLevel.future_offset
+
+
+@dataclasses.dataclass(frozen=True)
+class Params:
+    """params.yaml read and checked in one call (:meth:`load`): the shared keys built (``top``), the
+    stage sections kept as given until a stage takes its part (``XConfig.from_params(params)``)."""
+
+    top: TopLevel = dataclasses.field(default_factory=TopLevel)
+    sections: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def load(cls, path: str | Path) -> Params:
+        """The params file at ``path`` (every error a :class:`ConfigError` that names the file)."""
+        return cls.of(load_params(path), where=str(path))
+
+    @classmethod
+    def of(cls, mapping: Mapping[str, Any], where: str = "params") -> Params:
+        """The tree of a params mapping (as params.yaml holds it)."""
+        mapping = as_mapping(mapping, where)
+        message = unknown_keys(mapping, TOP_LEVEL, "top-level")
+        if message:
+            raise ConfigError(f"{where}: {message}")
+        try:
+            top = from_mapping(TopLevel, {k: v for k, v in mapping.items() if k not in SECTIONS}, "")
+        except ConfigError as err:
+            raise ConfigError(f"{where}: {err}") from err
+        return cls(top, {k: v for k, v in mapping.items() if k in SECTIONS})
+
+    def part(self, name: str, *shared: str) -> dict[str, Any]:
+        """Section ``name`` as a mapping, with the shared keys ``shared`` filled in from the top level
+        (the section itself may not set them)."""
+        out = dict(as_mapping(self.sections.get(name), name))
+        for key in shared:
+            if key in out:
+                raise ConfigError(f"{name}.{key}: {key} is a top-level key (more than one stage reads it); set it there")
+            out[key] = getattr(self.top, key)
+        return out
 
 
 def unknown_keys(keys, known, where: str) -> str | None:
@@ -194,9 +246,6 @@ def load_params(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path} is not valid YAML{at}: {getattr(err, 'problem', None) or err}") from err
     if not isinstance(params, dict):
         raise ConfigError(f"{path} must hold a mapping at the top level")
-    message = unknown_keys(params, TOP_LEVEL, "top-level")
-    if message:
-        raise ConfigError(f"{path}: {message}")
     return params
 
 
@@ -249,11 +298,11 @@ def from_mapping(cls: type[T], mapping: Mapping[str, Any] | None, where: str) ->
     mapping = dict(as_mapping(mapping, where))
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    message = unknown_keys(mapping, list(fields), f"{where}")
+    message = unknown_keys(mapping, list(fields), where or "top-level")
     if message:
         raise ConfigError(message)
-    kwargs = {name: _convert(value, hints[name], f"{where}.{name}") for name, value in mapping.items()}
+    kwargs = {name: _convert(value, hints[name], f"{where}.{name}" if where else name) for name, value in mapping.items()}
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as err:
-        raise ConfigError(f"{where}: {err}") from err
+        raise ConfigError(f"{where}: {err}" if where else str(err)) from err

@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, ClassVar
 
 import numpy as np
 
-from hrp_pipeline.config import Check, at_least, from_mapping, section
+from hrp_pipeline.config import Check, Params, at_least, from_mapping, section
 from hrp_pipeline.sim.state import PROBE_TARGETS as TARGETS
 from hrp_pipeline.sim.state import probe_targets
 
@@ -47,8 +47,8 @@ class ProbeConfig:
     PARAMS: ClassVar[tuple[str, ...]] = ("probe", "policy.embed_bf16", "sim.tasks")
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> ProbeConfig:
-        return from_mapping(cls, params.get("probe"), "probe")
+    def from_params(cls, params: Params) -> ProbeConfig:
+        return from_mapping(cls, params.part("probe"), "probe")
 
 
 def _ridge_predictions(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray,

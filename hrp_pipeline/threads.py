@@ -80,9 +80,11 @@ def openmp_defaults(environ=os.environ, busy: float | None = None) -> None:
 
 
 def check_threads(value: int | str) -> None:
-    """Raise ``ValueError`` unless ``value`` is ``"auto"`` or a positive integer."""
-    if value != AUTO and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
-        raise ValueError(f"threads must be auto or a positive integer, got {value!r}")
+    """Raise ``ValueError`` unless ``value`` is ``"auto"`` or a positive integer (the param's own
+    check, ``config.THREADS``)."""
+    from hrp_pipeline.config import THREADS
+
+    THREADS("threads", value)
 
 
 def _cgroup_quota(root: Path = Path("/sys/fs/cgroup")) -> float | None:

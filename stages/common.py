@@ -11,7 +11,7 @@ from typing import Annotated
 
 import typer
 
-from hrp_pipeline.config import ConfigError, load_params
+from hrp_pipeline.config import ConfigError, Params
 from hrp_pipeline.contract import DamagedStoreError, SchemaVersionError
 
 ParamsOption = Annotated[
@@ -29,16 +29,13 @@ def user_errors(*extra: type[Exception]):
         raise typer.Exit(1) from err
 
 
-def stage_params(path: Path) -> dict:
-    """params.yaml, read once by a compute stage, which also sets its process's threads from the
-    top-level ``threads`` key (:mod:`hrp_pipeline.threads`)."""
+def stage_params(path: Path) -> Params:
+    """params.yaml, read and checked once by a compute stage (:meth:`Params.load`), which also sets
+    its process's threads from the top-level ``threads`` key (:mod:`hrp_pipeline.threads`)."""
     from hrp_pipeline import threads
 
-    params = load_params(path)
-    try:
-        threads.configure(params.get("threads", threads.AUTO))
-    except ValueError as err:
-        raise ConfigError(f"{path}: {err}") from err
+    params = Params.load(path)
+    threads.configure(params.top.threads)
     return params
 
 

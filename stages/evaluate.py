@@ -26,13 +26,13 @@ def main(
     """Roll out every (encoder, task, seed) policy and the reference policies (sim.references)
     sim.eval_episodes times at fixed starts; print the table and the paired HRP-minus-base test."""
     from hrp_pipeline.evaluation import format_paired, format_table, run_evaluate
-    from hrp_pipeline.sim.config import SimConfig, seeds_from_params
+    from hrp_pipeline.sim.config import SimConfig
 
     from hrp_pipeline.checkpoint_files import CheckpointError
 
     with user_errors(CheckpointError):
         values = stage_params(params)
-        config, seeds = SimConfig.from_params(values), seeds_from_params(values)
+        config, seeds = SimConfig.from_params(values), values.top.seeds
         encoders = encoder_options(encoder)
         table, pairs = run_evaluate(config, seeds, encoders, policies, metrics,
                                     plot_rows, chart, gifs, paired)

@@ -21,10 +21,10 @@ def main(
         "reports/eval.png"),
 ) -> None:
     """Tables of the baseline, every `dvc exp` experiment of it and the workspace, like the paper's."""
-    from hrp_pipeline.config import load_params
+    from hrp_pipeline.config import Params
     from hrp_pipeline.report import run_report
 
     with user_errors():
-        load_params(params)  # the workspace's params are checked as every stage checks them
+        Params.load(params)  # the workspace's params are checked as every stage checks them
         revisions = run_report(params.parent, out, labels, clips, eval_chart)
     typer.echo(f"wrote {out}: {len(revisions)} row(s): " + ", ".join(", ".join([r.name, *r.also]) for r in revisions))

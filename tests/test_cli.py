@@ -60,7 +60,9 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     for name, keys in reads.items():
         run = RUN_PARAMS if name != "report" else ()  # every compute stage also reads how it runs
         assert sorted(stages[name]["params"]) == sorted((*keys, *run)), name
-    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    from hrp_pipeline.config import Params
+
+    params = Params.load(REPO / "params.yaml")
     IngestConfig.from_params(params)  # the shipped params are valid
     DetectConfig.from_params(params)
     ExtractConfig.from_params(params)
@@ -116,6 +118,7 @@ def test_every_params_key_is_read_by_a_stage_and_every_option_is_in_params_yaml(
     """params.yaml is the documentation of every option: nothing in it is dead (each leaf is under
     a key some stage lists, and the stage's config accepts it: unknown keys are errors) and nothing
     a stage reads is missing from it."""
+    from hrp_pipeline.config import Params
     from hrp_pipeline.detect.config import DetectConfig
     from hrp_pipeline.extract.config import ExtractConfig
     from hrp_pipeline.ingest.config import IngestConfig
@@ -135,11 +138,11 @@ def test_every_params_key_is_read_by_a_stage_and_every_option_is_in_params_yaml(
                          ("encoder", EncoderConfig), ("pretrain", PretrainConfig), ("sim", SimConfig),
                          ("policy", PolicyConfig)):
         assert not _missing_fields(cls, params[section], section, derived), section
-        cls.from_params(params)  # and nothing in the section is unknown to it
+        cls.from_params(Params.of(params))  # and nothing in the section is unknown to it
 
 
 def test_the_known_top_level_keys_are_params_yaml_s_and_a_typo_is_refused_with_its_match(tmp_path):
-    from hrp_pipeline.config import TOP_LEVEL, ConfigError, load_params
+    from hrp_pipeline.config import TOP_LEVEL, ConfigError, Params
 
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     assert sorted(TOP_LEVEL) == sorted(params)
@@ -149,7 +152,7 @@ def test_the_known_top_level_keys_are_params_yaml_s_and_a_typo_is_refused_with_i
     params["lamda_hand"] = params.pop("lambda_hand")
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
     with pytest.raises(ConfigError, match=r"unknown top-level key 'lamda_hand' \(did you mean 'lambda_hand'\?\)"):
-        load_params(tmp_path / "params.yaml")
+        Params.load(tmp_path / "params.yaml")
 
 
 @pytest.mark.parametrize("stage", ["ingest", "detect", "extract", "base-encoder", "pretrain", "demos", "train-policy",
@@ -167,7 +170,7 @@ def test_every_stage_refuses_an_unknown_top_level_key_in_one_line_before_work(st
 
 
 def test_cross_stage_keys_are_defined_once_and_params_yaml_ships_their_defaults(tmp_path):
-    from hrp_pipeline.config import FUTURE_OFFSET, PAPER_LAMBDAS, ConfigError
+    from hrp_pipeline.config import FUTURE_OFFSET, PAPER_LAMBDAS, ConfigError, Params, TopLevel
     from hrp_pipeline.extract.config import ExtractConfig
     from hrp_pipeline.ingest.config import IngestConfig
     from hrp_pipeline.pretrain.config import PretrainConfig
@@ -175,14 +178,24 @@ def test_cross_stage_keys_are_defined_once_and_params_yaml_ships_their_defaults(
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     assert params["future_offset"] == FUTURE_OFFSET == IngestConfig().future_offset == ExtractConfig().future_offset
     assert {k: params[k] for k in PAPER_LAMBDAS} == PAPER_LAMBDAS
-    lambdas = PretrainConfig.from_params(params).lambdas
+    # params.yaml ships every shared key at its one default
+    assert Params.of(params).top == TopLevel() and Params.of({}).top == TopLevel()
+    lambdas = PretrainConfig.from_params(Params.of(params)).lambdas
     assert (lambdas.ct, lambdas.hand, lambdas.obj) == tuple(PAPER_LAMBDAS.values())
+    assert PretrainConfig.from_params(Params.of({**params, "lambda_hand": 0})).lambdas.hand == 0
     for cls, section in ((IngestConfig, "ingest"), (ExtractConfig, "extract")):
-        assert cls.from_params({**params, "future_offset": 12}).future_offset == 12
+        assert cls.from_params(Params.of({**params, "future_offset": 12})).future_offset == 12
         with pytest.raises(ConfigError, match=f"{section}.future_offset: future_offset is a top-level key"):
-            cls.from_params({**params, section: {**params[section], "future_offset": 12}})
-        with pytest.raises(ValueError, match="future_offset must be at least 1"):
-            cls.from_params({**params, "future_offset": 0})
+            cls.from_params(Params.of({**params, section: {**params[section], "future_offset": 12}}))
+        with pytest.raises(ConfigError, match="future_offset must be >= 1"):
+            cls.from_params(Params.of({**params, "future_offset": 0}))
+    for key, bad, message in (("seeds", [0, 0], "seeds must be a non-empty list of distinct"),
+                              ("seeds", [True], r"seeds\[0\] must be an integer"),
+                              ("threads", 0, "threads must be auto or a positive integer"),
+                              ("finetune_scheme", "heads", "finetune_scheme must be one of layernorm, all"),
+                              ("lambda_hand", "abc", "lambda_hand must be a number")):
+        with pytest.raises(ConfigError, match=message):
+            Params.of({**params, key: bad}, where="params.yaml")
 
 
 def test_ci_runs_the_readme_test_command():

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import pytest
 
-from hrp_pipeline.config import ConfigError
+from hrp_pipeline.config import ConfigError, Params
 from hrp_pipeline.policy.train import PolicyConfig
 from hrp_pipeline.precision import (check_bf16, cpu_bf16_features, describe, native_bf16, precision_name,
                                     resolve_bf16)
@@ -57,9 +57,9 @@ def test_anything_but_true_false_auto_is_refused(bad):
 
 @pytest.mark.parametrize("value", ["auto", True, False])
 def test_every_bf16_param_takes_auto_true_false(value):
-    assert EncoderConfig.from_params({"encoder": {"bf16": value}}).bf16 == value
-    assert PretrainConfig.from_params({"pretrain": {"bf16": value}}).bf16 == value
-    config = PolicyConfig.from_params({"policy": {"bf16": value, "embed_bf16": value}})
+    assert EncoderConfig.from_params(Params.of({"encoder": {"bf16": value}})).bf16 == value
+    assert PretrainConfig.from_params(Params.of({"pretrain": {"bf16": value}})).bf16 == value
+    config = PolicyConfig.from_params(Params.of({"policy": {"bf16": value, "embed_bf16": value}}))
     assert config.bf16 == value and config.embed_bf16 == value
 
 
@@ -70,5 +70,5 @@ def test_the_defaults_are_auto():
 @pytest.mark.parametrize(("value", "message"), [("fast", "true, false or auto"), (1, "bool or str")])
 def test_a_bad_bf16_param_names_its_key(value, message):
     with pytest.raises(ConfigError, match=message) as err:
-        PolicyConfig.from_params({"policy": {"embed_bf16": value}})
+        PolicyConfig.from_params(Params.of({"policy": {"embed_bf16": value}}))
     assert "embed_bf16" in str(err.value)

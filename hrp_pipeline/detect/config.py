@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from dataclasses import field
 from pathlib import Path
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, ClassVar
 
-from hrp_pipeline.config import ConfigError, at_least, from_mapping, one_of, section, within
+from hrp_pipeline.config import ConfigError, Params, at_least, from_mapping, one_of, section, within
 from hrp_pipeline.data import ClipStore
 from hrp_pipeline.detect import doh_arrays, epic_hoa
 from hrp_pipeline.detect.base import ClipInfo, Detector, file_fingerprint
@@ -97,8 +97,8 @@ class DetectConfig:
                 raise ValueError(f"detector {name!r} needs detect.{name}.path")
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> DetectConfig:
-        return from_mapping(cls, params.get("detect"), "detect")
+    def from_params(cls, params: Params) -> DetectConfig:
+        return from_mapping(cls, params.part("detect"), "detect")
 
     def build(self, base_dir: Path = Path(".")) -> Detector:
         """The configured detector; relative paths are taken from ``base_dir``."""

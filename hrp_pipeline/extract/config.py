@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 from dataclasses import field
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, ClassVar
 
-from hrp_pipeline.config import (FUTURE_OFFSET, at_least, check_future_offset, from_mapping, one_of, section,
-                                 section_with_top_level, within)
+from hrp_pipeline.config import FUTURE_OFFSET, FutureOffset, Params, at_least, from_mapping, one_of, section, within
 from hrp_pipeline.extract.coverage import CoverageConfig
 from hrp_pipeline.extract.homography import HomographyConfig
 
@@ -16,7 +15,7 @@ SAMPLE_FRAMES = ("labelled", "all")
 
 @section
 class ExtractConfig:
-    future_offset: int = FUTURE_OFFSET  # k: the hand label of frame t is the wrist at t + k
+    future_offset: FutureOffset = FUTURE_OFFSET  # k: the hand label of frame t is the wrist at t + k
     contact_modes: Annotated[int, at_least(1)] = 5  # GMM components of the contact label
     min_contact_points: int = 10  # fewer contact points (at j, or inside frame t): contact masked
     contact_search_frames: Annotated[int, at_least(0)] = 5  # a graze at j: take the points from up to this many frames later
@@ -36,12 +35,11 @@ class ExtractConfig:
     PARAMS: ClassVar[tuple[str, ...]] = ("extract", "future_offset")
 
     def __post_init__(self) -> None:  # the fields check themselves; here what relates two of them
-        check_future_offset(self.future_offset)
         if self.min_contact_points < self.contact_modes:
             raise ValueError("min_contact_points must be >= contact_modes")
         if self.smoothing_window % 2 == 0 or self.smoothing_window <= self.smoothing_polyorder:
             raise ValueError("smoothing_window must be odd and > smoothing_polyorder")
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> ExtractConfig:
-        return from_mapping(cls, section_with_top_level(params, "extract", "future_offset"), "extract")
+    def from_params(cls, params: Params) -> ExtractConfig:
+        return from_mapping(cls, params.part("extract", "future_offset"), "extract")

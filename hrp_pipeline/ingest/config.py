@@ -10,10 +10,10 @@ sim_play) generates that many clips (its own ``n_clips`` is then not used); a li
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, ClassVar
 
-from hrp_pipeline.config import (FUTURE_OFFSET, Check, ConfigError, as_mapping, at_least, check_future_offset,
-                                 from_mapping, one_of, section, section_with_top_level)
+from hrp_pipeline.config import (FUTURE_OFFSET, Check, ConfigError, FutureOffset, Params, as_mapping, at_least,
+                                 from_mapping, one_of, section)
 from hrp_pipeline.zarr_stores import FrameCodec
 from hrp_pipeline.worlds.synthetic import SyntheticConfig
 
@@ -82,7 +82,7 @@ class IngestConfig:
     workers: Annotated[int, at_least(1)] = 2  # decoding processes for the video sources (the output does not depend on it)
     frame_codec: str = "lossless"  # how frames.zarr stores frames: lossless | jpeg (zarr_stores.FRAME_CODECS)
     frame_quality: int = 95  # frame_codec jpeg: JPEG quality 1..100
-    future_offset: int = FUTURE_OFFSET  # the label horizon k: clips with at most k frames are dropped
+    future_offset: FutureOffset = FUTURE_OFFSET  # the label horizon k: clips with at most k frames are dropped
     synthetic: SyntheticConfig = field(default_factory=SyntheticConfig)
     video_dir: VideoDirConfig = field(default_factory=VideoDirConfig)
     ego4d: Ego4DConfig = field(default_factory=Ego4DConfig)
@@ -119,7 +119,6 @@ class IngestConfig:
                 f"frame_size sides must be at most {MAX_FRAME_SIDE} px, got {self.frame_size}: the encoders read "
                 f"112-224 px, and a clip is held whole in memory, {h * w * 3 * 300 / 1e9:.1f} GB for 30 s at "
                 f"10 fps per worker at this size (docs/real-data.md, section 4: disk per 1K clips)")
-        check_future_offset(self.future_offset)
         if self.synthetic.frame_size != self.frame_size:
             raise ValueError("synthetic.frame_size is derived from ingest.frame_size; do not set it")
         if "video_dir" in self.source_names and not self.video_dir.path:
@@ -143,8 +142,8 @@ class IngestConfig:
         return [(e.source, n) for e, n in zip(self.sources, counts)]
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> IngestConfig:
-        values = section_with_top_level(params, "ingest", "future_offset")
+    def from_params(cls, params: Params) -> IngestConfig:
+        values = params.part("ingest", "future_offset")
         synthetic = dict(as_mapping(values.get("synthetic"), "ingest.synthetic"))
         if "frame_size" in synthetic:
             raise ConfigError("ingest.synthetic.frame_size: set ingest.frame_size instead")

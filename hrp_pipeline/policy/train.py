@@ -24,7 +24,7 @@ import json
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, ClassVar
 
 import numpy as np
 import safetensors.torch
@@ -33,8 +33,8 @@ import torch
 
 
 from hrp_pipeline import atomic, zarr_stores
-from hrp_pipeline.config import (POSITIVE, TRUE_FALSE_AUTO, Check, ConfigError, at_least, from_mapping, one_of,
-                                 result_fields, section, within)
+from hrp_pipeline.config import (POSITIVE, TRUE_FALSE_AUTO, Check, ConfigError, Params, at_least, from_mapping,
+                                 one_of, result_fields, section, within)
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer
 from hrp_pipeline.parallel import map_in_workers
@@ -72,8 +72,8 @@ class PolicyConfig:
     PARAMS: ClassVar[tuple[str, ...]] = ("policy", "sim.tasks")
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> PolicyConfig:
-        return from_mapping(cls, params.get("policy"), "policy")
+    def from_params(cls, params: Params) -> PolicyConfig:
+        return from_mapping(cls, params.part("policy"), "policy")
 
 
 def resolved_precision(config: PolicyConfig) -> PolicyConfig:

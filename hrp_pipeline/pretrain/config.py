@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import field
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, ClassVar
 
-from hrp_pipeline.config import (POSITIVE, TRUE_FALSE_AUTO, ConfigError, at_least, from_mapping, one_of, section,
-                                 section_with_top_level, within)
+from hrp_pipeline.config import (FINETUNE_SCHEMES, POSITIVE, TRUE_FALSE_AUTO, ConfigError, Params, at_least, from_mapping,
+                                 one_of, section, within)
 from hrp_pipeline.encoders.checkpoints import FORMATS
 from hrp_pipeline.encoders.vit import POOLS, VIT_SIZES
 from hrp_pipeline.precision import AUTO
-from hrp_pipeline.pretrain.hrp import FINETUNE_SCHEMES, Lambdas
+from hrp_pipeline.pretrain.hrp import Lambdas
 
 INITS = ("mae", "random", "checkpoint")
 
@@ -61,8 +61,8 @@ class EncoderConfig:
                 raise ValueError(f"format must be one of {', '.join(FORMATS)}, got {self.format!r}")
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> EncoderConfig:
-        return from_mapping(cls, params.get("encoder"), "encoder")
+    def from_params(cls, params: Params) -> EncoderConfig:
+        return from_mapping(cls, params.part("encoder"), "encoder")
 
 
 @section
@@ -89,10 +89,10 @@ class PretrainConfig:
             raise ValueError(f"image_size must be a multiple of 16 (or 0), got {self.image_size}")
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> PretrainConfig:
-        values = section_with_top_level(params, "pretrain", "finetune_scheme")
+    def from_params(cls, params: Params) -> PretrainConfig:
+        values = params.part("pretrain", "finetune_scheme")
         if "lambdas" in values:
             raise ConfigError("pretrain.lambdas: the loss weights are the top-level keys lambda_ct, lambda_hand, "
                               "lambda_obj (more than one stage reads them); set them there")
-        values["lambdas"] = {k: params[f"lambda_{k}"] for k in ("ct", "hand", "obj") if f"lambda_{k}" in params}
+        values["lambdas"] = {k: getattr(params.top, f"lambda_{k}") for k in ("ct", "hand", "obj")}
         return from_mapping(cls, values, "pretrain")

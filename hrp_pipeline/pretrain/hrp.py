@@ -7,10 +7,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from hrp_pipeline.config import PAPER_LAMBDAS
+from hrp_pipeline.config import FINETUNE_SCHEMES, PAPER_LAMBDAS
 from hrp_pipeline.encoders.vit import expected_layernorm_parameters, layernorm_parameters
-
-FINETUNE_SCHEMES = ("layernorm", "all")
 
 
 @dataclass(frozen=True)

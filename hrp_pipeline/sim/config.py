@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, ClassVar
 
-from hrp_pipeline.config import ConfigError, all_of, at_least, from_mapping, one_of, section
+from hrp_pipeline.config import Params, all_of, at_least, from_mapping, one_of, section
 from hrp_pipeline.sim.metaworld_env import ADDED_CAMERAS, STOCK_CAMERAS, TASKS
 
 
@@ -33,15 +33,6 @@ class SimConfig:
     REFERENCES: ClassVar[tuple[str, ...]] = REFERENCES
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> SimConfig:
-        return from_mapping(cls, params.get("sim"), "sim")
+    def from_params(cls, params: Params) -> SimConfig:
+        return from_mapping(cls, params.part("sim"), "sim")
 
-
-def seeds_from_params(params: dict[str, Any]) -> tuple[int, ...]:
-    """The top-level ``seeds``: one policy per (encoder, task, seed), each evaluated on its own
-    starts. A non-empty list of distinct non-negative integers (default ``[0]``)."""
-    seeds = params.get("seeds", [0])
-    if (not isinstance(seeds, list) or not seeds or len(set(seeds)) != len(seeds)
-            or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)):
-        raise ConfigError(f"seeds must be a non-empty list of distinct non-negative integers, got {seeds!r}")
-    return tuple(seeds)

@@ -15,6 +15,7 @@ import pandas as pd
 import pytest
 import torch
 
+from hrp_pipeline.config import Params
 from hrp_pipeline.detect.config import DetectConfig
 from hrp_pipeline.detect.doh_detector import DohConfig
 from hrp_pipeline.data import read_detections
@@ -112,5 +113,5 @@ def test_doh_config_errors(bad, message):
 
 
 def test_the_detector_is_registered_and_reads_its_params():
-    config = DetectConfig.from_params({"detect": doh_params()})
+    config = DetectConfig.from_params(Params.of({"detect": doh_params()}))
     assert config.detector == "doh" and config.doh.scale == 64 and config.doh.batch_size == 3

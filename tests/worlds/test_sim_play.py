@@ -7,7 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from hrp_pipeline import load_clips, read_ground_truth, read_rejects
-from hrp_pipeline.config import ConfigError
+from hrp_pipeline.config import ConfigError, Params
 from hrp_pipeline.worlds import sim_play, sim_play_scene
 from hrp_pipeline.ingest.config import IngestConfig, split_counts
 from hrp_pipeline.worlds.sim_play import SimPlayConfig, pose_frame, scene_for
@@ -139,7 +139,7 @@ def test_share_arithmetic():
 ])
 def test_config_errors(ingest, message):
     with pytest.raises(ConfigError) as err:
-        IngestConfig.from_params({"ingest": ingest})
+        IngestConfig.from_params(Params.of({"ingest": ingest}))
     assert message in str(err.value)
 
 
