@@ -45,6 +45,33 @@ class DamagedStoreError(RuntimeError):
         return type(self), (self.path, self.reason)
 
 
+class MismatchedInputsError(ValueError):
+    """A stage's inputs come from different runs: e.g. detections made on other clips than the
+    clips folder holds (same ids, other frames), so that every label would be silently wrong."""
+
+
+#: Schema metadata key of the detections parts and the labels' clip table: the clips they were
+#: made from, as JSON ``{clip_id: content_hash}`` (the manifest's hash of the clip's frames).
+CLIPS_KEY = "hrp_pipeline.clips"
+
+
+def clips_metadata(clip_ids, content_hashes) -> dict[str, str]:
+    """The ``extra_metadata`` of :func:`write_table` that records the clips an output was made from."""
+    return {CLIPS_KEY: json.dumps(dict(zip(map(str, clip_ids), map(str, content_hashes))), sort_keys=True)}
+
+
+def recorded_clips(path: Path) -> dict[str, str] | None:
+    """The clips a table records it was made from (:func:`clips_metadata`); None if it records none
+    (or there is no such file: a table written by hand, or by an older run)."""
+    if not Path(path).is_file():
+        return None
+    try:
+        value = (pq.read_schema(path).metadata or {}).get(CLIPS_KEY.encode())
+    except (pa.ArrowException, OSError) as err:
+        raise DamagedStoreError(Path(path), str(err).split(". ")[0]) from err
+    return None if value is None else json.loads(value.decode())
+
+
 def read_json(path: Path, kind: type = dict, allow_empty: bool = False):
     """A JSON output of the pipeline (metrics, records) of type ``kind``, or DamagedStoreError naming it."""
     path = Path(path)

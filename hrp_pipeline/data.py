@@ -114,6 +114,31 @@ def read_detections(detections_dir: str | Path = contract.DETECTIONS_DIR, clips_
     return df
 
 
+def check_made_from(paths: list[Path], store: ClipStore, what: str, stage: str) -> None:
+    """Raise :class:`contract.MismatchedInputsError` unless the tables at ``paths`` (together) were
+    made from exactly the clips of ``store``, frame for frame (the content hashes they record,
+    :func:`contract.clips_metadata`). Tables that record no clips (older runs) are not checked."""
+    here = dict(zip(store.manifest.clip_id, store.manifest.content_hash))
+    fix = f"{what} and {store.root} come from different runs; re-run {stage} on these clips (`dvc repro {stage}`)"
+    seen: set[str] = set()
+    for path in paths:
+        recorded = contract.recorded_clips(path)
+        if recorded is None:
+            return
+        for clip_id, digest in recorded.items():
+            if clip_id not in here:
+                raise contract.MismatchedInputsError(f"{path} was made from clip {clip_id!r}, which {store.root} "
+                                                     f"does not hold: {fix}")
+            if here[clip_id] != digest:
+                raise contract.MismatchedInputsError(
+                    f"{path} was made from other frames of clip {clip_id!r} than {store.root} holds (content hash "
+                    f"{digest[:12]} there, {here[clip_id][:12]} here): {fix}")
+        seen.update(recorded)
+    if paths and (missing := [c for c in here if c not in seen]):
+        raise contract.MismatchedInputsError(f"{what} holds nothing of clip {missing[0]!r} of {store.root} "
+                                             f"({len(missing)} clip(s) missing): {fix}")
+
+
 def read_clip_qa(labels_dir: str | Path = contract.LABELS_DIR) -> pd.DataFrame:
     """The per-clip quality table of an extract output (one row per clip)."""
     return contract.read_table(contract.LabelsLayout(Path(labels_dir)).clip_qa, "clip_qa").to_pandas()

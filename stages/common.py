@@ -12,7 +12,7 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.config import ConfigError, Params
-from hrp_pipeline.contract import DamagedStoreError, SchemaVersionError
+from hrp_pipeline.contract import DamagedStoreError, MismatchedInputsError, SchemaVersionError
 
 ParamsOption = Annotated[
     Path, typer.Option("--params", help="params.yaml to read; relative paths in it are taken from its folder.")
@@ -24,7 +24,8 @@ def user_errors(*extra: type[Exception]):
     """Print a known failure as one clear line and exit 1, instead of a traceback."""
     try:
         yield
-    except (ConfigError, SchemaVersionError, DamagedStoreError, FileNotFoundError, NotADirectoryError, *extra) as err:
+    except (ConfigError, SchemaVersionError, DamagedStoreError, MismatchedInputsError, FileNotFoundError,
+            NotADirectoryError, *extra) as err:
         typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1) from err
 

@@ -191,3 +191,29 @@ def test_an_unexpected_error_is_one_line_and_the_traceback_on_request(monkeypatc
     monkeypatch.setenv(TRACEBACK_ENV, "1")
     result = CliRunner().invoke(app, ["boom"])
     assert isinstance(result.exception, KeyError)
+
+
+def test_inputs_from_different_runs_are_one_line_not_silently_wrong_labels(project):
+    """Detections made on other clips (same ids, other frames: a re-ingest with another seed) are
+    refused by extract, and labels made from other clips by pretrain's dataset, before any work."""
+    from hrp_pipeline.contract import MismatchedInputsError
+    from hrp_pipeline.pretrain.dataset import AffordanceDataset
+    from tests.detect.test_stage import run
+
+    root, setup, detect = project
+    params = setup(n_clips=2)
+    assert detect(params).exit_code == 0
+    extract = ("extract", "--params", params, "--clips", root / "clips", "--detections", root / "dets",
+               "--metrics", root / "metrics" / "labels.json", "--qa", root / "metrics" / "qa.json")
+    assert run(*extract, "--out", root / "labels").exit_code == 0
+    AffordanceDataset(root / "labels", root / "clips")  # the same run: fine
+
+    other = yaml.safe_load(Path(params).read_text())
+    other["ingest"]["synthetic"]["seed"] = 7
+    Path(params).write_text(yaml.safe_dump(other))
+    assert run("ingest", "--params", params, "--out", root / "clips").exit_code == 0  # same ids, other frames
+    line = one_line(run(*extract, "--out", root / "labels-2"))
+    assert "dets" in line and "other frames of clip 'synth-00000'" in line and "dvc repro detect" in line
+    assert not (root / "labels-2").exists()
+    with pytest.raises(MismatchedInputsError, match=r"other frames of clip 'synth-00000'.*dvc repro extract"):
+        AffordanceDataset(root / "labels", root / "clips")

@@ -190,7 +190,7 @@ class _DetectStage(per_clip.PerClipStage[ClipInfo, _ClipResult]):
         summary = self._summarise(clips, results)
         with atomic.atomic_directory(self.root) as tmp:
             layout = contract.DetectionsLayout(tmp)
-            contract.write_table(layout.part(), "detections", _concat([r.columns for r in results]))
+            contract.write_table(layout.part(), "detections", _concat([r.columns for r in results]), _made_from(clips))
             contract.write_json(layout.summary, summary.as_dict())
         return summary
 
@@ -198,7 +198,8 @@ class _DetectStage(per_clip.PerClipStage[ClipInfo, _ClipResult]):
         results = list(results)
         layout = contract.DetectionsLayout(self.root)
         layout.root.mkdir(parents=True, exist_ok=True)
-        contract.write_table(layout.part(shard_index, num_shards), "detections", _concat([r.columns for r in results]))
+        contract.write_table(layout.part(shard_index, num_shards), "detections", _concat([r.columns for r in results]),
+                             _made_from(clips))
         return {"skipped": [dict(r.skipped) for r in results]}, self._summarise(clips, results)
 
     def read_part(self, record: dict, num_shards: int) -> list[_ClipResult]:
@@ -210,6 +211,11 @@ class _DetectStage(per_clip.PerClipStage[ClipInfo, _ClipResult]):
         return [_ClipResult({name: [_plain(v) for v in rows[clip_id][name]] for name in names} if clip_id in rows
                             else empty, Counter(skipped))
                 for clip_id, skipped in zip(record["item_ids"], record["skipped"])]
+
+
+def _made_from(clips: list[ClipInfo]) -> dict[str, str]:
+    """The clips a detections part records it was made from (``data.check_made_from`` reads it)."""
+    return contract.clips_metadata([c.clip_id for c in clips], [c.content_hash for c in clips])
 
 
 def run_detect(

@@ -8,12 +8,8 @@ in the intersection is used instead.
 
 from __future__ import annotations
 
-import warnings
-
 import cv2
 import numpy as np
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import GaussianMixture
 
 from hrp_pipeline.vision.skin import skin_mask
 
@@ -59,6 +55,12 @@ def canonical_order(means: np.ndarray) -> np.ndarray:
     return means[np.lexsort((means[:, 1], means[:, 0]))]
 
 
+#: The GMM of the contact label: full covariances, this much added to their diagonals (px^2),
+#: EM until the mean log-likelihood changes by less than ``_TOL``, at most ``_MAX_ITER`` rounds.
+_REG_COVAR, _TOL, _MAX_ITER = 1e-3, 1e-3, 100
+_LOG_2PI = float(np.log(2 * np.pi))
+
+
 def contact_means(points: np.ndarray, modes: int = 5, seed: int = 0) -> np.ndarray | None:
     """The ``modes`` GMM means of ``points`` (N, 2) in canonical order, or None if too few points.
 
@@ -67,9 +69,64 @@ def contact_means(points: np.ndarray, modes: int = 5, seed: int = 0) -> np.ndarr
     points = np.asarray(points, dtype=np.float64)
     if len(points) == 0 or len(np.unique(points, axis=0)) < modes:
         return None
-    gmm = GaussianMixture(n_components=modes, covariance_type="full", reg_covar=1e-3,
-                          random_state=seed, max_iter=100)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        gmm.fit(points)
-    return canonical_order(gmm.means_)
+    return canonical_order(gmm_means(points, modes, seed))
+
+
+def gmm_means(X: np.ndarray, modes: int, seed: int) -> np.ndarray:
+    """Means of a ``modes``-component, full-covariance Gaussian mixture fitted to 2-D points by EM.
+
+    scikit-learn's ``GaussianMixture(modes, covariance_type="full", reg_covar=1e-3, max_iter=100,
+    random_state=seed).fit(X).means_``, step for step (its k-means initialisation, the same
+    M-step, E-step and stopping rule), with the 2x2 Cholesky factors written out instead of one
+    LAPACK call per component per round: the same means to float64 rounding
+    (tests/extract/test_contacts.py), 4-5x faster on the few dozen points of a contact label
+    (benchmarks/bench_extract.py).
+    """
+    from sklearn.cluster import KMeans
+
+    labels = KMeans(n_clusters=modes, n_init=1, random_state=np.random.RandomState(seed)).fit(X).labels_
+    resp = np.zeros((len(X), modes))
+    resp[np.arange(len(X)), labels] = 1
+    weights, means, precisions = _m_step(X, resp)
+    weights /= len(X)
+    lower_bound = -np.inf
+    for _ in range(_MAX_ITER):
+        previous = lower_bound
+        weighted = _log_gaussians(X, means, precisions) + np.log(weights)
+        top = weighted.max(axis=1)
+        log_norm = np.log(np.exp(weighted - top[:, None]).sum(axis=1)) + top
+        weights, means, precisions = _m_step(X, np.exp(weighted - log_norm[:, None]))
+        weights /= weights.sum()
+        lower_bound = float(np.mean(log_norm))
+        if abs(lower_bound - previous) < _TOL:
+            break
+    return means
+
+
+def _m_step(X: np.ndarray, resp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Component weights (unnormalised), means and precision Cholesky factors from ``resp``."""
+    nk = resp.sum(axis=0) + 10 * np.finfo(resp.dtype).eps
+    means = resp.T @ X / nk[:, None]
+    diff = X[None, :, :] - means[:, None, :]  # (K, N, 2)
+    cov = np.einsum("kn,kni,knj->kij", resp.T, diff, diff) / nk[:, None, None]
+    cov[:, 0, 0] += _REG_COVAR
+    cov[:, 1, 1] += _REG_COVAR
+    # cov = L L^T with L = [[a, 0], [b, c]]; the precision factor is inv(L)^T = [[1/a, -b/(a c)], [0, 1/c]].
+    a = np.sqrt(cov[:, 0, 0])
+    b = cov[:, 1, 0] / a
+    c2 = cov[:, 1, 1] - b * b
+    if not (np.all(cov[:, 0, 0] > 0) and np.all(c2 > 0)):
+        raise ValueError("a GMM component has an ill-defined covariance")
+    c = np.sqrt(c2)
+    precisions = np.zeros_like(cov)
+    precisions[:, 0, 0] = 1 / a
+    precisions[:, 0, 1] = -b / a / c
+    precisions[:, 1, 1] = 1 / c
+    return nk, means, precisions
+
+
+def _log_gaussians(X: np.ndarray, means: np.ndarray, precisions: np.ndarray) -> np.ndarray:
+    """(N, K) log density of each point under each component."""
+    log_det = np.log(precisions[:, 0, 0]) + np.log(precisions[:, 1, 1])
+    y = np.einsum("ni,kij->nkj", X, precisions) - np.einsum("ki,kij->kj", means, precisions)[None]
+    return -0.5 * (2 * _LOG_2PI + np.square(y).sum(axis=2)) + log_det

@@ -13,7 +13,7 @@ import pandas as pd
 
 from hrp_pipeline import atomic, contract, per_clip
 from hrp_pipeline.config import result_fields
-from hrp_pipeline.data import load_clips, read_detections
+from hrp_pipeline.data import check_made_from, load_clips, read_detections
 from hrp_pipeline.detect.metrics import by_group, with_source
 from hrp_pipeline.extract.config import ExtractConfig
 from hrp_pipeline.extract.coverage import CoverageReport, assess_coverage, pooled_homography_share
@@ -198,6 +198,7 @@ class _Inputs:
     def read(cls, clips_dir: Path, detections_dir: Path) -> _Inputs:
         store = load_clips(clips_dir)
         detections = read_detections(detections_dir)
+        check_made_from(contract.DetectionsLayout(Path(detections_dir)).parts(), store, str(detections_dir), "detect")
         by_clip = {clip_id: rows.reset_index(drop=True) for clip_id, rows in detections.groupby("clip_id")}
         truth = with_source(store.ground_truth(), store.manifest) if store.layout.ground_truth.exists() else None
         planes = {}
@@ -232,7 +233,9 @@ def _write_output(config: ExtractConfig, inputs: _Inputs, clip_ids: list[str], r
             stop = start + config.rows_per_shard
             contract.write_table(layout.shard(index), "labels", {n: columns[n][start:stop] for n in names})
         summary.n_shards = len(starts)
-        contract.write_table(layout.clip_qa, "clip_qa", _clip_qa_columns(clip_ids, results, report))
+        hashes = inputs.store.manifest.set_index("clip_id").content_hash.loc[clip_ids]
+        contract.write_table(layout.clip_qa, "clip_qa", _clip_qa_columns(clip_ids, results, report),
+                             contract.clips_metadata(clip_ids, hashes))
         contract.write_json(layout.summary, summary.as_dict())
     metrics_path.parent.mkdir(parents=True, exist_ok=True)
     contract.write_json(metrics_path, summary.as_dict())

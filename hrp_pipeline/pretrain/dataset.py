@@ -25,7 +25,7 @@ from zarr.core.sync import sync
 
 from hrp_pipeline import contract
 from hrp_pipeline.data import load_clips
-from hrp_pipeline.data import read_labels
+from hrp_pipeline.data import check_made_from, read_labels
 from hrp_pipeline.images import images_to_float, resize_square
 
 LABEL_NAMES = ("contact", "hand", "object")
@@ -98,7 +98,9 @@ class AffordanceDataset(Dataset):
         self.labels_dir, self.clips_dir, self.image_size = Path(labels_dir), Path(clips_dir), image_size
         self.image_dtype = image_dtype
         rows = read_labels(self.labels_dir)
-        manifest = load_clips(self.clips_dir).manifest.set_index("clip_id")
+        store = load_clips(self.clips_dir)
+        check_made_from([contract.LabelsLayout(self.labels_dir).clip_qa], store, str(self.labels_dir), "extract")
+        manifest = store.manifest.set_index("clip_id")
         missing = sorted(set(rows.clip_id) - set(manifest.index))
         if missing:
             raise ValueError(f"{self.labels_dir} has labels for clips not in {self.clips_dir}: {missing[:5]}")

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from hrp_pipeline.extract.contacts import canonical_order, contact_means, contact_points
+from hrp_pipeline.extract.contacts import canonical_order, contact_means, contact_points, gmm_means
 
 
 def test_gmm_means_recover_well_separated_clusters_in_canonical_order():
@@ -11,6 +11,33 @@ def test_gmm_means_recover_well_separated_clusters_in_canonical_order():
     means = contact_means(points, modes=5, seed=0)
     expected = centres[np.lexsort((centres[:, 1], centres[:, 0]))]  # by x, then y
     np.testing.assert_allclose(means, expected, atol=0.5)
+
+
+@pytest.mark.parametrize("modes", [1, 3, 5])
+def test_gmm_means_are_scikit_learns_to_rounding(modes):
+    """The hand-written EM is scikit-learn's GaussianMixture step for step: on contact-like point
+    sets (pixel coordinates and projected ones, tight and spread, seeds 0-6) the means agree to
+    float64 rounding, so the float32 labels are the same."""
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.mixture import GaussianMixture
+
+    rng = np.random.default_rng(modes)
+    for trial in range(40):
+        points = rng.normal(0, rng.uniform(1, 20), (int(rng.integers(10, 200)), 2)) + rng.uniform(0, 128, 2)
+        if trial % 2:
+            points = np.round(points)
+        if len(np.unique(points, axis=0)) < modes:
+            continue
+        reference = GaussianMixture(modes, covariance_type="full", reg_covar=1e-3, max_iter=100,
+                                    random_state=trial % 7)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            reference.fit(points)
+        means = gmm_means(points, modes, trial % 7)
+        np.testing.assert_allclose(means, reference.means_, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(means.astype(np.float32), reference.means_.astype(np.float32))
 
 
 def test_too_few_distinct_points_give_no_label():
