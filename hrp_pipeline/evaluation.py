@@ -22,6 +22,7 @@ import numpy as np
 
 
 from hrp_pipeline import atomic
+from hrp_pipeline.config import ConfigError
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.sim.config import SimConfig
 
@@ -316,6 +317,24 @@ def policy_dir(policies_root: Path, encoder: str, task: str, seed: int) -> Path:
     return Path(policies_root) / encoder / f"seed-{seed}" / task
 
 
+def check_trained_on(encoders: dict[str, Path | None], policy_dirs: list[Path]) -> None:
+    """Raise :class:`ConfigError` unless each policy in ``policy_dirs`` (under its encoder's name, as
+    :func:`policy_dir` lays them out) was trained on the encoder ``encoders`` gives that name: a
+    policy rolled out on another encoder's embedding would be measured silently wrong."""
+    from hrp_pipeline.contract import read_json
+    from hrp_pipeline.policy.train import POLICY_METADATA
+
+    for folder in policy_dirs:
+        name = folder.parent.parent.name
+        if encoders.get(name) is None:
+            continue
+        meta = read_json(folder / POLICY_METADATA)
+        if meta.get("reference") is None and Path(meta["encoder_dir"]).resolve() != Path(encoders[name]).resolve():
+            raise ConfigError(f"{folder} was trained on the encoder {meta['encoder_dir']}, but --encoder "
+                             f"{name}={encoders[name]} would roll it out on another one; give "
+                             f"--encoder {name}={meta['encoder_dir']} (or re-train it: dvc repro)")
+
+
 def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path | None],
                   policies_root: Path, record: str = "") -> list[dict]:
     """Per (policy, task, seed) rows of per-episode outcomes; ``encoders`` maps a name to its
@@ -328,6 +347,7 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
                if not policy_dir(policies_root, n, t, s).is_dir()]
     if missing:
         raise FileNotFoundError(f"no trained policy in {', '.join(missing)} (run the train_policy stages)")
+    check_trained_on(encoders, [policy_dir(policies_root, n, t, s) for n in names for t in tasks for s in seeds])
     jobs = [EvalJob(task, seed, ((n, str(policy_dir(policies_root, n, task, seed)),
                                   str(encoders[n]) if encoders[n] is not None else ""),),
                     record if seed == seeds[0] else "")

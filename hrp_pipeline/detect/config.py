@@ -36,11 +36,20 @@ class DohArraysDetector(Detector):
         return file_fingerprint(doh_arrays.clip_files(self.folder, clip.clip_id))
 
     def check_inputs(self, clips: list[ClipInfo]) -> list[str]:
+        if not self.folder.is_dir():
+            raise DetectionInputError(f"detect.doh_arrays.path {self.folder} is not a folder (of <clip_id>.npz files)")
+        without = [c.clip_id for c in clips if not doh_arrays.detection_file(self.folder, c.clip_id).is_file()]
+        if clips and len(without) == len(clips):
+            example = doh_arrays.detection_file(self.folder, clips[0].clip_id)
+            raise DetectionInputError(f"no ingested clip has a detection file in {self.folder} (clip {clips[0].clip_id} "
+                                      f"would be {example}): wrong folder, or detections of other clips?")
+        warnings = [f"{len(without)} of {len(clips)} clips have no detection file in {self.folder} (no detections "
+                    f"for them), e.g. {without[0]}"] if without else []
         orphans = doh_arrays.orphan_files(self.folder, [c.clip_id for c in clips])
-        if not orphans:
-            return []
-        names = ", ".join(str(p.relative_to(self.folder)) for p in orphans[:5])
-        return [f"{len(orphans)} detection file(s) in {self.folder} match no ingested clip (ignored): {names}"]
+        if orphans:
+            names = ", ".join(str(p.relative_to(self.folder)) for p in orphans[:5])
+            warnings.append(f"{len(orphans)} detection file(s) in {self.folder} match no ingested clip (ignored): {names}")
+        return warnings
 
     def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
         return doh_arrays.import_clip(self.folder, clip.clip_id, clip.n_frames, clip.frame_hw, self.config)

@@ -102,6 +102,7 @@ def test_doh_arrays_through_the_stage_with_bad_input(project):
     result = detect(params)
     assert result.exit_code == 0, result.output
     assert "1 detection file(s)" in result.output and "not-a-clip.npz" in result.output
+    assert "2 of 3 clips have no detection file" in result.output  # said, not silent
     table = read_detections(root / "dets")
     assert len(table) == 1
     row = table.iloc[0]
@@ -114,6 +115,13 @@ def test_doh_arrays_through_the_stage_with_bad_input(project):
     result = detect(params)
     assert result.exit_code == 1
     assert "synth-00001.npz" in result.output and "99" in result.output
+
+    # A folder that holds no clip's file (the wrong folder): one line, before work, not an empty success.
+    (root / "other").mkdir()
+    wrong = setup(detect={"detector": "doh_arrays", "workers": 1, "doh_arrays": {"path": "other"}})
+    result = detect(wrong, out="dets-wrong")
+    assert result.exit_code == 1 and "no ingested clip has a detection file in" in result.output, result.output
+    assert not (root / "dets-wrong").exists()
 
 
 def test_unknown_detector_is_a_clear_error(project):

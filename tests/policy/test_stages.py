@@ -91,6 +91,13 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     missing = write_params(sim=sim, policy=policy, seeds=[0, 1, 2], folder=tmp_path / "more")
     result = evaluate(str(missing))
     assert result.exit_code == 1 and "no trained policy in" in result.output and "seed-2" in result.output
+    # The encoders swapped (base's policies on HRP's encoder): refused, not measured silently wrong.
+    swapped = runner.invoke(app, ["evaluate", "--params", params, "--encoder", f"base={tmp_path / 'hrp'}",
+                                  "--encoder", f"hrp={tmp_path / 'base'}", "--policies", str(tmp_path / "policies"),
+                                  "--metrics", str(tmp_path / "swapped" / "eval.json")])
+    assert swapped.exit_code == 1 and "was trained on the encoder" in swapped.output, swapped.output
+    assert f"--encoder base={tmp_path / 'base'}" in " ".join(swapped.output.split())
+    assert not (tmp_path / "swapped").exists()
     assert (out / "eval.png").stat().st_size > 1000 and (out / "gifs" / f"{TASK}-hrp.gif").exists()
     result = runner.invoke(app, ["show-results", "--metrics", str(out / "eval.json"), "--paired", str(out / "paired.json"),
                                  "--probe", str(out / "none")])
