@@ -77,15 +77,26 @@ class Report:
             for f in self.findings]
 
 
+class ProjectError(ValueError):
+    """The folder is not a readable DVC project (no git or DVC repository, a damaged dvc.lock)."""
+
+
 def locked_outputs(root: Path) -> tuple[list[Output], Path]:
     """Every output of every stage in dvc.lock, with whether DVC caches it (dvc.yaml), and the
     folder of the cache's objects."""
+    from dvc.exceptions import DvcException
     from dvc.repo import Repo
+    from scmrepo.exceptions import SCMError
 
-    with Repo(str(root)) as repo:
-        outputs = [Output(stage.addressing, out.def_path, out.hash_info.value, out.use_cache)
-                   for stage in repo.index.stages for out in stage.outs if out.hash_info and out.hash_info.value]
-        return outputs, Path(repo.cache.local.path)
+    try:
+        with Repo(str(root)) as repo:
+            outputs = [Output(stage.addressing, out.def_path, out.hash_info.value, out.use_cache)
+                       for stage in repo.index.stages for out in stage.outs if out.hash_info and out.hash_info.value]
+            return outputs, Path(repo.cache.local.path)
+    except (DvcException, SCMError) as err:
+        reason = " ".join(str(err).split()) or type(err).__name__
+        raise ProjectError(f"{root} cannot be read as this pipeline's DVC project ({reason}): give --root the "
+                           f"clone's folder, or restore its dvc.yaml / dvc.lock from git (git checkout dvc.lock)") from err
 
 
 def object_path(cache: Path, md5: str) -> Path:

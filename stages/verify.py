@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from stages.common import user_errors
+
 
 def main(
     repair: Annotated[bool, typer.Option("--repair", help="Fix what differs: restore damaged cache objects from "
@@ -16,14 +18,15 @@ def main(
     root: Annotated[Path, typer.Option(help="The repository (the folder with dvc.yaml and dvc.lock).")] = Path("."),
 ) -> None:
     """Check every output dvc.lock records, and its DVC cache objects, file by file (md5)."""
+    from hrp_pipeline.verify import ProjectError, verify
     from hrp_pipeline.verify import repair as repair_outputs
-    from hrp_pipeline.verify import verify
 
     if not (root / "dvc.lock").is_file():
         typer.secho(f"error: no dvc.lock in {root.resolve()} (run `dvc repro` first, or pass --root)",
                     fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
-    report = verify(root)
+    with user_errors(ProjectError):
+        report = verify(root)
     for line in report.lines():
         typer.echo(line)
     if report.findings and repair:

@@ -217,3 +217,10 @@ def test_inputs_from_different_runs_are_one_line_not_silently_wrong_labels(proje
     assert not (root / "labels-2").exists()
     with pytest.raises(MismatchedInputsError, match=r"other frames of clip 'synth-00000'.*dvc repro extract"):
         AffordanceDataset(root / "labels", root / "clips")
+
+
+def test_an_unknown_camera_is_one_line_and_leaves_no_folder(tmp_path):
+    result = CliRunner().invoke(app, ["show-cameras", "--camera", "top_cap3", "--out", str(tmp_path / "cams")])
+    line = one_line(result)
+    assert "unknown camera 'top_cap3'" in line and "top_cap2" in line
+    assert not (tmp_path / "cams").exists()

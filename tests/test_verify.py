@@ -95,3 +95,20 @@ def test_with_hard_links_an_in_place_write_damages_the_cache_and_repair_re_runs_
     dvc(run, "config", "--local", "--unset", "cache.type")
     dvc(run, "checkout", "--relink", "data/clips", "data/detections")
     assert verify(run)[0] == 0
+
+
+def test_a_damaged_dvc_lock_or_a_folder_that_is_no_project_is_one_line(project, tmp_path):
+    root, run = project
+    lock = (root / "dvc.lock").read_bytes()
+    try:
+        (root / "dvc.lock").write_text("stages: [\n")
+        code, output = verify(run)
+        lines = output.strip().splitlines()
+        assert code == 1 and len(lines) == 1 and "YAML file structure is corrupted" in lines[0], output
+        assert "git checkout dvc.lock" in lines[0] and "Traceback" not in output
+    finally:
+        (root / "dvc.lock").write_bytes(lock)
+    (tmp_path / "dvc.lock").write_text("stages: {}\n")  # a lock, but no git or DVC repository around it
+    code, output = verify(run, "--root", str(tmp_path))
+    assert code == 1 and "cannot be read as this pipeline's DVC project" in output and "Traceback" not in output
+    assert verify(run)[0] == 0  # the project itself is intact again

@@ -28,6 +28,7 @@ frame ``b``; it is defined up to scale and is returned normalised to ``H[2, 2] =
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Annotated
@@ -236,16 +237,26 @@ def _mask_of(masks: Sequence[np.ndarray | None] | None, t: int) -> np.ndarray | 
     return None if masks is None else masks[t]
 
 
+def _timed_features(frame: np.ndarray, mask: np.ndarray | None, config: HomographyConfig, contrast: float,
+                    seconds: list[float]) -> Features:
+    start = time.perf_counter()
+    features = sift_features(frame, mask, config, contrast)
+    seconds[0] += time.perf_counter() - start
+    return features
+
+
 def _retry_failed(pairs: list[PairEstimate], frames: np.ndarray | Sequence[np.ndarray],
-                  masks: Sequence[np.ndarray | None] | None, config: HomographyConfig, contrast: float) -> None:
+                  masks: Sequence[np.ndarray | None] | None, config: HomographyConfig, contrast: float,
+                  seconds: list[float]) -> None:
     """Match again, with features outside ``masks`` at SIFT ``contrast``, the pairs without a
     homography (``pairs[t]`` maps frame t to t + 1); replace those that now find one, in place.
-    Each frame's features are computed once, and only for frames next to a failed pair."""
+    Each frame's features are computed once, and only for frames next to a failed pair; the time
+    SIFT takes is added to ``seconds[0]``."""
     features: dict[int, Features] = {}
 
     def of(t: int) -> Features:
         if t not in features:
-            features[t] = sift_features(frames[t], _mask_of(masks, t), config, contrast)
+            features[t] = _timed_features(frames[t], _mask_of(masks, t), config, contrast, seconds)
         return features[t]
 
     for t, pair in enumerate(pairs):
@@ -277,6 +288,8 @@ class HomographyChain:
             raise ValueError(f"max_chain must be an integer >= 1, got {max_chain!r}")
         self.max_chain = int(max_chain)
         self.pairs: tuple[PairEstimate, ...] = tuple(pairs)
+        #: Seconds :meth:`from_frames` spent in SIFT itself (features and descriptors, every try).
+        self.sift_seconds = 0.0
         self.n_frames: int = len(self.pairs) + 1
         links: list[np.ndarray | None] = []
         for t, pair in enumerate(self.pairs):
@@ -333,15 +346,19 @@ class HomographyChain:
         if len(frames) == 0:
             raise ValueError("a clip needs at least one frame")
 
-        features = [sift_features(frame, _mask_of(masks, t), config) for t, frame in enumerate(frames)]
+        sift = [0.0]
+        features = [_timed_features(frame, _mask_of(masks, t), config, SIFT_CONTRAST, sift)
+                    for t, frame in enumerate(frames)]
         pairs = [estimate_homography(features[t], features[t + 1], config) for t in range(len(frames) - 1)]
         tightest = masks if retry_masks is None else retry_masks
         tries = [] if retry_masks is None else [(retry_masks, SIFT_CONTRAST)]
         if config.low_texture_contrast:
             tries.append((tightest, config.low_texture_contrast))
         for try_masks, contrast in tries:
-            _retry_failed(pairs, frames, try_masks, config, contrast)
-        return cls(pairs, max_chain=config.max_chain)
+            _retry_failed(pairs, frames, try_masks, config, contrast, sift)
+        chain = cls(pairs, max_chain=config.max_chain)
+        chain.sift_seconds = sift[0]
+        return chain
 
     def _check_frame(self, t: int) -> int:
         if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or not 0 <= t < self.n_frames:

@@ -88,7 +88,7 @@ class ClipLabels:
     hand_side: int
     counts: Counter = field(default_factory=Counter)  # why labels were masked
     homography_errors_px: list[float] = field(default_factory=list)  # vs ground truth, if given
-    seconds: dict = field(default_factory=dict)  # time spent: features+matching+homographies, total
+    seconds: dict = field(default_factory=dict)  # time spent: SIFT, SIFT+matching+homographies, total
     #: Per-clip quality (contract ``CLIP_QA_SCHEMA`` columns but clip_id): homography share,
     #: label coverage, skin-model ambiguity, frames whose forearm mask was implausible.
     stats: dict = field(default_factory=dict)
@@ -160,7 +160,7 @@ def clip_labels(
                             ("hand_inliers", hand_q), ("object_inliers", obj_q),
                             ("contact_frame", contact_frame), ("hand_side", hand_side)):
             columns[name].append(value)
-    seconds = {"homography": chain_seconds, "total": time.perf_counter() - start}
+    seconds = {"sift": chain.sift_seconds, "homography": chain_seconds, "total": time.perf_counter() - start}
     stats = _clip_stats(columns, chain, n_frames, config, contact_frame, background)
     return ClipLabels(columns, contact_frame, hand_side, counts, homography_errors, seconds, stats)
 

@@ -32,7 +32,7 @@ import torch
 
 
 
-from hrp_pipeline import atomic, zarr_stores
+from hrp_pipeline import atomic, contract, zarr_stores
 from hrp_pipeline.config import (POSITIVE, TRUE_FALSE_AUTO, Check, ConfigError, Params, at_least, from_mapping,
                                  one_of, result_fields, section, within)
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
@@ -241,7 +241,7 @@ def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy |
     """A trained policy with its encoder, ready to ``act`` (a reference policy brings its own, or
     none; the ``pose`` reference reads the pose from the observation's state)."""
     policy_dir = Path(policy_dir)
-    meta = json.loads((policy_dir / POLICY_METADATA).read_text())
+    meta = contract.read_json(policy_dir / POLICY_METADATA)
     config = PolicyConfig(**{"embed_bf16": False, **meta["config"], "hidden": tuple(meta["config"]["hidden"])})
     reference = meta.get("reference")
     if reference in WITHOUT_ENCODER:
@@ -254,7 +254,10 @@ def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy |
     policy = BCPolicy(meta["embed_dim"], meta["proprio_dim"], meta["action_dim"], config.hidden, config.dropout,
                       config.modes, encoder=encoder, finetune_encoder=finetune, augment=False,
                       embed_bf16=config.embed_bf16)
-    state = safetensors.torch.load_file(policy_dir / POLICY_WEIGHTS)
+    try:
+        state = safetensors.torch.load_file(policy_dir / POLICY_WEIGHTS)
+    except (safetensors.SafetensorError, OSError) as err:
+        raise contract.DamagedStoreError(policy_dir / POLICY_WEIGHTS, str(err).split("\n")[0]) from err
     missing, unexpected = policy.load_state_dict(state, strict=False)
     assert not unexpected, unexpected
     assert all(k.startswith("encoder.") for k in missing) and (finetune is False or not missing), missing

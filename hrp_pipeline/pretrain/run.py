@@ -109,8 +109,8 @@ def run_base_encoder(config: EncoderConfig, clips_dir: Path, out_dir: Path, base
         encoder = vit(config.arch, image_size=config.image_size)
         source = {"init": config.init, "arch": config.arch, "seed": config.seed}
         if config.init == "mae":
-            layout = contract.ClipsLayout(Path(clips_dir))
-            inputs = file_digest([layout.manifest])
+            store = load_clips(clips_dir)  # checked before any work: named when missing or damaged
+            inputs = file_digest([store.layout.manifest])
             source.update(mae=asdict(config.mae), clips_manifest_sha256=inputs)
             source["precision"] = train_mae(encoder, config, clips_dir, plots_dir,
                                             cache_root or Path(base_dir) / TRAIN_CACHE, inputs, stop_at)

@@ -273,6 +273,9 @@ def write_camera_views(out_dir: str | Path, camera: str = "top_cap2", image_size
     One env at a time, each closed and collected before the next (docs/reference.md section 8).
     """
     out_dir = Path(out_dir)
+    known = (*(c.name for c in ADDED_CAMERAS), *STOCK_CAMERAS)
+    if camera not in known:  # before the folder exists
+        raise ValueError(f"unknown camera {camera!r}: one of {', '.join(known)}")
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     for task in TASKS:

@@ -98,6 +98,13 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     assert swapped.exit_code == 1 and "was trained on the encoder" in swapped.output, swapped.output
     assert f"--encoder base={tmp_path / 'base'}" in " ".join(swapped.output.split())
     assert not (tmp_path / "swapped").exists()
+    # A damaged policy file is named as damaged, before any rollout.
+    meta = tmp_path / "policies" / "base" / "seed-0" / TASK / "policy.json"
+    kept = meta.read_bytes()
+    meta.write_bytes(kept[: len(kept) // 2])
+    damaged = evaluate(params)
+    assert damaged.exit_code == 1 and "policy.json is damaged" in " ".join(damaged.output.split()), damaged.output
+    meta.write_bytes(kept)
     assert (out / "eval.png").stat().st_size > 1000 and (out / "gifs" / f"{TASK}-hrp.gif").exists()
     result = runner.invoke(app, ["show-results", "--metrics", str(out / "eval.json"), "--paired", str(out / "paired.json"),
                                  "--probe", str(out / "none")])
