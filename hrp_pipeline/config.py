@@ -251,9 +251,7 @@ def load_params(path: str | Path) -> dict[str, Any]:
 
 def _convert(value: Any, annotation: Any, where: str) -> Any:
     origin = typing.get_origin(annotation)
-    if dataclasses.is_dataclass(annotation):
-        if not isinstance(value, Mapping):
-            raise ConfigError(f"{where} must be a mapping, got {value!r}")
+    if dataclasses.is_dataclass(annotation):  # a sub-section: a mapping (empty or None: its defaults)
         return from_mapping(annotation, value, where)
     if origin is tuple:
         if not isinstance(value, (list, tuple)):

@@ -141,6 +141,8 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
     bf16 = resolve_bf16(embed_bf16)
     announce("probe: embedding", bf16)
     loaded = {name: load_encoder(Path(path), "native") for name, path in encoders.items()}
+    for task in tasks:  # every task's demos are there and readable, before the first embedding
+        zarr_stores.open_demos(zarr_stores.demos_path(demos_dir, task))
     first = next(iter(loaded.values()))
     loaded["random"] = random_encoder_like(first, RANDOM_PROBE_SEED + RANDOM_ENCODER_SEED_OFFSET)
     table: dict[str, dict] = {}

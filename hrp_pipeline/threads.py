@@ -13,7 +13,7 @@ On a shared CPU the threads of one step wait for each other at every parallel re
 default spin before a waiting thread sleeps (300,000 spins) lets them spin on a core another
 process needs, and a 2-thread MAE step beside one competing process ran 4-7x slower than alone.
 A short spin (:data:`SPIN_COUNT`) keeps that near a fair share (2x) but costs 15-30% alone. So
-every command, before torch loads, looks at the machine (:func:`openmp_defaults`): busy with
+every command, when it starts and before torch loads, looks at the machine (:func:`openmp_defaults`): busy with
 other work (or ``HRP_PIPELINE_JOBS`` > 1), it sets ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT`;
 quiet, it leaves libgomp's default; a ``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY`` of the user's
 own is kept. Waiting changes no result, only time. Measured in docs/experiments.md, "Threads".

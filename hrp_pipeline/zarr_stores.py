@@ -20,7 +20,8 @@ import zarr.registry
 from zarr.codecs.numcodecs import _NumcodecsArrayBytesCodec  # zarr's adapter base, in its __all__
 from zarr.errors import ZarrUserWarning
 
-from hrp_pipeline.contract import ARTIFACT_KEY, SCHEMA_VERSION, VERSION_KEY, SchemaVersionError, check_version
+from hrp_pipeline.contract import (ARTIFACT_KEY, SCHEMA_VERSION, VERSION_KEY, DamagedStoreError, SchemaVersionError,
+                                   check_version)
 
 FRAMES_DTYPE = np.dtype("uint8")
 #: Frames per shard file. Each frame is its own chunk inside a shard, so reading one random
@@ -162,7 +163,10 @@ def _open_checked(path: Path, opener, artifact: str, stage: str):
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path} does not exist (has {stage} run? try `dvc repro`).")
-    store = opener(str(path), mode="r")
+    try:
+        store = opener(str(path), mode="r")
+    except (ValueError, OSError) as err:  # a damaged or truncated zarr.json
+        raise DamagedStoreError(path, str(err).split(". ")[0]) from err
     check_version(store.attrs.get(VERSION_KEY), artifact, store.attrs.get(ARTIFACT_KEY), path)
     return store
 

@@ -4,12 +4,8 @@ from __future__ import annotations
 
 import typer
 
-from hrp_pipeline.threads import openmp_defaults
-
-openmp_defaults()  # before any command imports torch (hrp_pipeline.threads)
-
-from stages.common import one_line_errors  # noqa: E402
-from stages import (  # noqa: E402
+from stages.common import one_line_errors
+from stages import (
     base_encoder,
     demos,
     detect,

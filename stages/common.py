@@ -45,10 +45,14 @@ TRACEBACK_ENV = "HRP_PIPELINE_TRACEBACK"
 
 
 def one_line_errors(command: Callable) -> Callable:
-    """``command`` (a Typer command) with any exception its own checks did not name ending in one
-    line and exit code 1, like theirs, instead of a traceback; ``HRP_PIPELINE_TRACEBACK=1`` shows it."""
+    """``command`` (a Typer command) with OpenMP's defaults for this machine set before it runs, and
+    any exception its own checks did not name ending in one line and exit code 1, like theirs,
+    instead of a traceback; ``HRP_PIPELINE_TRACEBACK=1`` shows it."""
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
+        from hrp_pipeline.threads import openmp_defaults
+
+        openmp_defaults()  # before the command imports torch (hrp_pipeline.threads); not for --help
         try:
             return command(*args, **kwargs)
         except (typer.Exit, typer.Abort, KeyboardInterrupt, SystemExit):

@@ -27,14 +27,13 @@ def main(
     """Embed each task's demos with the encoder (frozen) or fine-tune it (finetune) and train a GMM
     policy per task, policy.workers tasks at a time (the same policies for any number)."""
     from hrp_pipeline.checkpoint_files import CheckpointError
-    from hrp_pipeline.policy.train import PolicyConfig, check_policy_options, train_policies
+    from hrp_pipeline.policy.train import PolicyConfig, train_policies
     from hrp_pipeline.sim.config import SimConfig
 
     with user_errors(CheckpointError):
         values = stage_params(params)
         config = PolicyConfig.from_params(values)
         tasks = list(task) if task else list(SimConfig.from_params(values).tasks)
-        check_policy_options(tasks, reference, seed)
         metas = train_policies(config, encoder, demos, tasks, out, seed=seed, reference=reference, plots=plots)
     what = {"proprio": "no image", "random": "random encoder", "pose": "true object and goal pose, no image"
             }.get(reference or "", f"{config.encoder_mode} encoder")

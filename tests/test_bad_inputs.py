@@ -201,7 +201,7 @@ def test_inputs_from_different_runs_are_one_line_not_silently_wrong_labels(proje
     from tests.detect.test_stage import run
 
     root, setup, detect = project
-    params = setup(n_clips=2)
+    params = setup(n_clips=1)
     assert detect(params).exit_code == 0
     extract = ("extract", "--params", params, "--clips", root / "clips", "--detections", root / "dets",
                "--metrics", root / "metrics" / "labels.json", "--qa", root / "metrics" / "qa.json")
@@ -224,3 +224,26 @@ def test_an_unknown_camera_is_one_line_and_leaves_no_folder(tmp_path):
     line = one_line(result)
     assert "unknown camera 'top_cap3'" in line and "top_cap2" in line
     assert not (tmp_path / "cams").exists()
+
+
+def test_train_policy_checks_its_demos_and_encoder_before_any_worker(tmp_path):
+    """What every worker would read is checked in the command first: missing demos, then a folder
+    that is no native encoder, each one line, no output folder."""
+    base = ["train-policy", "--params", str(REPO / "params.yaml"), "--out", str(tmp_path / "policies"),
+            "--task", "assembly-v3", "--task", "hammer-v3"]
+    line = one_line(CliRunner().invoke(app, [*base, "--encoder", str(tmp_path / "enc"), "--demos", str(tmp_path / "demos")]))
+    assert "assembly-v3.zarr does not exist" in line
+    demos = tmp_path / "demos"
+    from hrp_pipeline import zarr_stores
+    import numpy as np
+    for task in ("assembly-v3", "hammer-v3"):
+        zarr_stores.write_demos(zarr_stores.demos_path(demos, task), np.zeros((2, 8, 8, 3), np.uint8),
+                                np.zeros((2, 4)), np.zeros((2, 4)), np.array([2]), np.zeros((2, 39)), {"task": task})
+    (tmp_path / "enc").mkdir()
+    line = one_line(CliRunner().invoke(app, [*base, "--encoder", str(tmp_path / "enc"), "--demos", str(demos)]))
+    assert "enc" in line and "encoder" in line
+    (demos / "hammer-v3.zarr" / "zarr.json").write_bytes(b"\xff\xfe damaged")
+    line = one_line(CliRunner().invoke(app, [*base, "--encoder", str(tmp_path / "enc"), "--demos", str(demos),
+                                             "--reference", "proprio"]))
+    assert "hammer-v3.zarr is damaged" in line
+    assert not (tmp_path / "policies").exists()

@@ -108,14 +108,19 @@ def test_busy_cores_reads_proc_stat(tmp_path):
 
 
 def test_the_command_line_decides_openmp_before_torch_loads():
-    """In a fresh interpreter: importing the CLI on a shared machine sets GOMP_SPINCOUNT, and does
-    not load torch (libgomp reads it when torch loads)."""
+    """In a fresh interpreter: running a command on a shared machine sets GOMP_SPINCOUNT before the
+    command loads torch (libgomp reads it when torch loads); importing the CLI alone (``--help``)
+    neither looks at the machine nor loads torch."""
     import subprocess
     import sys
 
     env = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")}
     env[threads.JOBS_ENV] = "2"
-    out = subprocess.run([sys.executable, "-c", "import os, sys, stages.cli; "
-                          "print(os.environ['GOMP_SPINCOUNT'], 'torch' in sys.modules)"],
-                         env=env, capture_output=True, text=True, check=True).stdout.split()
-    assert out == [str(threads.SPIN_COUNT), "False"]
+    code = ("import os, sys, stages.cli, stages.common\n"
+            "seen = [os.environ.get('GOMP_SPINCOUNT'), 'torch' in sys.modules]\n"
+            "def main():\n"
+            "    seen.extend([os.environ.get('GOMP_SPINCOUNT'), 'torch' in sys.modules])\n"
+            "stages.common.one_line_errors(main)()\n"
+            "print(*seen)")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["None", "False", str(threads.SPIN_COUNT), "False"]

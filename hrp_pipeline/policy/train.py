@@ -201,8 +201,12 @@ def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tas
     """The policy of every task in ``tasks`` on (encoder, ``seed``), written to ``out_dir/<task>``
     (loss curves to ``plots/<task>``), ``config.workers`` tasks at a time; the tasks' metadata,
     in the order of ``tasks``."""
-    if not tasks or len(set(tasks)) != len(tasks):
-        raise ValueError(f"tasks must be distinct and at least one, got {list(tasks)}")
+    check_policy_options(tasks, reference, seed)
+    # The inputs every worker will read, checked here, before any worker starts: one line each.
+    for task in tasks:
+        zarr_stores.open_demos(zarr_stores.demos_path(demos_dir, task))
+    if reference not in WITHOUT_ENCODER:
+        load_encoder(encoder_dir, "native")
     jobs = [(config, str(encoder_dir), str(demos_dir), task, str(Path(out_dir) / task), seed, reference,
              str(Path(plots) / task) if plots else None) for task in tasks]
     name = reference or Path(encoder_dir).name
