@@ -302,6 +302,7 @@ stages:
       - sim.image_size
       - sim.eval_episodes
       - sim.eval_batch
+      - sim.horizon
       - sim.references
       - sim.seed
       - sim.workers

@@ -183,8 +183,10 @@ sim:                       # MetaWorld v3 (CortexBench protocol, docs/reference.
   camera: top_cap2         # the CortexBench camera (added programmatically), or a stock camera
   image_size: 128          # rendered frames; the policy resizes them to the encoder's size
   demos_per_task: 10       # successful scripted-expert demos kept per task
-  eval_episodes: 10        # evaluation rollouts per (encoder, task, seed), horizon 500
+  eval_episodes: 10        # evaluation rollouts per (encoder, task, seed), each up to sim.horizon steps
   eval_batch: 8            # envs stepping together per evaluation worker (same outcomes for any value)
+  horizon: 500             # steps an evaluation episode may take (MetaWorld's max_path_length, the protocol's 500;
+                           #   lower only for a quick look: it changes the success rates)
   references: [proprio, pose]  # reference policies from the same starts: proprio (no image: the floor) | pose
                            # (the true object and goal pose from the MuJoCo state, privileged: the ceiling) |
                            # random (random-init encoder; in the study preset, docs/experiments.md)

@@ -72,7 +72,7 @@ def _run_job(worker: _Worker, job: EvalJob) -> list[dict]:
     for name, policy_path, encoder_path in job.policies:
         policy = load_policy(Path(policy_path), Path(encoder_path) if encoder_path else None)
         envs = worker.envs_for(job.task, policy.needs_image, min(config.eval_batch, len(starts)))
-        results = run_episodes(envs, policy, starts, record_first=name == job.record)
+        results = run_episodes(envs, policy, starts, horizon=config.horizon, record_first=name == job.record)
         rows.append({"encoder": name, "task": job.task, "seed": job.seed, "successes": [r.success for r in results],
                      "steps": [r.steps for r in results], "seeds": [r.seed for r in results],
                      "frames": results[0].frames if name == job.record else []})

@@ -21,7 +21,7 @@ TINY = {
                                                          "decoder_depth": 1, "checkpoint_every": 1, "log_every": 1}},
     "pretrain": {"steps": 2, "batch_size": 4, "bf16": False, "head_hidden": 16, "checkpoint_every": 1,
                  "log_every": 1},
-    "sim": {"tasks": [TASK], "image_size": 32, "demos_per_task": 1, "eval_episodes": 1, "workers": 1},
+    "sim": {"tasks": [TASK], "image_size": 32, "demos_per_task": 1, "eval_episodes": 1, "horizon": 50, "workers": 1},
     "policy": {"steps": 10, "batch_size": 8, "hidden": [16, 16], "log_every": 5},
 }
 

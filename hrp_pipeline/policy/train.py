@@ -33,6 +33,7 @@ import torch
 
 
 from hrp_pipeline import atomic, contract, zarr_stores
+from hrp_pipeline.checkpoint_files import CheckpointError
 from hrp_pipeline.config import (POSITIVE, TRUE_FALSE_AUTO, Check, ConfigError, Params, at_least, from_mapping,
                                  one_of, result_fields, section, within)
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
@@ -254,6 +255,10 @@ def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy |
         encoder = load_encoder(policy_dir / RANDOM_ENCODER_DIR, "native")
     else:
         encoder = load_encoder(encoder_dir or meta["encoder_dir"], "native")
+    if encoder is not None and encoder.out_dim != meta["embed_dim"]:
+        raise CheckpointError(f"{policy_dir} was trained on a {meta['embed_dim']}-wide embedding, but its encoder "
+                              f"{encoder_dir or meta['encoder_dir']} gives {encoder.out_dim} (another pooling or "
+                              f"architecture since): re-train the policy (dvc repro)")
     finetune = config.encoder_mode == "finetune" and encoder is not None
     policy = BCPolicy(meta["embed_dim"], meta["proprio_dim"], meta["action_dim"], config.hidden, config.dropout,
                       config.modes, encoder=encoder, finetune_encoder=finetune, augment=False,

@@ -2,6 +2,7 @@
 on one task, tiny everything."""
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -11,7 +12,9 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from hrp_pipeline.checkpoint_files import CheckpointError
 from hrp_pipeline.encoders.checkpoints import save_native
+from hrp_pipeline.policy.train import load_policy
 from hrp_pipeline.encoders.vit import VisionTransformer
 from stages.cli import app
 from tests.conftest import REPO
@@ -22,7 +25,7 @@ TASK = "button-press-topdown-v3"
 
 def test_robot_stages_end_to_end(write_params, tmp_path):
     runner = CliRunner()
-    sim = {"tasks": [TASK], "camera": "top_cap2", "image_size": 48, "demos_per_task": 2, "eval_episodes": 1,
+    sim = {"tasks": [TASK], "camera": "top_cap2", "image_size": 48, "demos_per_task": 2, "eval_episodes": 1, "horizon": 50,
            "eval_batch": 2, "references": ["proprio", "random", "pose"], "seed": 0, "workers": 1}
     policy = {"encoder_mode": "frozen", "steps": 40, "batch_size": 16, "lr": 1e-3, "weight_decay": 1e-4,
               "hidden": [32, 32], "dropout": 0.2, "modes": 5, "augment": True, "bf16": False,
@@ -105,6 +108,13 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     damaged = evaluate(params)
     assert damaged.exit_code == 1 and "policy.json is damaged" in " ".join(damaged.output.split()), damaged.output
     meta.write_bytes(kept)
+    # An encoder of another width than the policy was trained on (another pooling): named, not a torch error.
+    wide = tmp_path / "base-grid2"
+    shutil.copytree(tmp_path / "base", wide)
+    spec = json.loads((wide / "encoder.json").read_text())
+    (wide / "encoder.json").write_text(json.dumps({**spec, "pool": "grid2"}))
+    with pytest.raises(CheckpointError, match=r"32-wide embedding, but its encoder .*base-grid2 gives 128"):
+        load_policy(tmp_path / "policies" / "base" / "seed-0" / TASK, wide)
     assert (out / "eval.png").stat().st_size > 1000 and (out / "gifs" / f"{TASK}-hrp.gif").exists()
     result = runner.invoke(app, ["show-results", "--metrics", str(out / "eval.json"), "--paired", str(out / "paired.json"),
                                  "--probe", str(out / "none")])

@@ -92,7 +92,7 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
     rows = {}
     for workers, batch in ((1, 1), (2, 3)):
         # One episode per seed keeps it short: the batch itself is covered above, here the pool.
-        config = SimConfig(tasks=(TASK,), image_size=32, eval_episodes=1, eval_batch=batch, workers=workers)
+        config = SimConfig(tasks=(TASK,), image_size=32, eval_episodes=1, eval_batch=batch, horizon=120, workers=workers)
         found = evaluate_rows(config, seeds, {"base": tmp_path / "enc", "proprio": None}, tmp_path / "policies")
         rows[workers] = [(r["encoder"], r["seed"], r["seeds"], r["successes"], r["steps"]) for r in found]
     assert rows[1] == rows[2] and len(rows[1]) == 4
