@@ -64,11 +64,3 @@ def _denormals_back_on():
     if "torch" in sys.modules:
         sys.modules["torch"].set_flush_denormal(False)
 
-
-def pytest_collection_modifyitems(config, items):
-    """The files that run real DVC projects (the longest, 1-4 min each) first, the rest after in
-    their usual order: xdist hands out whole files (``--dist loadfile``), so that the workers then
-    end together instead of one running test_experiments.py alone at the end. Within a file the
-    order stays (its tests share a module-scoped project and build on each other)."""
-    heavy = {item.path for item in items if item.get_closest_marker("dvc") is not None}
-    items.sort(key=lambda item: item.path not in heavy)  # stable: False (heavy) first
