@@ -29,13 +29,19 @@ def test_console_script_lists_the_stages():
 
 def test_every_dvc_stage_command_is_a_cli_command():
     stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    # The installed console script itself (what dvc.yaml runs), once; each command's help in-process.
+    result = subprocess.run([console_script(), "--help"], capture_output=True, text=True)
+    assert result.returncode == 0 and "ingest" in result.stdout, result.stderr
+    helps: dict[str, str] = {}
     for name, stage in stages.items():
         argv = stage["cmd"].split()
         assert argv[0] == "hrp-pipeline", f"stage {name} must call hrp-pipeline"
-        result = subprocess.run([console_script(), argv[1], "--help"], capture_output=True, text=True)
-        assert result.returncode == 0, result.stderr
+        if argv[1] not in helps:
+            result = CliRunner().invoke(app, [argv[1], "--help"], terminal_width=200)
+            assert result.exit_code == 0, result.output
+            helps[argv[1]] = result.output
         for option in (a for a in argv[2:] if a.startswith("--")):
-            assert option in result.stdout, f"{name}: {option} is not an option of `hrp-pipeline {argv[1]}`"
+            assert option in helps[argv[1]], f"{name}: {option} is not an option of `hrp-pipeline {argv[1]}`"
 
 
 def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():

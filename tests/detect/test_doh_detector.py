@@ -38,8 +38,9 @@ def write_checkpoint(path, seed=0):
 
 
 def short(n_clips):
-    """Ingest overrides: ``n_clips`` procedural clips of 32 frames (the fewest future_offset allows)."""
-    return {"synthetic": {"n_clips": n_clips, "frames_per_clip": 32, "style": "procedural"}}
+    """Ingest overrides: ``n_clips`` procedural clips of 16 frames (the fewest the project's label
+    horizon of 8 allows)."""
+    return {"synthetic": {"n_clips": n_clips, "frames_per_clip": 16, "style": "procedural"}}
 
 
 def doh_params(**overrides):

@@ -23,8 +23,9 @@ def project(write_params, tmp_path):
     """A folder with params.yaml and an ingest of 3 small synthetic clips; returns a runner."""
 
     def setup(n_clips=3, detect=None, ingest=None):
-        params = write_params({"synthetic": {"n_clips": n_clips, "frames_per_clip": 32, "style": "procedural"}, **(ingest or {})},
-                              detect=detect or {"detector": "classical", "workers": 1})
+        # 16 frames with a label horizon of 8: the shortest clips ingest keeps, so the stages stay quick.
+        params = write_params({"synthetic": {"n_clips": n_clips, "frames_per_clip": 16, "style": "procedural"}, **(ingest or {})},
+                              detect=detect or {"detector": "classical", "workers": 1}, future_offset=8)
         result = run("ingest", "--params", params, "--out", tmp_path / "clips")
         assert result.exit_code == 0, result.output
         return params
@@ -43,7 +44,7 @@ def test_detect_writes_the_table_and_metrics(project):
     assert "cache: 0 hits, 3 misses" in result.output
     table = read_detections(root / "dets", root / "clips")
     assert set(table.clip_id) == {"synth-00000", "synth-00001", "synth-00002"}
-    assert table.frame_index.between(0, 31).all() and table.wrist_from_detector.all()
+    assert table.frame_index.between(0, 15).all() and table.wrist_from_detector.all()
     assert not table.hand_box.map(lambda b: np.isnan(b).any()).any()
     metrics = json.loads((root / "metrics" / "detect.json").read_text())
     for key in ("hand_box_iou_median", "contact_state_accuracy", "object_box_iou_median", "wrist_error_px_median"):
@@ -111,7 +112,7 @@ def test_doh_arrays_through_the_stage_with_bad_input(project):
     metrics = json.loads((root / "metrics" / "detect.json").read_text())
     assert metrics["ground_truth"] is True  # still synthetic clips: imported detections are scored too
 
-    np.savez(folder / "synth-00001.npz", hand_dets_99=np.array([hand], float))  # the clip has 32 frames
+    np.savez(folder / "synth-00001.npz", hand_dets_99=np.array([hand], float))  # the clip has 16 frames
     result = detect(params)
     assert result.exit_code == 1
     assert "synth-00001.npz" in result.output and "99" in result.output
@@ -209,7 +210,7 @@ def test_truth_detector_writes_the_ground_truth_as_detections(project):
     assert metrics["hand_box_iou_median"] == pytest.approx(1.0) and metrics["contact_state_accuracy"] == 1.0
     assert metrics["wrist_error_px_median"] == pytest.approx(0.0, abs=1e-3)
     table = read_detections(root / "dets", root / "clips")
-    assert table.groupby("clip_id").frame_index.nunique().eq(32).all()  # one hand in every frame
+    assert table.groupby("clip_id").frame_index.nunique().eq(16).all()  # one hand in every frame
 
 
 def test_truth_detector_refuses_a_video_source_in_one_line(project, write_video, write_params):
