@@ -86,13 +86,13 @@ FINITE_AT_LEAST_0 = Check(lambda v: math.isfinite(v) and v >= 0, "must be a fini
 SHARE = within(0, 1, low_open=False)
 #: A text that must not be empty (a file the stage needs).
 NOT_EMPTY = Check(bool, "must not be empty")
+#: A precision switch (hrp_pipeline.precision): true, false or auto.
+TRUE_FALSE_AUTO = Check(lambda v: isinstance(v, bool) or v == "auto", "must be true, false or auto")
 
 
 def sides_at_least(low: int) -> Check:
     """A (height, width) pair of image sides, each at least ``low`` pixels."""
     return Check(lambda v: len(v) == 2 and all(s >= low for s in v), f"must be (height, width) with sides >= {low}")
-#: A precision switch (hrp_pipeline.precision): true, false or auto.
-TRUE_FALSE_AUTO = Check(lambda v: isinstance(v, bool) or v == "auto", "must be true, false or auto")
 
 
 #: The type check of a field whose annotation is a plain scalar, for sections built in code (from
