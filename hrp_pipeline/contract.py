@@ -44,6 +44,12 @@ class DamagedStoreError(RuntimeError):
     def __reduce__(self):  # raised in worker processes: pickled with its own arguments
         return type(self), (self.path, self.reason)
 
+    @classmethod
+    def of(cls, path: Path, err: BaseException) -> DamagedStoreError:
+        """The error for ``path`` whose reader failed with ``err``: its first sentence as the reason
+        (pyarrow, zarr and safetensors explain at length, over several lines)."""
+        return cls(Path(path), str(err).split("\n")[0].split(". ")[0])
+
 
 class MismatchedInputsError(ValueError):
     """A stage's inputs come from different runs: e.g. detections made on other clips than the
@@ -68,7 +74,7 @@ def recorded_clips(path: Path) -> dict[str, str] | None:
     try:
         value = (pq.read_schema(path).metadata or {}).get(CLIPS_KEY.encode())
     except (pa.ArrowException, OSError) as err:
-        raise DamagedStoreError(Path(path), str(err).split(". ")[0]) from err
+        raise DamagedStoreError.of(path, err) from err
     return None if value is None else json.loads(value.decode())
 
 
@@ -93,6 +99,8 @@ LABELS_DIR = Path("data/labels")
 DEMOS_DIR = Path("data/demos")
 #: Persistent per-clip detection cache: outside every DVC output, so `dvc repro` keeps it.
 DETECT_CACHE_DIR = Path(".cache/detect")
+#: The two files of a trained policy's folder (``train_policy`` writes them, ``evaluate`` reads them).
+POLICY_WEIGHTS, POLICY_METADATA = "policy.safetensors", "policy.json"
 
 
 def shard_part(root: Path, stem: str, shard_index: int, num_shards: int, suffix: str = "") -> Path:
@@ -373,7 +381,7 @@ def read_table(path: Path, artifact: str) -> pa.Table:
     try:
         table = pq.read_table(path)
     except (pa.ArrowException, OSError) as err:
-        raise DamagedStoreError(path, str(err).split(". ")[0]) from err
+        raise DamagedStoreError.of(path, err) from err
     meta = table.schema.metadata or {}
     version = meta.get(VERSION_KEY.encode())
     kind = meta.get(ARTIFACT_KEY.encode())

@@ -87,7 +87,7 @@ class ClipStore:
         try:
             return self.frame_array[where]
         except (ValueError, RuntimeError, OSError) as err:  # zarr: a shard's checksum, a short file
-            raise contract.DamagedStoreError(self.layout.frames, str(err).split(". ")[0]) from err
+            raise contract.DamagedStoreError.of(self.layout.frames, err) from err
 
     def ground_truth(self) -> pd.DataFrame:
         return read_ground_truth(self.root)

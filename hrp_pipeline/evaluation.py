@@ -321,8 +321,7 @@ def check_trained_on(encoders: dict[str, Path | None], policy_dirs: list[Path]) 
     """Raise :class:`ConfigError` unless each policy in ``policy_dirs`` (under its encoder's name, as
     :func:`policy_dir` lays them out) was trained on the encoder ``encoders`` gives that name: a
     policy rolled out on another encoder's embedding would be measured silently wrong."""
-    from hrp_pipeline.contract import read_json
-    from hrp_pipeline.policy.train import POLICY_METADATA
+    from hrp_pipeline.contract import POLICY_METADATA, read_json  # not policy.train: no torch here
 
     for folder in policy_dirs:
         name = folder.parent.parent.name

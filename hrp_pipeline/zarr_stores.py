@@ -166,7 +166,7 @@ def _open_checked(path: Path, opener, artifact: str, stage: str):
     try:
         store = opener(str(path), mode="r")
     except (ValueError, OSError) as err:  # a damaged or truncated zarr.json
-        raise DamagedStoreError(path, str(err).split(". ")[0]) from err
+        raise DamagedStoreError.of(path, err) from err
     check_version(store.attrs.get(VERSION_KEY), artifact, store.attrs.get(ARTIFACT_KEY), path)
     return store
 

@@ -79,8 +79,9 @@ def gmm_means(X: np.ndarray, modes: int, seed: int) -> np.ndarray:
     random_state=seed).fit(X).means_``, step for step (its k-means initialisation, the same
     M-step, E-step and stopping rule), with the 2x2 Cholesky factors written out instead of one
     LAPACK call per component per round: the same means to float64 rounding
-    (tests/extract/test_contacts.py), 4-5x faster on the few dozen points of a contact label
-    (benchmarks/bench_extract.py).
+    (tests/extract/test_contacts.py), about 7x faster on the contact labels of the default clips
+    (profiled: 22 ms a fit with scikit-learn's, 3 ms with this; docs/experiments.md,
+    "Extraction speed").
     """
     from sklearn.cluster import KMeans
 

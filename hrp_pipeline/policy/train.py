@@ -34,6 +34,7 @@ import torch
 
 from hrp_pipeline import atomic, contract, zarr_stores
 from hrp_pipeline.checkpoint_files import CheckpointError
+from hrp_pipeline.contract import POLICY_METADATA, POLICY_WEIGHTS
 from hrp_pipeline.config import (POSITIVE, TRUE_FALSE_AUTO, Check, ConfigError, Params, at_least, from_mapping,
                                  one_of, result_fields, section, within)
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
@@ -47,7 +48,6 @@ from hrp_pipeline.training import LoopConfig, train_loop
 ENCODER_MODES = ("frozen", "finetune")
 REFERENCES = ("proprio", "random", "pose")
 WITHOUT_ENCODER = ("proprio", "pose")  # references that read no image
-POLICY_WEIGHTS, POLICY_METADATA = "policy.safetensors", "policy.json"
 RANDOM_ENCODER_DIR = "encoder"  # inside a ``random`` reference policy's directory
 RANDOM_ENCODER_SEED_OFFSET = 7_919  # its weights' seed: policy seed + this
 
@@ -266,7 +266,7 @@ def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy |
     try:
         state = safetensors.torch.load_file(policy_dir / POLICY_WEIGHTS)
     except (safetensors.SafetensorError, OSError) as err:
-        raise contract.DamagedStoreError(policy_dir / POLICY_WEIGHTS, str(err).split("\n")[0]) from err
+        raise contract.DamagedStoreError.of(policy_dir / POLICY_WEIGHTS, err) from err
     missing, unexpected = policy.load_state_dict(state, strict=False)
     assert not unexpected, unexpected
     assert all(k.startswith("encoder.") for k in missing) and (finetune is False or not missing), missing
