@@ -1,91 +1,29 @@
 """The ``evaluate`` stage: success rates of every (encoder, task, seed) policy, the paper's measure.
 
-Each policy seed (params ``seeds``) is rolled out ``sim.eval_episodes`` times from its own starts
-(every policy of a seed, base, HRP and the reference rows of ``sim.references``, from the same
-starts), ``sim.eval_batch`` envs stepping together in each worker (:func:`hrp_pipeline.sim.evaluate.run_episodes`);
-a cell pools its seeds x episodes rollouts: mean success and the standard error of that mean
-(sample std / sqrt(n), n = seeds x episodes), so the error covers both the policy's seed and the
+It tables what the ``rollouts`` stages rolled out (:mod:`hrp_pipeline.rollouts`: every policy of
+a seed, base, HRP and the reference rows of ``sim.references``, from the same starts). A cell
+pools its seeds x episodes rollouts: mean success and the standard error of that mean (sample
+std / sqrt(n), n = seeds x episodes), so the error covers both the policy's seed and the
 episode's start. Outputs: ``metrics/eval.json`` laid out like the paper's tables,
 ``{encoder: {task: {"mean", "stderr", "n"}, "average": {"mean", "stderr", "n"}}}`` (the average
 pools every task's rollouts); per-episode rows for ``dvc plots``; a bar chart (base vs HRP per
-task, with standard errors, like the paper's Fig. 5); and a short rollout GIF per task. The
-paired comparison, HRP minus base over (seed, start) pairs per task and pooled (exact McNemar
-test, Newcombe interval: :mod:`hrp_pipeline.sim.paired`), goes to ``metrics/eval_paired.json``.
+task, with standard errors, like the paper's Fig. 5); and the rollouts' GIFs, one per (task,
+policy that sees images). The paired comparisons (:data:`COMPARISONS`: HRP minus base, and base
+against the controls) over (seed, start) pairs per task and pooled (exact McNemar test, Newcombe
+interval, and the seed-aware test pooled: :mod:`hrp_pipeline.sim.paired`) go to
+``metrics/eval_paired.json``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import shutil
 from pathlib import Path
 
 import numpy as np
 
-
 from hrp_pipeline import atomic
-from hrp_pipeline.config import ConfigError
-from hrp_pipeline.parallel import map_in_workers
+from hrp_pipeline.rollouts import read_rollouts
 from hrp_pipeline.sim.config import SimConfig
-
-
-@dataclass(frozen=True)
-class EvalJob:
-    """One task and policy seed: the given policies of it (name, policy dir, encoder dir or "") in
-    turn, from the same starts (:func:`evaluate_rows` gives each job one policy)."""
-
-    task: str
-    seed: int
-    policies: tuple[tuple[str, str, str], ...]
-    record: str  # the name whose first episode is recorded for the GIF ("" = none)
-
-
-@dataclass
-class _Worker:
-    """What each worker process needs (parallel.map_in_workers' context), and the envs it keeps."""
-
-    config: SimConfig
-    envs: dict = field(default_factory=dict)  # render -> (task, envs), filled in the worker
-
-    def envs_for(self, task: str, render: bool, count: int) -> list:
-        """This worker's ``count`` envs of ``task`` (kept across jobs; one task at a time per kind)."""
-        from hrp_pipeline.sim.evaluate import close_envs
-        from hrp_pipeline.sim.metaworld_env import make_env
-
-        config = self.config
-        cached_task, envs = self.envs.get(render, ("", []))
-        if cached_task != task:
-            close_envs(envs)  # closed and collected before the next renderer exists (docs/reference.md section 8)
-        while len(envs) < count:
-            envs.append(make_env(task, seed=config.seed, image_size=config.image_size, camera=config.camera,
-                                 render=render))
-        self.envs[render] = (task, envs)
-        return envs[:count]
-
-
-def _run_job(worker: _Worker, job: EvalJob) -> list[dict]:
-    import hrp_pipeline  # noqa: F401  (headless GL before mujoco)
-    from hrp_pipeline.policy.train import load_policy
-    from hrp_pipeline.sim.evaluate import eval_starts, run_episodes
-
-    config = worker.config
-    starts = eval_starts(config.seed, config.eval_episodes, job.seed)
-    rows = []
-    for name, policy_path, encoder_path in job.policies:
-        policy = load_policy(Path(policy_path), Path(encoder_path) if encoder_path else None)
-        envs = worker.envs_for(job.task, policy.needs_image, min(config.eval_batch, len(starts)))
-        results = run_episodes(envs, policy, starts, horizon=config.horizon, record_first=name == job.record)
-        rows.append({"encoder": name, "task": job.task, "seed": job.seed, "successes": [r.success for r in results],
-                     "steps": [r.steps for r in results], "seeds": [r.seed for r in results],
-                     "frames": results[0].frames if name == job.record else []})
-    return rows
-
-
-def _init() -> None:
-    import torch
-
-    from hrp_pipeline.rendering import single_threaded_rasteriser
-
-    single_threaded_rasteriser()
-    torch.set_num_threads(1)  # also inline (workers: 1): small batches on 2 threads only spin
 
 
 #: The comparisons evaluate makes where both rows exist: the method against its base, and what
@@ -268,24 +206,6 @@ def bar_chart(table: dict, tasks: list[str], path: Path) -> None:
                  figsize=(1.6 * len(labels) + 2, 3.6), width=0.8 / max(1, len(table)), dpi=120)
 
 
-def write_gif(frames: list[np.ndarray], path: Path, every: int = 4, fps: int = 15) -> None:
-    from PIL import Image
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    images = [Image.fromarray(f) for f in frames[::every]] or [Image.fromarray(frames[-1])]
-    atomic.replace_atomically(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True,
-                                                               append_images=images[1:], duration=int(1000 / fps),
-                                                               loop=0))
-
-
-def episode_rows(rows: list[dict]) -> list[dict]:
-    """One row per rollout (``metrics/eval_episodes.json``): encoder, task (without ``-v3``), the
-    policy seed, the episode's index and start seed, success (0/1) and steps."""
-    return [{"encoder": r["encoder"], "task": r["task"].removesuffix("-v3"), "policy_seed": r["seed"],
-             "episode": i, "start_seed": start, "success": int(s), "steps": steps}
-            for r in rows for i, (s, steps, start) in enumerate(zip(r["successes"], r["steps"], r["seeds"]))]
-
-
 def rows_from_episodes(episodes: list[dict]) -> list[dict]:
     """:func:`episode_rows` inverted: the per-(encoder, task, seed) rows the tables are made from."""
     grouped: dict[tuple, dict] = {}
@@ -311,75 +231,28 @@ def tables(rows: list[dict], encoders: list[str], tasks: list[str]) -> tuple[dic
     return add_gap_closed(eval_table(rows, encoders, tasks)), paired_tables(rows, tasks)
 
 
-def policy_dir(policies_root: Path, encoder: str, task: str, seed: int) -> Path:
-    """Where ``train_policy`` writes the policy of (encoder, task, seed): one stage per (encoder,
-    seed) in dvc.yaml's matrix, one folder per task inside."""
-    return Path(policies_root) / encoder / f"seed-{seed}" / task
-
-
-def check_trained_on(encoders: dict[str, Path | None], policy_dirs: list[Path]) -> None:
-    """Raise :class:`ConfigError` unless each policy in ``policy_dirs`` (under its encoder's name, as
-    :func:`policy_dir` lays them out) was trained on the encoder ``encoders`` gives that name: a
-    policy rolled out on another encoder's embedding would be measured silently wrong."""
-    from hrp_pipeline.contract import POLICY_METADATA, read_json  # not policy.train: no torch here
-
-    for folder in policy_dirs:
-        name = folder.parent.parent.name
-        if encoders.get(name) is None:
-            continue
-        meta = read_json(folder / POLICY_METADATA)
-        if meta.get("reference") is None and Path(meta["encoder_dir"]).resolve() != Path(encoders[name]).resolve():
-            raise ConfigError(f"{folder} was trained on the encoder {meta['encoder_dir']}, but --encoder "
-                             f"{name}={encoders[name]} would roll it out on another one; give "
-                             f"--encoder {name}={meta['encoder_dir']} (or re-train it: dvc repro)")
-
-
-def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path | None],
-                  policies_root: Path, record: str = "") -> list[dict]:
-    """Per (policy, task, seed) rows of per-episode outcomes; ``encoders`` maps a name to its
-    encoder directory, or to ``None`` for a reference policy that carries its own (or none).
-    One job per (task, seed, policy) in worker processes (jobs of one task follow each other, so
-    a worker mostly keeps its envs); every policy of a (task, seed) runs from the same starts."""
-    tasks = list(config.tasks)
-    names = list(encoders)
-    missing = [str(policy_dir(policies_root, n, t, s)) for n in names for t in tasks for s in seeds
-               if not policy_dir(policies_root, n, t, s).is_dir()]
-    if missing:
-        raise FileNotFoundError(f"no trained policy in {', '.join(missing)} (run the train_policy stages)")
-    check_trained_on(encoders, [policy_dir(policies_root, n, t, s) for n in names for t in tasks for s in seeds])
-    jobs = [EvalJob(task, seed, ((n, str(policy_dir(policies_root, n, task, seed)),
-                                  str(encoders[n]) if encoders[n] is not None else ""),),
-                    record if seed == seeds[0] else "")
-            for task in tasks for seed in seeds for n in names]
-    worker = _Worker(config)
-    try:
-        return [row for rows in map_in_workers(_run_job, jobs, config.workers, "evaluate: policy rollouts", _init,
-                                               unit="policy", context=worker) for row in rows]
-    finally:  # inline (workers: 1) the envs live here: closed before the next renderer exists
-        from hrp_pipeline.sim.evaluate import close_envs
-
-        for _, envs in worker.envs.values():
-            close_envs(envs)
-
-
-def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path], policies_root: Path,
+def run_evaluate(config: SimConfig, seeds: tuple[int, ...], names: list[str], rollouts_root: Path,
                  metrics_path: Path, plot_rows_path: Path, chart_path: Path, gif_dir: Path,
                  paired_path: Path | None = None) -> tuple[dict, dict]:
-    """Evaluate every (encoder, task, seed) policy, and the reference policies of
-    ``config.references``, in worker processes; write the metrics and pictures. Returns the
-    success table and the paired HRP-minus-base table."""
+    """Table the rollouts of ``names`` (base, HRP) and of the reference sets ``config.references``,
+    each from ``rollouts_root/<name>`` (the ``rollouts`` stage's folders, checked against these
+    params); write the metrics, the per-rollout rows and the pictures. Returns the success table
+    and the paired tables."""
     tasks = list(config.tasks)
-    names = list(encoders)
-    everything: dict[str, Path | None] = {**encoders, **{r: None for r in config.references}}
-    rows = evaluate_rows(config, seeds, everything, policies_root, record=names[-1])
-    table, paired = tables(rows, list(everything), tasks)
+    everything = list(dict.fromkeys([*names, *config.references]))
+    episodes = [row for name in everything for row in read_rollouts(Path(rollouts_root) / name, name, config, seeds)]
+    table, paired = tables(rows_from_episodes(episodes), everything, tasks)
     # Each file whole or not at all: a killed evaluate leaves the previous metrics.
     atomic.write_json(metrics_path, table)
     if paired_path is not None:
         atomic.write_json(paired_path, paired)
-    atomic.write_json(plot_rows_path, episode_rows(rows), indent=1)
+    atomic.write_json(plot_rows_path, episodes, indent=1)
     bar_chart(table, tasks, Path(chart_path))
-    for r in rows:
-        if r["frames"]:
-            write_gif(r["frames"], Path(gif_dir) / f"{r['task']}-{r['encoder']}.gif")
+    for name in everything:  # the rollouts' GIFs (policies that see images), beside the chart
+        for task in tasks:
+            gif = Path(rollouts_root) / name / f"{task}.gif"
+            if gif.is_file():
+                Path(gif_dir).mkdir(parents=True, exist_ok=True)
+                atomic.replace_atomically(Path(gif_dir) / f"{task}-{name}.gif",
+                                          lambda tmp, gif=gif: shutil.copyfile(gif, tmp))
     return table, paired

@@ -13,7 +13,7 @@ import pytest
 
 from hrp_pipeline import atomic, contract
 
-from hrp_pipeline.evaluation import write_gif
+from hrp_pipeline.rollouts import write_gif
 
 
 def linked(path, tmp_path):

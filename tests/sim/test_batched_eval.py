@@ -80,7 +80,7 @@ def save_policy(policy: BCPolicy, out, encoder_dir, reference=None) -> None:
 
 @pytest.mark.slow
 def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
-    from hrp_pipeline.evaluation import evaluate_rows, policy_dir
+    from hrp_pipeline.rollouts import evaluate_rows, policy_dir
 
     seeds = (0, 1)
     for seed in seeds:

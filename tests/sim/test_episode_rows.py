@@ -6,14 +6,8 @@ import json
 
 import numpy as np
 
-from hrp_pipeline.evaluation import (
-    add_gap_closed,
-    episode_rows,
-    eval_table,
-    paired_tables,
-    rows_from_episodes,
-    tables_from_episodes,
-)
+from hrp_pipeline.evaluation import add_gap_closed, eval_table, paired_tables, rows_from_episodes, tables_from_episodes
+from hrp_pipeline.rollouts import episode_rows
 
 
 def _rows(seed=0):
