@@ -269,92 +269,12 @@ stages:
       - sim.tasks
     outs:
       - models/policies/${item.reference}/seed-${item.seed}
-  # One stage per policy set, so an experiment that changes only HRP rolls out only HRP again.
-  rollouts:
-    matrix:
-      encoder: [base, hrp]
-    cmd: hrp-pipeline rollouts --params params.yaml --name ${item.encoder} --encoder models/${item.encoder} --policies models/policies --out data/rollouts/${item.encoder}
-    deps:
-      - models/policies/${item.encoder}
-      - models/${item.encoder}
-      - stages/rollouts.py
-      - hrp_pipeline/rollouts.py
-      - hrp_pipeline/sim
-      - hrp_pipeline/policy
-      - hrp_pipeline/precision.py
-      - hrp_pipeline/images.py
-      - hrp_pipeline/parallel.py
-      - hrp_pipeline/__init__.py
-      - hrp_pipeline/config.py
-      - hrp_pipeline/contract.py
-      - hrp_pipeline/data.py
-      - hrp_pipeline/encoders
-      - hrp_pipeline/rendering.py
-      - hrp_pipeline/training.py
-      - stages/__init__.py
-      - stages/common.py
-      - hrp_pipeline/threads.py
-      - hrp_pipeline/atomic.py
-      - hrp_pipeline/zarr_stores.py
-      - hrp_pipeline/checkpoint_files.py
-      - hrp_pipeline/evaluation.py
-    params:
-      - threads
-      - sim.tasks
-      - sim.camera
-      - sim.image_size
-      - sim.eval_episodes
-      - sim.eval_batch
-      - sim.horizon
-      - sim.seed
-      - sim.workers
-      - seeds
-    outs:
-      - data/rollouts/${item.encoder}
-  rollouts_reference:
-    matrix:
-      reference: ${sim.references}
-    cmd: hrp-pipeline rollouts --params params.yaml --name ${item.reference} --policies models/policies --out data/rollouts/${item.reference}
-    deps:
-      - models/policies/${item.reference}
-      - stages/rollouts.py
-      - hrp_pipeline/rollouts.py
-      - hrp_pipeline/sim
-      - hrp_pipeline/policy
-      - hrp_pipeline/precision.py
-      - hrp_pipeline/images.py
-      - hrp_pipeline/parallel.py
-      - hrp_pipeline/__init__.py
-      - hrp_pipeline/config.py
-      - hrp_pipeline/contract.py
-      - hrp_pipeline/data.py
-      - hrp_pipeline/encoders
-      - hrp_pipeline/rendering.py
-      - hrp_pipeline/training.py
-      - stages/__init__.py
-      - stages/common.py
-      - hrp_pipeline/threads.py
-      - hrp_pipeline/atomic.py
-      - hrp_pipeline/zarr_stores.py
-      - hrp_pipeline/checkpoint_files.py
-      - hrp_pipeline/evaluation.py
-    params:
-      - threads
-      - sim.tasks
-      - sim.camera
-      - sim.image_size
-      - sim.eval_episodes
-      - sim.eval_batch
-      - sim.horizon
-      - sim.seed
-      - sim.workers
-      - seeds
-    outs:
-      - data/rollouts/${item.reference}
   evaluate:
-    cmd: hrp-pipeline evaluate --params params.yaml --encoder base --encoder hrp --rollouts data/rollouts --metrics metrics/eval.json --paired metrics/eval_paired.json --plot-rows metrics/eval_episodes.json --chart reports/eval.png --gifs reports/rollouts
+    cmd: hrp-pipeline evaluate --params params.yaml --encoder base=models/base --encoder hrp=models/hrp --policies models/policies --metrics metrics/eval.json --paired metrics/eval_paired.json --plot-rows metrics/eval_episodes.json --chart reports/eval.png --gifs reports/rollouts
     deps:
-      - data/rollouts
+      - models/policies
+      - models/base
+      - models/hrp
       - stages/evaluate.py
       - hrp_pipeline/evaluation.py
       - hrp_pipeline/rollouts.py
@@ -382,9 +302,11 @@ stages:
       - sim.camera
       - sim.image_size
       - sim.eval_episodes
+      - sim.eval_batch
       - sim.horizon
       - sim.references
       - sim.seed
+      - sim.workers
       - seeds
     metrics:
       - metrics/eval.json:

@@ -101,10 +101,8 @@ DEMOS_DIR = Path("data/demos")
 DETECT_CACHE_DIR = Path(".cache/detect")
 #: The two files of a trained policy's folder (``train_policy`` writes them, ``evaluate`` reads them).
 POLICY_WEIGHTS, POLICY_METADATA = "policy.safetensors", "policy.json"
-#: One policy set's rollouts (``rollouts`` writes them, ``evaluate`` tables them).
-ROLLOUTS_DIR = Path("data/rollouts")
-#: The two files of a rollouts folder: one row per rollout, and what they were made with.
-ROLLOUT_EPISODES, ROLLOUT_RECORD = "episodes.json", "rollouts.json"
+#: Persistent per-job rollout cache (``evaluate``): outside every DVC output, so `dvc repro` keeps it.
+ROLLOUT_CACHE_DIR = Path(".cache/rollouts")
 
 
 def shard_part(root: Path, stem: str, shard_index: int, num_shards: int, suffix: str = "") -> Path:

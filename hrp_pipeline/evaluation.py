@@ -1,28 +1,25 @@
 """The ``evaluate`` stage: success rates of every (encoder, task, seed) policy, the paper's measure.
 
-It tables what the ``rollouts`` stages rolled out (:mod:`hrp_pipeline.rollouts`: every policy of
-a seed, base, HRP and the reference rows of ``sim.references``, from the same starts). A cell
-pools its seeds x episodes rollouts: mean success and the standard error of that mean (sample
+The rollouts are :mod:`hrp_pipeline.rollouts`' (every policy of a seed, base, HRP and the
+reference rows of ``sim.references``, from the same starts; a per-job cache). A cell pools its seeds x episodes rollouts: mean success and the standard error of that mean (sample
 std / sqrt(n), n = seeds x episodes), so the error covers both the policy's seed and the
 episode's start. Outputs: ``metrics/eval.json`` laid out like the paper's tables,
 ``{encoder: {task: {"mean", "stderr", "n"}, "average": {"mean", "stderr", "n"}}}`` (the average
 pools every task's rollouts); per-episode rows for ``dvc plots``; a bar chart (base vs HRP per
-task, with standard errors, like the paper's Fig. 5); and the rollouts' GIFs, one per (task,
-policy that sees images). The paired comparisons (:data:`COMPARISONS`: HRP minus base, and base
-against the controls) over (seed, start) pairs per task and pooled (exact McNemar test, Newcombe
+task, with standard errors, like the paper's Fig. 5); and a short rollout GIF per task. The
+paired comparisons (:data:`COMPARISONS`: HRP minus base, and base against the controls) over (seed, start) pairs per task and pooled (exact McNemar test, Newcombe
 interval, and the seed-aware test pooled: :mod:`hrp_pipeline.sim.paired`) go to
 ``metrics/eval_paired.json``.
 """
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
 
 from hrp_pipeline import atomic
-from hrp_pipeline.rollouts import read_rollouts
+from hrp_pipeline.rollouts import RolloutCache, episode_rows, evaluate_rows, write_gif
 from hrp_pipeline.sim.config import SimConfig
 
 
@@ -231,28 +228,24 @@ def tables(rows: list[dict], encoders: list[str], tasks: list[str]) -> tuple[dic
     return add_gap_closed(eval_table(rows, encoders, tasks)), paired_tables(rows, tasks)
 
 
-def run_evaluate(config: SimConfig, seeds: tuple[int, ...], names: list[str], rollouts_root: Path,
+def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path], policies_root: Path,
                  metrics_path: Path, plot_rows_path: Path, chart_path: Path, gif_dir: Path,
-                 paired_path: Path | None = None) -> tuple[dict, dict]:
-    """Table the rollouts of ``names`` (base, HRP) and of the reference sets ``config.references``,
-    each from ``rollouts_root/<name>`` (the ``rollouts`` stage's folders, checked against these
-    params); write the metrics, the per-rollout rows and the pictures. Returns the success table
-    and the paired tables."""
+                 paired_path: Path | None = None, cache: RolloutCache | None = None) -> tuple[dict, dict]:
+    """Evaluate every (encoder, task, seed) policy, and the reference policies of
+    ``config.references``, in worker processes (jobs found in ``cache`` are not rolled out
+    again); write the metrics and pictures. Returns the success table and the paired tables."""
     tasks = list(config.tasks)
-    everything = list(dict.fromkeys([*names, *config.references]))
-    episodes = [row for name in everything for row in read_rollouts(Path(rollouts_root) / name, name, config, seeds)]
-    table, paired = tables(rows_from_episodes(episodes), everything, tasks)
+    names = list(encoders)
+    everything: dict[str, Path | None] = {**encoders, **{r: None for r in config.references}}
+    rows = evaluate_rows(config, seeds, everything, policies_root, record=names[-1], cache=cache)
+    table, paired = tables(rows, list(everything), tasks)
     # Each file whole or not at all: a killed evaluate leaves the previous metrics.
     atomic.write_json(metrics_path, table)
     if paired_path is not None:
         atomic.write_json(paired_path, paired)
-    atomic.write_json(plot_rows_path, episodes, indent=1)
+    atomic.write_json(plot_rows_path, episode_rows(rows), indent=1)
     bar_chart(table, tasks, Path(chart_path))
-    for name in everything:  # the rollouts' GIFs (policies that see images), beside the chart
-        for task in tasks:
-            gif = Path(rollouts_root) / name / f"{task}.gif"
-            if gif.is_file():
-                Path(gif_dir).mkdir(parents=True, exist_ok=True)
-                atomic.replace_atomically(Path(gif_dir) / f"{task}-{name}.gif",
-                                          lambda tmp, gif=gif: shutil.copyfile(gif, tmp))
+    for r in rows:
+        if r["frames"]:
+            write_gif(r["frames"], Path(gif_dir) / f"{r['task']}-{r['encoder']}.gif")
     return table, paired

@@ -1,20 +1,23 @@
-"""The ``rollouts`` stage: one policy set (base, HRP, or a reference) rolled out from fixed starts.
+"""Evaluation rollouts: every (task, policy seed, policy) job in worker processes, and their cache.
 
 Each policy seed (params ``seeds``) is rolled out ``sim.eval_episodes`` times from its own starts
 (:func:`hrp_pipeline.sim.evaluate.eval_starts`: every policy of a seed, base, HRP and the
 reference rows, from the same starts), ``sim.eval_batch`` envs stepping together in each worker
-(:func:`hrp_pipeline.sim.evaluate.run_episodes`). One stage per policy set (dvc.yaml's
-``rollouts@<encoder>`` and ``rollouts_reference@<reference>``), so an experiment that changes
-only HRP (an ablation, the labels) rolls out only HRP again, and DVC reuses the rest.
+(:func:`hrp_pipeline.sim.evaluate.run_episodes`). All jobs of a run share the workers, so a long
+job of one policy overlaps short ones of another.
 
-Output, ``data/rollouts/<name>/``: ``episodes.json``, one row per rollout
-(:func:`episode_rows`); ``rollouts.json``, what they were made with
-(:func:`rollout_record`), which ``evaluate`` checks against its params; and, for a policy that
-sees images, ``<task>.gif`` of the first seed's first episode. ``evaluate`` makes the tables.
-"""
+:class:`RolloutCache` keeps each job's outcomes under a key of everything they depend on (the
+policy's and its encoder's files, the starts and the rollout params, the package's source and
+the libraries that step, render and compute), outside every DVC output (``.cache/rollouts``): an
+experiment that changes only HRP (an ablation, the labels) re-runs ``evaluate``, but rolls out
+only HRP again. Outcomes do not depend on the batch or the workers (docs/design.md), so a cached
+job is the job run again."""
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,9 +25,8 @@ import numpy as np
 
 from hrp_pipeline import atomic
 from hrp_pipeline.config import ConfigError
-from hrp_pipeline.contract import ROLLOUT_EPISODES, ROLLOUT_RECORD, MismatchedInputsError, read_json
 from hrp_pipeline.parallel import map_in_workers
-from hrp_pipeline.sim.config import REFERENCES, SimConfig
+from hrp_pipeline.sim.config import SimConfig
 
 
 @dataclass(frozen=True)
@@ -36,6 +38,10 @@ class EvalJob:
     seed: int
     policies: tuple[tuple[str, str, str], ...]
     record: str  # the name whose first episode is recorded for the GIF ("" = none)
+
+    def records(self) -> bool:
+        """Whether one of this job's policies has its first episode recorded (the GIF's frames)."""
+        return any(name == self.record for name, _, _ in self.policies)
 
 
 @dataclass
@@ -109,16 +115,18 @@ def check_trained_on(encoders: dict[str, Path | None], policy_dirs: list[Path]) 
         meta = read_json(folder / POLICY_METADATA)
         if meta.get("reference") is None and Path(meta["encoder_dir"]).resolve() != Path(encoders[name]).resolve():
             raise ConfigError(f"{folder} was trained on the encoder {meta['encoder_dir']}, but --encoder "
-                             f"{encoders[name]} would roll it out on another one; give "
-                             f"--encoder {meta['encoder_dir']} (or re-train it: dvc repro)")
+                             f"{name}={encoders[name]} would roll it out on another one; give "
+                             f"--encoder {name}={meta['encoder_dir']} (or re-train it: dvc repro)")
 
 
 def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path | None],
-                  policies_root: Path, record: str = "") -> list[dict]:
+                  policies_root: Path, record: str = "", cache: RolloutCache | None = None) -> list[dict]:
     """Per (policy, task, seed) rows of per-episode outcomes; ``encoders`` maps a name to its
     encoder directory, or to ``None`` for a reference policy that carries its own (or none).
     One job per (task, seed, policy) in worker processes (jobs of one task follow each other, so
-    a worker mostly keeps its envs); every policy of a (task, seed) runs from the same starts."""
+    a worker mostly keeps its envs); every policy of a (task, seed) runs from the same starts.
+    With ``cache``, a job whose key it holds is not rolled out again (a recorded job, whose
+    frames make the GIF, always is); ``cache.hits`` counts them."""
     tasks = list(config.tasks)
     names = list(encoders)
     missing = [str(policy_dir(policies_root, n, t, s)) for n in names for t in tasks for s in seeds
@@ -130,10 +138,25 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
                                   str(encoders[n]) if encoders[n] is not None else ""),),
                     record if seed == seeds[0] else "")
             for task in tasks for seed in seeds for n in names]
+    keys = [cache.key(job, config) if cache is not None and not job.records() else "" for job in jobs]
+    found = {i: cache.get(key) for i, key in enumerate(keys) if key and key in cache} if cache is not None else {}
+    todo = [job for i, job in enumerate(jobs) if i not in found]
     worker = _Worker(config)
     try:
-        return [row for rows in map_in_workers(_run_job, jobs, config.workers, "evaluate: policy rollouts", _init,
-                                               unit="policy", context=worker) for row in rows]
+        ran = iter(map_in_workers(_run_job, todo, config.workers, "evaluate: policy rollouts", _init,
+                                  unit="policy", context=worker) if todo else [])
+        rows = []
+        for i in range(len(jobs)):
+            if i in found:
+                rows.append(found[i])
+                continue
+            job_rows = next(ran)
+            if keys[i]:
+                cache.put(keys[i], job_rows)
+            rows += job_rows
+        if cache is not None:
+            cache.hits += len(found)
+        return rows
     finally:  # inline (workers: 1) the envs live here: closed before the next renderer exists
         from hrp_pipeline.sim.evaluate import close_envs
 
@@ -159,49 +182,69 @@ def episode_rows(rows: list[dict]) -> list[dict]:
             for r in rows for i, (s, steps, start) in enumerate(zip(r["successes"], r["steps"], r["seeds"]))]
 
 
-def rollout_record(config: SimConfig, seeds: tuple[int, ...], name: str, encoder_dir: Path | None) -> dict:
-    """What a rollouts folder was made with: the policy set, its encoder, and every param that
-    decides which episodes it holds (``evaluate`` refuses a folder made with others)."""
-    return {"name": name, "encoder_dir": str(encoder_dir) if encoder_dir is not None else None,
-            "tasks": list(config.tasks), "seeds": list(seeds), "eval_episodes": config.eval_episodes,
-            "horizon": config.horizon, "seed": config.seed, "image_size": config.image_size, "camera": config.camera}
+#: The libraries whose versions can change an outcome: stepping, rendering, the networks.
+_LIBRARIES = ("mujoco", "metaworld", "gymnasium", "torch", "numpy")
 
 
-def run_rollouts(config: SimConfig, seeds: tuple[int, ...], name: str, encoder_dir: Path | None,
-                 policies_root: Path, out_dir: Path) -> list[dict]:
-    """Roll out the policies of ``name`` (every task and seed) and write ``out_dir`` whole or not at
-    all. ``encoder_dir``: the encoder they were trained on; ``None`` for a reference policy set
-    (:data:`~hrp_pipeline.sim.config.REFERENCES`), which carries its own or none."""
-    if name in REFERENCES and encoder_dir is not None:
-        raise ConfigError(f"--name {name} is a reference policy set (its policies carry their own encoder or "
-                          f"none): leave out --encoder")
-    if name not in REFERENCES and encoder_dir is None:
-        raise ConfigError(f"--name {name} needs --encoder: the encoder its policies were trained on "
-                          f"(e.g. --encoder models/{name})")
-    atomic.check_output_folder(Path(out_dir), "the rollouts")
-    rows = evaluate_rows(config, seeds, {name: encoder_dir}, policies_root, record=name)
-    with atomic.atomic_directory(Path(out_dir)) as tmp:
-        atomic.write_json(tmp / ROLLOUT_EPISODES, episode_rows(rows), indent=1)
-        atomic.write_json(tmp / ROLLOUT_RECORD, rollout_record(config, seeds, name, encoder_dir))
-        for r in rows:
-            if r["frames"]:
-                write_gif(r["frames"], tmp / f"{r['task']}.gif")
-    return rows
+def _files_digest(paths: list[Path], root: Path | None = None) -> str:
+    digest = hashlib.sha256()
+    for path in sorted(paths):
+        digest.update(str(path.relative_to(root) if root else path).encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
 
 
-def read_rollouts(folder: Path, name: str, config: SimConfig, seeds: tuple[int, ...]) -> list[dict]:
-    """The per-rollout rows of ``folder`` (made by :func:`run_rollouts` for ``name``), after checking
-    that they were made for these params: rows of other seeds, tasks or starts would be tabled
-    silently wrong."""
-    folder = Path(folder)
-    if not (folder / ROLLOUT_RECORD).is_file():
-        raise FileNotFoundError(f"no rollouts of {name} in {folder} (run them: dvc repro, or hrp-pipeline rollouts "
-                                f"--name {name} --out {folder})")
-    record = read_json(folder / ROLLOUT_RECORD)
-    wanted = rollout_record(config, seeds, name, None)
-    differ = [key for key in wanted if key != "encoder_dir" and record.get(key) != wanted[key]]
-    if differ:
-        key = differ[0]
-        raise MismatchedInputsError(f"{folder} holds rollouts made with {key} = {record.get(key)!r}, but the params "
-                                    f"give {wanted[key]!r}: roll them out again (dvc repro)")
-    return read_json(folder / ROLLOUT_EPISODES, list)
+@functools.lru_cache(maxsize=None)
+def code_fingerprint() -> str:
+    """What an outcome depends on besides its inputs: every source file of this package, the
+    versions of :data:`_LIBRARIES` and the CPU path torch takes (kernels differ in rounding)."""
+    from importlib.metadata import version
+
+    import torch
+
+    package = Path(__file__).resolve().parent
+    libraries = {name: version(name) for name in _LIBRARIES}
+    return hashlib.sha256(json.dumps({"source": _files_digest(list(package.rglob("*.py")), package),
+                                      "libraries": libraries,
+                                      "cpu": torch.backends.cpu.get_cpu_capability()}).encode()).hexdigest()
+
+
+@functools.lru_cache(maxsize=None)
+def folder_fingerprint(folder: str) -> str:
+    """The content hash of every file under ``folder`` (a policy, an encoder)."""
+    root = Path(folder)
+    return _files_digest([p for p in root.rglob("*") if p.is_file()], root)
+
+
+class RolloutCache:
+    """One JSON file per evaluation job, keyed by :meth:`key`; written by rename (whole or not at
+    all, never into an existing file), so a killed run or a concurrent one leaves no half entry."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.hits = 0
+
+    def key(self, job: EvalJob, config: SimConfig) -> str:
+        from hrp_pipeline.sim.evaluate import eval_starts
+
+        payload = {"code": code_fingerprint(), "task": job.task, "seed": job.seed,
+                   "starts": eval_starts(config.seed, config.eval_episodes, job.seed), "horizon": config.horizon,
+                   "image_size": config.image_size, "camera": config.camera,
+                   "policies": [(name, folder_fingerprint(policy), folder_fingerprint(encoder) if encoder else "")
+                                for name, policy, encoder in job.policies]}
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+    def path(self, key: str) -> Path:
+        return self.root / key[:2] / f"{key}.json"
+
+    def __contains__(self, key: str) -> bool:
+        return self.path(key).is_file()
+
+    def get(self, key: str) -> dict:
+        from hrp_pipeline.contract import read_json
+
+        row = read_json(self.path(key))
+        return {**row, "frames": []}
+
+    def put(self, key: str, rows: list[dict]) -> None:
+        (row,) = rows  # one policy per job
+        atomic.write_json(self.path(key), {k: v for k, v in row.items() if k != "frames"})

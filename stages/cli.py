@@ -15,7 +15,6 @@ from stages import (
     pretrain,
     probe,
     report,
-    rollouts,
     show_cameras,
     show_clips,
     show_labels,
@@ -33,7 +32,7 @@ app = typer.Typer(
 )
 COMMANDS = {
     "ingest": ingest, "detect": detect, "extract": extract, "base-encoder": base_encoder, "pretrain": pretrain,
-    "demos": demos, "train-policy": train_policy, "rollouts": rollouts, "evaluate": evaluate, "probe": probe, "report": report,
+    "demos": demos, "train-policy": train_policy, "evaluate": evaluate, "probe": probe, "report": report,
     "show-clips": show_clips, "show-labels": show_labels, "show-cameras": show_cameras,
     "show-results": show_results, "verify": verify,
 }

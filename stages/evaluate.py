@@ -7,36 +7,44 @@ from typing import Annotated
 
 import typer
 
-from hrp_pipeline.contract import ROLLOUTS_DIR
-from stages.common import ParamsOption, stage_params, user_errors
+from hrp_pipeline.contract import ROLLOUT_CACHE_DIR
+from stages.common import ParamsOption, encoder_options, stage_params, user_errors
 
 
 def main(
     params: ParamsOption = Path("params.yaml"),
-    encoder: Annotated[list[str], typer.Option(help="An encoder's policy set to table; repeat (default base, hrp). "
-                                                    "The reference sets of sim.references follow.")] = [
-        "base", "hrp"],  # noqa: B006
-    rollouts: Annotated[Path, typer.Option(help="Folder of the rollouts stages' <name> folders.")] = ROLLOUTS_DIR,
+    encoder: Annotated[list[str], typer.Option(help="name=path of an encoder; repeat (default base, hrp).")] = [
+        "base=models/base", "hrp=models/hrp"],  # noqa: B006
+    policies: Annotated[Path, typer.Option(help="Folder of <encoder>/seed-<seed>/<task> policies.")] = Path(
+        "models/policies"),
     metrics: Annotated[Path, typer.Option(help="The success table (JSON).")] = Path("metrics/eval.json"),
     plot_rows: Annotated[Path, typer.Option(help="Per-episode rows for dvc plots.")] = Path("metrics/eval_episodes.json"),
-    paired: Annotated[Path, typer.Option(help="The paired tests over (seed, start) pairs (JSON).")] = Path(
+    paired: Annotated[Path, typer.Option(help="HRP minus base over (seed, start) pairs (JSON).")] = Path(
         "metrics/eval_paired.json"),
     chart: Annotated[Path, typer.Option(help="Bar chart PNG.")] = Path("reports/eval.png"),
-    gifs: Annotated[Path, typer.Option(help="Folder for the rollouts' GIFs (<task>-<name>.gif).")] = Path(
-        "reports/rollouts"),
+    gifs: Annotated[Path, typer.Option(help="Folder for one rollout GIF per task.")] = Path("reports/rollouts"),
+    cache: Annotated[Path, typer.Option(help="Per-job rollout cache (outside DVC's outputs); a job found there "
+                                             "is not rolled out again.")] = ROLLOUT_CACHE_DIR,
+    no_cache: Annotated[bool, typer.Option("--no-cache", help="Roll out every job, and keep none.")] = False,
 ) -> None:
-    """Table the rollouts of every (encoder, task, seed) policy and of the reference policies
-    (sim.references); print the table and the paired tests (HRP minus base, and the controls)."""
-    from hrp_pipeline.config import ConfigError
+    """Roll out every (encoder, task, seed) policy and the reference policies (sim.references)
+    sim.eval_episodes times at fixed starts; print the table and the paired HRP-minus-base test."""
     from hrp_pipeline.evaluation import format_paired, format_table, run_evaluate
+    from hrp_pipeline.rollouts import RolloutCache
     from hrp_pipeline.sim.config import SimConfig
 
-    with user_errors():
+    from hrp_pipeline.checkpoint_files import CheckpointError
+
+    with user_errors(CheckpointError):
         values = stage_params(params)
         config, seeds = SimConfig.from_params(values), values.top.seeds
-        if len(set(encoder)) != len(encoder):
-            raise ConfigError(f"--encoder: a name is given twice ({', '.join(encoder)})")
-        table, pairs = run_evaluate(config, seeds, list(encoder), rollouts, metrics, plot_rows, chart, gifs, paired)
+        encoders = encoder_options(encoder)
+        kept = None if no_cache else RolloutCache(cache)
+        table, pairs = run_evaluate(config, seeds, encoders, policies, metrics,
+                                    plot_rows, chart, gifs, paired, cache=kept)
+    if kept is not None and kept.hits:
+        typer.echo(f"{kept.hits} policy job(s) from the rollout cache ({cache}): the same policies, encoders, "
+                   f"starts, params and code as a run before")
     typer.echo(f"MetaWorld success rate, mean ± standard error over {len(seeds)} seed(s) x "
                f"{config.eval_episodes} episodes:")
     typer.echo(format_table(table, list(config.tasks)))

@@ -134,19 +134,8 @@ def test_a_params_file_that_is_not_yaml_is_one_line(tmp_path, text, message):
 
 def test_bad_command_options_are_one_line_before_work(tmp_path):
     params = REPO / "params.yaml"
-    line = one_line(_invoke("probe", "--params", params, "--encoder", "base", "--metrics", tmp_path / "m.json"))
+    line = one_line(_invoke("evaluate", "--params", params, "--encoder", "base", "--metrics", tmp_path / "m.json"))
     assert "--encoder 'base': expected name=path" in line
-    line = one_line(_invoke("evaluate", "--params", params, "--encoder", "base", "--encoder", "base", "--metrics",
-                            tmp_path / "m.json"))
-    assert "--encoder: a name is given twice" in line
-    line = one_line(_invoke("rollouts", "--params", params, "--name", "base", "--out", tmp_path / "out"))
-    assert "--name base needs --encoder" in line
-    line = one_line(_invoke("rollouts", "--params", params, "--name", "proprio", "--encoder", tmp_path, "--out",
-                            tmp_path / "out"))
-    assert "--name proprio is a reference policy set" in line
-    line = one_line(_invoke("evaluate", "--params", params, "--rollouts", tmp_path / "none", "--metrics",
-                            tmp_path / "m.json"))
-    assert "no rollouts of base in" in line
     line = one_line(_invoke("train-policy", "--params", params, "--encoder", tmp_path, "--out", tmp_path / "out",
                             "--reference", "bogus"))
     assert "--reference must be one of proprio, random, pose, got 'bogus'" in line

@@ -59,7 +59,6 @@ def test_stage_params_in_dvc_yaml_match_what_the_stage_reads():
     reads = {"ingest": IngestConfig.PARAMS, "detect": DetectConfig.PARAMS, "extract": ExtractConfig.PARAMS,
              "base_encoder": EncoderConfig.PARAMS, "pretrain": PretrainConfig.PARAMS, "demos": SimConfig.DEMOS_PARAMS,
              "train_policy": PolicyConfig.PARAMS, "train_reference": PolicyConfig.PARAMS,
-             "rollouts": SimConfig.ROLLOUT_PARAMS, "rollouts_reference": SimConfig.ROLLOUT_PARAMS,
              "evaluate": SimConfig.EVAL_PARAMS, "probe": ProbeConfig.PARAMS, "report": REPORT_PARAMS}
     assert set(stages) == set(reads), "every stage's params must be checked here"
     from hrp_pipeline.config import RUN_PARAMS
@@ -163,13 +162,12 @@ def test_the_known_top_level_keys_are_params_yaml_s_and_a_typo_is_refused_with_i
 
 
 @pytest.mark.parametrize("stage", ["ingest", "detect", "extract", "base-encoder", "pretrain", "demos", "train-policy",
-                                   "rollouts", "evaluate", "probe", "report"])
+                                   "evaluate", "probe", "report"])
 def test_every_stage_refuses_an_unknown_top_level_key_in_one_line_before_work(stage, tmp_path):
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     params["seed"] = 1
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
-    required = {"train-policy": ["--encoder", "models/base", "--out", str(tmp_path / "out")],
-                "rollouts": ["--name", "base", "--out", str(tmp_path / "out")]}.get(stage, [])
+    required = ["--encoder", "models/base", "--out", str(tmp_path / "out")] if stage == "train-policy" else []
     result = CliRunner().invoke(app, [stage, "--params", str(tmp_path / "params.yaml"), *required])
     assert result.exit_code == 1
     lines = result.output.strip().splitlines()

@@ -80,8 +80,7 @@ def ran(out: str) -> set[str]:
 def test_repro_runs_every_stage_and_writes_the_report(project):
     root, _, out = project
     assert {"ingest", "detect", "extract", "base_encoder", "pretrain", "demos", "train_policy@base-0",
-            "train_policy@hrp-0", "train_reference@proprio-0", "train_reference@pose-0", "rollouts@base",
-            "rollouts@hrp", "rollouts_reference@proprio", "rollouts_reference@pose", "evaluate", "probe",
+            "train_policy@hrp-0", "train_reference@proprio-0", "train_reference@pose-0", "evaluate", "probe",
             "report"} <= ran(out)
     text = (root / "reports" / "results.md").read_text()
     assert "| Initial representation | Method |" in text and "+ HRP (Ours)" in text
@@ -97,8 +96,9 @@ def test_repro_runs_every_stage_and_writes_the_report(project):
 def test_ablations_rerun_only_what_they_change_and_the_report_agrees_with_exp_show(project):
     root, run, _ = project
     out = dvc(run, "exp", "run", "-n", "no-hand", "-S", "lambda_hand=0")
-    # Only HRP's policies and rollouts run again: base and the references come from the cache.
-    assert ran(out) == {"pretrain", "train_policy@hrp-0", "rollouts@hrp", "evaluate", "probe", "report"}, out
+    assert ran(out) == {"pretrain", "train_policy@hrp-0", "evaluate", "probe", "report"}, out
+    # evaluate re-runs, but rolls out only HRP: base and the references come from the rollout cache.
+    assert "3 policy job(s) from the rollout cache" in out, out
     rows = report_rows(root)
     assert set(rows) == {"main", "no-hand"}
     shown = exp_show(run)
@@ -117,11 +117,10 @@ def test_ablations_rerun_only_what_they_change_and_the_report_agrees_with_exp_sh
         out = dvc(run, "repro", "--dry")
     finally:
         params.write_text(saved)
-    shipped = yaml.safe_load(saved)["sim"]["references"]
-    references = {f"train_reference@{ref}-1" for ref in shipped}
+    references = {f"train_reference@{ref}-1" for ref in yaml.safe_load(saved)["sim"]["references"]}
     assert references, "the default trains at least one reference policy"
-    assert ran(out) == {"train_policy@base-1", "train_policy@hrp-1", *references, "rollouts@base", "rollouts@hrp",
-                        *(f"rollouts_reference@{ref}" for ref in shipped), "evaluate", "report"}, out
+    assert ran(out) == {"train_policy@base-1", "train_policy@hrp-1", *references,
+                        "evaluate", "report"}, out
 
 
 def test_a_queued_experiment_runs_and_the_combined_report_lists_every_experiment(project):

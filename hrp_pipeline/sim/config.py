@@ -30,12 +30,9 @@ class SimConfig:
     #: What each stage reads (dvc.yaml lists exactly these).
     DEMOS_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.demos_per_task",
                                                "sim.seed", "sim.workers")
-    #: What a rollouts stage reads (not sim.references: adding a reference set re-runs no other set).
-    ROLLOUT_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.eval_episodes",
-                                                 "sim.eval_batch", "sim.horizon", "sim.seed", "sim.workers", "seeds")
-    #: What evaluate reads: which sets to table, and what it checks each rollouts folder against.
     EVAL_PARAMS: ClassVar[tuple[str, ...]] = ("sim.tasks", "sim.camera", "sim.image_size", "sim.eval_episodes",
-                                              "sim.horizon", "sim.references", "sim.seed", "seeds")
+                                              "sim.eval_batch", "sim.horizon", "sim.references", "sim.seed",
+                                              "sim.workers", "seeds")
     REFERENCES: ClassVar[tuple[str, ...]] = REFERENCES
 
     @classmethod

@@ -1,4 +1,4 @@
-"""demos -> train-policy (2 seeds, and the reference policies) -> rollouts -> evaluate -> show-results through the CLI,
+"""demos -> train-policy (2 seeds, and the reference policies) -> evaluate -> show-results through the CLI,
 on one task, tiny everything."""
 
 import json
@@ -61,26 +61,19 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     weights = [safetensors.torch.load_file(tmp_path / "policies" / "hrp" / f"seed-{s}" / TASK / "policy.safetensors")
                for s in (0, 1)]
     assert any(not torch.equal(weights[0][k], weights[1][k]) for k in weights[0]), "seeds must differ"
-    out, rollouts = tmp_path / "out", tmp_path / "rollouts"
-
-    def roll_out(params_file: str, name: str, encoder: str | None = None, folder=rollouts):
-        options = ["--encoder", str(tmp_path / (encoder or name))] if name in ("base", "hrp") else []
-        return runner.invoke(app, ["rollouts", "--params", params_file, "--name", name, *options, "--policies",
-                                   str(tmp_path / "policies"), "--out", str(folder / name)])
+    out = tmp_path / "out"
 
     def evaluate(params_file: str):
-        return runner.invoke(app, ["evaluate", "--params", params_file, "--rollouts", str(rollouts),
+        return runner.invoke(app, ["evaluate", "--params", params_file, "--encoder", f"base={tmp_path / 'base'}",
+                                   "--encoder", f"hrp={tmp_path / 'hrp'}", "--policies", str(tmp_path / "policies"),
                                    "--metrics", str(out / "eval.json"), "--plot-rows", str(out / "rows.json"),
                                    "--paired", str(out / "paired.json"),
-                                   "--chart", str(out / "eval.png"), "--gifs", str(out / "gifs")])
+                                   "--chart", str(out / "eval.png"), "--gifs", str(out / "gifs"),
+                                   "--cache", str(tmp_path / "rollout-cache")])
 
-    for name in ("base", "hrp", "proprio", "random", "pose"):
-        result = roll_out(params, name)
-        assert result.exit_code == 0 and f"{name}: " in result.output and "over 2 rollouts" in result.output, result.output
-    assert (rollouts / "hrp" / f"{TASK}.gif").exists() and not (rollouts / "proprio" / f"{TASK}.gif").exists()
     result = evaluate(params)
     assert result.exit_code == 0, result.output
-    assert "over 2 seed(s) x 1 episodes" in result.output
+    assert "over 2 seed(s) x 1 episodes" in result.output and "from the rollout cache" not in result.output
     table = json.loads((out / "eval.json").read_text())
     assert set(table) == {"base", "hrp", "proprio", "random", "pose"}
     paired = json.loads((out / "paired.json").read_text())["hrp-base"]
@@ -100,22 +93,20 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     # A seed without its trained policies: one clear error, no traceback.
     (tmp_path / "more").mkdir()
     missing = write_params(sim=sim, policy=policy, seeds=[0, 1, 2], folder=tmp_path / "more")
-    result = roll_out(str(missing), "base", folder=tmp_path / "more")
-    assert result.exit_code == 1 and "no trained policy in" in result.output and "seed-2" in result.output
-    # Rollouts made for other params (here: seeds) are refused by evaluate, not tabled silently wrong.
     result = evaluate(str(missing))
-    assert result.exit_code == 1 and "made with seeds = [0, 1], but the params give [0, 1, 2]" in " ".join(
-        result.output.split()), result.output
+    assert result.exit_code == 1 and "no trained policy in" in result.output and "seed-2" in result.output
     # The encoders swapped (base's policies on HRP's encoder): refused, not measured silently wrong.
-    swapped = roll_out(params, "base", encoder="hrp", folder=tmp_path / "swapped")
+    swapped = runner.invoke(app, ["evaluate", "--params", params, "--encoder", f"base={tmp_path / 'hrp'}",
+                                  "--encoder", f"hrp={tmp_path / 'base'}", "--policies", str(tmp_path / "policies"),
+                                  "--metrics", str(tmp_path / "swapped" / "eval.json")])
     assert swapped.exit_code == 1 and "was trained on the encoder" in swapped.output, swapped.output
-    assert f"give --encoder {tmp_path / 'base'}" in " ".join(swapped.output.split())
+    assert f"--encoder base={tmp_path / 'base'}" in " ".join(swapped.output.split())
     assert not (tmp_path / "swapped").exists()
     # A damaged policy file is named as damaged, before any rollout.
     meta = tmp_path / "policies" / "base" / "seed-0" / TASK / "policy.json"
     kept = meta.read_bytes()
     meta.write_bytes(kept[: len(kept) // 2])
-    damaged = roll_out(params, "base", folder=tmp_path / "damaged")
+    damaged = evaluate(params)
     assert damaged.exit_code == 1 and "policy.json is damaged" in " ".join(damaged.output.split()), damaged.output
     meta.write_bytes(kept)
     # An encoder of another width than the policy was trained on (another pooling): named, not a torch error.
@@ -126,7 +117,6 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     with pytest.raises(CheckpointError, match=r"32-wide embedding, but its encoder .*base-grid2 gives 128"):
         load_policy(tmp_path / "policies" / "base" / "seed-0" / TASK, wide)
     assert (out / "eval.png").stat().st_size > 1000 and (out / "gifs" / f"{TASK}-hrp.gif").exists()
-    assert (out / "gifs" / f"{TASK}-base.gif").exists() and not (out / "gifs" / f"{TASK}-pose.gif").exists()
     result = runner.invoke(app, ["show-results", "--metrics", str(out / "eval.json"), "--paired", str(out / "paired.json"),
                                  "--probe", str(out / "none")])
     assert result.exit_code == 0 and "button-press-topdown" in result.output and "hrp" in result.output
@@ -135,11 +125,12 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     again = runner.invoke(app, ["show-results", "--episodes", str(out / "rows.json"), "--probe", str(out / "none")])
     assert again.exit_code == 0 and again.output == result.output
 
-    # rollouts killed mid-run leaves the complete folder of the last run; evaluate again, the same bytes.
+    # evaluate killed mid-run leaves the complete metrics of the last run; run again, the same bytes.
     before = {name: (out / name).read_bytes() for name in ("eval.json", "paired.json", "rows.json")}
-    kept = {p.name: p.read_bytes() for p in (rollouts / "hrp").iterdir()}
-    args = ["rollouts", "--params", params, "--name", "hrp", "--encoder", str(tmp_path / "hrp"), "--policies",
-            str(tmp_path / "policies"), "--out", str(rollouts / "hrp")]
+    args = ["evaluate", "--params", params, "--encoder", f"base={tmp_path / 'base'}", "--encoder",
+            f"hrp={tmp_path / 'hrp'}", "--policies", str(tmp_path / "policies"), "--metrics", str(out / "eval.json"),
+            "--plot-rows", str(out / "rows.json"), "--paired", str(out / "paired.json"), "--chart",
+            str(out / "eval.png"), "--gifs", str(out / "gifs"), "--cache", str(tmp_path / "rollout-cache")]
     proc = subprocess.Popen([sys.executable, "-m", "stages.cli", *args], cwd=REPO, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     seen = b""
@@ -147,10 +138,14 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
         seen += proc.stderr.read(1)
     proc.kill()
     proc.wait()
-    assert {p.name: p.read_bytes() for p in (rollouts / "hrp").iterdir()} == kept
-    assert not [p.name for p in rollouts.iterdir() if ".tmp-" in p.name]
-    assert evaluate(params).exit_code == 0
     assert {name: (out / name).read_bytes() for name in before} == before
+    assert not [p.name for p in out.iterdir() if ".tmp-" in p.name]
+    # Again: every job but the recorded one (HRP's first seed, whose frames make the GIF) from the
+    # rollout cache, and the same bytes as rolled out.
+    again = evaluate(params)
+    assert again.exit_code == 0 and "9 policy job(s) from the rollout cache" in again.output, again.output
+    assert {name: (out / name).read_bytes() for name in before} == before
+
 
 def test_one_stage_trains_every_tasks_policy_the_same_in_any_number_of_workers(tmp_path):
     """train_policies: a policy folder per task, byte for byte the same in 1 or 2 worker processes
