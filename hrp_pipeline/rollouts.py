@@ -95,7 +95,6 @@ def _init() -> None:
     torch.set_num_threads(1)  # also inline (workers: 1): small batches on 2 threads only spin
 
 
-
 def policy_dir(policies_root: Path, encoder: str, task: str, seed: int) -> Path:
     """Where ``train_policy`` writes the policy of (encoder, task, seed): one stage per (encoder,
     seed) in dvc.yaml's matrix, one folder per task inside."""
@@ -139,7 +138,11 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
                     record if seed == seeds[0] else "")
             for task in tasks for seed in seeds for n in names]
     keys = [cache.key(job, config) if cache is not None and not job.records() else "" for job in jobs]
-    found = {i: cache.get(key) for i, key in enumerate(keys) if key and key in cache} if cache is not None else {}
+    found: dict[int, dict] = {}
+    for i, key in enumerate(keys):
+        row = cache.get(key) if key else None
+        if row is not None:
+            found[i] = row
     todo = [job for i, job in enumerate(jobs) if i not in found]
     worker = _Worker(config)
     try:
@@ -236,13 +239,17 @@ class RolloutCache:
     def path(self, key: str) -> Path:
         return self.root / key[:2] / f"{key}.json"
 
-    def __contains__(self, key: str) -> bool:
-        return self.path(key).is_file()
+    def get(self, key: str) -> dict | None:
+        """The job's row, or ``None`` if the cache has none (a damaged entry counts as none: it is
+        rolled out again and replaced)."""
+        from hrp_pipeline.contract import DamagedStoreError, read_json
 
-    def get(self, key: str) -> dict:
-        from hrp_pipeline.contract import read_json
-
-        row = read_json(self.path(key))
+        if not self.path(key).is_file():
+            return None
+        try:
+            row = read_json(self.path(key))
+        except DamagedStoreError:
+            return None
         return {**row, "frames": []}
 
     def put(self, key: str, rows: list[dict]) -> None:

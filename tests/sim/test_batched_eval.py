@@ -99,7 +99,7 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
     assert rows[1][0][2] == eval_starts(0, 1, 0) and rows[1][2][2] == eval_starts(0, 1, 1)
     # The rollout cache: a second run takes every job from it, with the same rows; a policy whose
     # weights changed is rolled out again (and only it).
-    from hrp_pipeline.rollouts import RolloutCache, folder_fingerprint
+    from hrp_pipeline.rollouts import EvalJob, RolloutCache, folder_fingerprint
 
     config = SimConfig(tasks=(TASK,), image_size=32, eval_episodes=1, eval_batch=1, horizon=120, workers=1)
     encoders = {"base": tmp_path / "enc", "proprio": None}
@@ -115,3 +115,10 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
     changed = RolloutCache(tmp_path / "cache")
     evaluate_rows(config, seeds, encoders, tmp_path / "policies", cache=changed)
     assert changed.hits == 3 and len(list((tmp_path / "cache").rglob("*.json"))) == 5
+    # A damaged entry counts as none: rolled out again and replaced, not an error.
+    entry = changed.path(changed.key(EvalJob(TASK, 0, (("proprio", str(policy_dir(tmp_path / "policies", "proprio",
+                                                                                  TASK, 0)), ""),), ""), config))
+    entry.write_text('{"encoder": "pro')
+    damaged = RolloutCache(tmp_path / "cache")
+    assert evaluate_rows(config, seeds, encoders, tmp_path / "policies", cache=damaged)[1] == fresh[1]
+    assert damaged.hits == 3 and json.loads(entry.read_text())["encoder"] == "proprio"
