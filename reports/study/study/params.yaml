@@ -5,6 +5,11 @@
 # clips with at most k frames; extract reads it too.
 future_offset: 30
 
+# Threads each process computes with: auto (the cores this process may use, divided by the worker
+# processes that share them; HRP_PIPELINE_JOBS=N when N pipelines share the machine, e.g.
+# `dvc queue start -j N`) or a number per process (never above the cores).
+threads: auto
+
 ingest:
   source: synthetic        # synthetic | sim_play | video_dir | ego4d (one source; see sources for a mix)
   sources: []              # a mix instead, e.g. [{source: synthetic, share: 0.5}, {source: sim_play, share: 0.5}]:
@@ -141,6 +146,8 @@ seeds:
 - 0
 - 1
 - 2
+- 3
+- 4
 
 encoder:                   # the base encoder HRP starts from (stage base_encoder -> models/base)
   init: mae                # mae (pre-train here on the ingested frames) | random | checkpoint
@@ -193,8 +200,10 @@ sim:                       # MetaWorld v3 (CortexBench protocol, docs/reference.
   camera: top_cap2         # the CortexBench camera (added programmatically), or a stock camera
   image_size: 128          # rendered frames; the policy resizes them to the encoder's size
   demos_per_task: 10       # successful scripted-expert demos kept per task
-  eval_episodes: 20        # evaluation rollouts per (encoder, task, seed), horizon 500
+  eval_episodes: 12        # evaluation rollouts per (encoder, task, seed), each up to sim.horizon steps
   eval_batch: 8            # envs stepping together per evaluation worker (same outcomes for any value)
+  horizon: 500             # steps an evaluation episode may take (MetaWorld's max_path_length, the protocol's 500;
+                           #   lower only for a quick look: it changes the success rates)
   references:                  # reference policies from the same starts: proprio (no image: the floor) | pose
                            # (the true object and goal pose from the MuJoCo state, privileged: the ceiling) |
                            # random (random-init encoder; in the study preset, docs/experiments.md)
