@@ -278,6 +278,7 @@ stages:
       - stages/evaluate.py
       - hrp_pipeline/evaluation.py
       - hrp_pipeline/rollouts.py
+      - hrp_pipeline/hashing.py
       - hrp_pipeline/sim
       - hrp_pipeline/policy
       - hrp_pipeline/precision.py
@@ -377,6 +378,7 @@ stages:
       - hrp_pipeline/report.py
       - hrp_pipeline/evaluation.py
       - hrp_pipeline/rollouts.py
+      - hrp_pipeline/hashing.py
       - hrp_pipeline/sim/paired.py
       - hrp_pipeline/sim/state.py
       - hrp_pipeline/viz.py

@@ -1,15 +1,16 @@
 """The ``evaluate`` stage: success rates of every (encoder, task, seed) policy, the paper's measure.
 
 The rollouts are :mod:`hrp_pipeline.rollouts`' (every policy of a seed, base, HRP and the
-reference rows of ``sim.references``, from the same starts; a per-job cache). A cell pools its seeds x episodes rollouts: mean success and the standard error of that mean (sample
-std / sqrt(n), n = seeds x episodes), so the error covers both the policy's seed and the
-episode's start. Outputs: ``metrics/eval.json`` laid out like the paper's tables,
+reference rows of ``sim.references``, from the same starts; a per-job cache). A cell pools its
+seeds x episodes rollouts: mean success and the standard error of that mean (sample std /
+sqrt(n), n = seeds x episodes), so the error covers both the policy's seed and the episode's
+start. Outputs: ``metrics/eval.json`` laid out like the paper's tables,
 ``{encoder: {task: {"mean", "stderr", "n"}, "average": {"mean", "stderr", "n"}}}`` (the average
 pools every task's rollouts); per-episode rows for ``dvc plots``; a bar chart (base vs HRP per
 task, with standard errors, like the paper's Fig. 5); and a short rollout GIF per task. The
-paired comparisons (:data:`COMPARISONS`: HRP minus base, and base against the controls) over (seed, start) pairs per task and pooled (exact McNemar test, Newcombe
-interval, and the seed-aware test pooled: :mod:`hrp_pipeline.sim.paired`) go to
-``metrics/eval_paired.json``.
+paired comparisons (:data:`COMPARISONS`: HRP minus base, and base against the controls) over
+(seed, start) pairs per task and pooled (exact McNemar test, Newcombe interval, and the pooled
+seed-aware test: :mod:`hrp_pipeline.sim.paired`) go to ``metrics/eval_paired.json``.
 """
 
 from __future__ import annotations

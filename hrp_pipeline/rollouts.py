@@ -25,6 +25,7 @@ import numpy as np
 
 from hrp_pipeline import atomic
 from hrp_pipeline.config import ConfigError
+from hrp_pipeline.hashing import file_sha256
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.sim.config import SimConfig
 
@@ -189,10 +190,12 @@ def episode_rows(rows: list[dict]) -> list[dict]:
 _LIBRARIES = ("mujoco", "metaworld", "gymnasium", "torch", "numpy")
 
 
-def _files_digest(paths: list[Path], root: Path | None = None) -> str:
+def _files_digest(paths: list[Path], root: Path) -> str:
+    """One hash of ``paths``: each one's name under ``root`` and content hash
+    (:func:`~hrp_pipeline.hashing.file_sha256`, which hashes a file again only once it changed)."""
     digest = hashlib.sha256()
     for path in sorted(paths):
-        digest.update(str(path.relative_to(root) if root else path).encode() + b"\0" + path.read_bytes() + b"\0")
+        digest.update(f"{path.relative_to(root)}:{file_sha256(path)}\n".encode())
     return digest.hexdigest()
 
 
@@ -211,7 +214,6 @@ def code_fingerprint() -> str:
                                       "cpu": torch.backends.cpu.get_cpu_capability()}).encode()).hexdigest()
 
 
-@functools.lru_cache(maxsize=None)
 def folder_fingerprint(folder: str) -> str:
     """The content hash of every file under ``folder`` (a policy, an encoder)."""
     root = Path(folder)

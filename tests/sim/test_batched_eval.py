@@ -99,7 +99,7 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
     assert rows[1][0][2] == eval_starts(0, 1, 0) and rows[1][2][2] == eval_starts(0, 1, 1)
     # The rollout cache: a second run takes every job from it, with the same rows; a policy whose
     # weights changed is rolled out again (and only it).
-    from hrp_pipeline.rollouts import EvalJob, RolloutCache, folder_fingerprint
+    from hrp_pipeline.rollouts import EvalJob, RolloutCache
 
     config = SimConfig(tasks=(TASK,), image_size=32, eval_episodes=1, eval_batch=1, horizon=120, workers=1)
     encoders = {"base": tmp_path / "enc", "proprio": None}
@@ -111,7 +111,6 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
     weights = policy_dir(tmp_path / "policies", "proprio", TASK, 1) / POLICY_WEIGHTS
     state = safetensors.torch.load_file(weights)
     safetensors.torch.save_file({k: v + 1 if v.is_floating_point() else v for k, v in state.items()}, weights)
-    folder_fingerprint.cache_clear()
     changed = RolloutCache(tmp_path / "cache")
     evaluate_rows(config, seeds, encoders, tmp_path / "policies", cache=changed)
     assert changed.hits == 3 and len(list((tmp_path / "cache").rglob("*.json"))) == 5
