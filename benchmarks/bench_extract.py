@@ -23,8 +23,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-import cv2
-
+from hrp_pipeline import threads
 from hrp_pipeline.data import load_clips, read_detections
 from hrp_pipeline.detect.classical import ClassicalConfig, ClassicalDetector
 from hrp_pipeline.detect.pipeline import run_detect
@@ -39,7 +38,7 @@ from hrp_pipeline.worlds.synthetic import SyntheticConfig
 
 def one_worker(root: Path, config: ExtractConfig) -> tuple[float, dict[str, float]]:
     """Frames/s of one worker's loop in one thread, and where its time goes (seconds)."""
-    cv2.setNumThreads(1)
+    threads.apply(1)  # OpenCV, and the BLAS pool of the matcher's matrix product
     store, detections = load_clips(root / "clips"), read_detections(root / "dets")
     spent: dict[str, float] = defaultdict(float)
     n_frames = 0

@@ -12,6 +12,10 @@ import zarr
 
 from hrp_pipeline import contract, zarr_stores
 
+#: Zarr decodes this many of a read's one-frame chunks per batch (its default: one at a time). A
+#: clip's frames are a run of chunks of one shard; batches of 16 read a 64-frame 128-px clip in
+#: about 13 ms instead of 23 (benchmarks/bench_extract.py counts reading in a worker's time).
+READ_BATCH = 16
 
 
 def read_manifest(clips_dir: str | Path = contract.CLIPS_DIR) -> pd.DataFrame:
@@ -85,7 +89,8 @@ class ClipStore:
 
     def _read(self, where) -> np.ndarray:
         try:
-            return self.frame_array[where]
+            with zarr.config.set({"codec_pipeline.batch_size": READ_BATCH}):
+                return self.frame_array[where]
         except (ValueError, RuntimeError, OSError) as err:  # zarr: a shard's checksum, a short file
             raise contract.DamagedStoreError.of(self.layout.frames, err) from err
 

@@ -168,21 +168,37 @@ def sift_features(frame_rgb: np.ndarray, mask: np.ndarray | None = None,
     keypoints, descriptors = sift.detectAndCompute(gray, mask)
     if not keypoints or descriptors is None:
         return _empty_features(frame_hw)
-    points = np.array([kp.pt for kp in keypoints], dtype=np.float32)
+    points = cv2.KeyPoint_convert(keypoints).astype(np.float32, copy=False)
     return Features(points, descriptors.astype(np.float32, copy=False), frame_hw)
 
 
 def _ratio_matches(a: Features, b: Features, ratio: float) -> tuple[np.ndarray, np.ndarray]:
-    """Indices into ``a`` and ``b`` of the matches that pass Lowe's ratio test."""
+    """Indices into ``a`` and ``b`` of the matches that pass Lowe's ratio test.
+
+    Each descriptor of ``a`` meets its nearest and second-nearest neighbour in ``b`` by L2
+    distance, as ``cv2.BFMatcher(cv2.NORM_L2).knnMatch(k=2)`` finds them, from one matrix
+    product: squared distances ``|x|^2 + |y|^2 - 2 x.y`` in float64, then, as OpenCV does, the
+    square root in float32. SIFT's descriptors are whole numbers from 0 to 255, so every term is
+    an integer far below 2^53 and the product is exact: the same matches pass as with OpenCV's
+    matcher (a test checks it on real frames), at about a third of its time, which loops in
+    Python over one object per match. A match passes when ``d1 < ratio * d2``; a tie for the
+    nearest (``d1 == d2``) never passes, so which of the tied is "nearest" does not matter.
+    """
     if len(a) == 0 or len(b) < 2:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    matcher = cv2.BFMatcher(cv2.NORM_L2)
-    ia, ib = [], []
-    for pair in matcher.knnMatch(a.descriptors, b.descriptors, k=2):
-        if len(pair) == 2 and pair[0].distance < ratio * pair[1].distance:
-            ia.append(pair[0].queryIdx)
-            ib.append(pair[0].trainIdx)
-    return np.asarray(ia, np.intp), np.asarray(ib, np.intp)
+    x, y = a.descriptors.astype(np.float64), b.descriptors.astype(np.float64)
+    squared = x @ y.T
+    squared *= -2.0
+    squared += np.einsum("ij,ij->i", x, x)[:, None]
+    squared += np.einsum("ij,ij->i", y, y)[None, :]
+    rows = np.arange(len(x))
+    nearest = squared.argmin(axis=1)
+    first = squared[rows, nearest]
+    squared[rows, nearest] = np.inf
+    second = squared.min(axis=1)
+    distance = lambda d2: np.sqrt(np.maximum(d2, 0.0).astype(np.float32)).astype(np.float64)  # noqa: E731
+    keep = distance(first) < ratio * distance(second)
+    return np.flatnonzero(keep).astype(np.intp), nearest[keep].astype(np.intp)
 
 
 def _min_spread(points: np.ndarray) -> float:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -15,6 +16,7 @@ from hrp_pipeline.extract.homography import (
     HomographyChain,
     HomographyConfig,
     PairEstimate,
+    _ratio_matches,
     background_mask,
     estimate_homography,
     sift_features,
@@ -310,6 +312,30 @@ def test_features_avoid_the_mask(clips):
     assert len(features) > 50
     cols, rows = np.round(features.points).astype(int).T
     assert np.all(mask[np.clip(rows, 0, 127), np.clip(cols, 0, 127)] == 255)
+
+
+def _opencv_ratio_matches(a, b, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """The reference: OpenCV's brute-force matcher, k = 2, Lowe's ratio test."""
+    ia, ib = [], []
+    for pair in cv2.BFMatcher(cv2.NORM_L2).knnMatch(a.descriptors, b.descriptors, k=2):
+        if len(pair) == 2 and pair[0].distance < ratio * pair[1].distance:
+            ia.append(pair[0].queryIdx)
+            ib.append(pair[0].trainIdx)
+    return np.asarray(ia, np.intp), np.asarray(ib, np.intp)
+
+
+def test_matches_are_exactly_opencvs_brute_force_matcher(clips, wood_clips):
+    # Frames 1 and 5 apart in both worlds (procedural texture; plain wood at the low contrast),
+    # at two ratios: the same matches, in the same order, as cv2.BFMatcher's knnMatch.
+    n_pairs = 0
+    for frames, contrast in [(clip.frames, 0.04) for clip in clips] + [(c.frames, 0.01) for c in wood_clips]:
+        features = [sift_features(frame, contrast=contrast) for frame in frames[:12]]
+        for a, b in [(features[t], features[t + gap]) for gap in (1, 5) for t in range(len(features) - gap)]:
+            for ratio in (0.7, 0.9):
+                ours, reference = _ratio_matches(a, b, ratio), _opencv_ratio_matches(a, b, ratio)
+                assert np.array_equal(ours[0], reference[0]) and np.array_equal(ours[1], reference[1])
+                n_pairs += len(reference[0]) > 0
+    assert n_pairs > 50
 
 
 def test_chain_matches_the_true_camera_motion(clips):

@@ -141,3 +141,33 @@ def test_the_colour_boxes_are_trusted_only_where_they_isolate_the_hand() -> None
         frame, hand, _ = draw_hand(background, TONES["medium"])
         assert boxes_isolate_skin([frame], [hand_box(hand)]) is expected
     assert boxes_isolate_skin([blue], [np.zeros((0, 4))]) is False  # no hand: nothing to trust
+
+
+def test_distances_are_einsums_to_the_bit() -> None:
+    # _d2 sums its nine terms in np.einsum's order: the same float32 distances for a photo's Lab
+    # colours (what ClipSkinModel.mask thresholds), the same float64 ones for the fit's samples.
+    from hrp_pipeline.vision.skin_model import _d2, lab
+
+    rng = np.random.default_rng(0)
+    inv_cov = np.linalg.inv(np.cov(rng.normal(size=(50, 3)) * 9, rowvar=False) + np.eye(3))
+    mean = np.array([55.0, 18.0, 22.0])
+    for name in ("coffee", "chelsea", "china.jpg"):
+        colours = lab(photo(name))
+        reference = np.einsum("...i,ij,...j->...", colours - mean.astype(np.float32), inv_cov.astype(np.float32),
+                              colours - mean.astype(np.float32))
+        assert np.array_equal(_d2(colours, mean.astype(np.float32), inv_cov.astype(np.float32)), reference)
+        samples = colours.reshape(-1, 3).astype(np.float64)
+        assert np.array_equal(_d2(samples, mean, inv_cov),
+                              np.einsum("...i,ij,...j->...", samples - mean, inv_cov, samples - mean))
+
+
+def test_lab_is_the_per_pixel_conversion_whatever_the_layout() -> None:
+    # lab converts an image as one row of pixels; each pixel's Lab is what OpenCV gives it alone.
+    from hrp_pipeline.vision.skin_model import lab
+
+    image = photo("china.jpg")
+    alone = np.stack([cv2.cvtColor(image[r:r + 1, c:c + 1].astype(np.float32) * np.float32(1.0 / 255.0), cv2.COLOR_RGB2Lab)[0, 0]
+                      for r, c in np.random.default_rng(0).integers(0, SIZE, (200, 2))])
+    picked = lab(image)[tuple(np.random.default_rng(0).integers(0, SIZE, (200, 2)).T)]
+    assert np.array_equal(picked, alone)
+    assert lab(image[:5, :7]).shape == (5, 7, 3) and lab(image.reshape(-1, 3)).shape == (SIZE * SIZE, 3)
