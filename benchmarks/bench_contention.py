@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_contention.py [--steps mae hrp policy embed doh]
                                                     [--competitors 0 1 2] [--seconds 4] [--openmp pipeline libgomp]
+                                                    [--spin 3000]
 
 Each step is what a stage repeats, at the default params (ViT-Ti/16 at 112 px, grid2 pooling):
 
@@ -19,9 +20,10 @@ median step time. Competitors are plain CPU-bound Python loops, one core each. P
 median in ms alone and the ratio beside each number of competitors (target: at most 2.5x beside
 one; 2x is a fair share of two cores), in float32 and bfloat16, with the CPU's bf16 capability.
 ``--openmp`` picks OpenMP's waiting: ``pipeline`` (the default: what every command decides at
-its start, :func:`hrp_pipeline.threads.openmp_defaults`: a short spin when the machine is busy,
-libgomp's default when quiet), ``short`` (the short spin always), ``libgomp`` (libgomp's own
-default, 300,000 spins), ``passive`` (``OMP_WAIT_POLICY=PASSIVE``: sleep at once).
+its start, :func:`hrp_pipeline.threads.openmp_defaults`: ``OMP_WAIT_POLICY=PASSIVE`` when the
+machine is busy, libgomp's default when quiet), ``short`` (a short spin, ``GOMP_SPINCOUNT`` =
+``--spin``, 3,000 by default: the pipeline's busy-machine choice before), ``libgomp`` (libgomp's own
+default, 300,000 spins), ``passive`` (``OMP_WAIT_POLICY=PASSIVE`` always: sleep at once).
 """
 
 from __future__ import annotations
@@ -114,7 +116,7 @@ def _build(step: str, bf16: bool) -> Callable[[], None]:
     return hrp
 
 
-def _child(step: str, bf16: bool, seconds: float, openmp: str) -> None:
+def _child(step: str, bf16: bool, seconds: float, openmp: str, spin: int) -> None:
     """Measure one step in this (fresh) process and print its median step time as JSON."""
     from hrp_pipeline import threads
 
@@ -123,7 +125,7 @@ def _child(step: str, bf16: bool, seconds: float, openmp: str) -> None:
     if openmp == "pipeline":
         threads.openmp_defaults()
     elif openmp == "short":
-        os.environ["GOMP_SPINCOUNT"] = str(threads.SPIN_COUNT)
+        os.environ["GOMP_SPINCOUNT"] = str(spin)
     elif openmp == "passive":
         os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
 
@@ -142,12 +144,13 @@ def _child(step: str, bf16: bool, seconds: float, openmp: str) -> None:
     print(json.dumps({"ms": 1000 * statistics.median(times), "steps": len(times), "threads": n}))
 
 
-def _measure(step: str, bf16: bool, seconds: float, competitors: int, openmp: str) -> dict:
+def _measure(step: str, bf16: bool, seconds: float, competitors: int, openmp: str, spin: int) -> dict:
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(competitors)]
     try:
         time.sleep(0.5)  # the competitors are running when the measured process starts
         out = subprocess.run([sys.executable, __file__, "--child", step, "--bf16", str(int(bf16)), "--openmp", openmp,
-                              "--seconds", str(seconds)], capture_output=True, text=True, check=True)
+                              "--seconds", str(seconds), "--spin", str(spin)],
+                             capture_output=True, text=True, check=True)
         return json.loads(out.stdout.strip().splitlines()[-1])
     finally:
         for hog in hogs:
@@ -164,11 +167,12 @@ def main() -> None:
     parser.add_argument("--openmp", nargs="+", choices=["pipeline", "short", "libgomp", "passive"],
                         default=["pipeline"],
                         help="OpenMP waiting of the measured process (default: the pipeline's own)")
+    parser.add_argument("--spin", type=int, default=3000, help="GOMP_SPINCOUNT of --openmp short")
     parser.add_argument("--child", choices=STEPS, help=argparse.SUPPRESS)
     parser.add_argument("--bf16", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
-        _child(args.child, bool(args.bf16), args.seconds, args.openmp[0])
+        _child(args.child, bool(args.bf16), args.seconds, args.openmp[0], args.spin)
         return
     import torch
 
@@ -186,8 +190,9 @@ def main() -> None:
     for step in args.steps:
         for name in args.precisions:
             for wait in args.openmp:
-                alone = _measure(step, name == "bf16", args.seconds, 0, wait)
-                ratios = [_measure(step, name == "bf16", args.seconds, c, wait)["ms"] / alone["ms"] for c in others]
+                alone = _measure(step, name == "bf16", args.seconds, 0, wait, args.spin)
+                ratios = [_measure(step, name == "bf16", args.seconds, c, wait, args.spin)["ms"] / alone["ms"]
+                          for c in others]
                 if 1 in others:
                     worst = max(worst, ratios[others.index(1)])
                 print(f"{step:<8}{name:>10}{wait:>10}{alone['threads']:>8}{alone['ms']:>10.1f}"

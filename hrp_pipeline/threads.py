@@ -11,12 +11,15 @@ set for torch (intra-op), OpenCV and the BLAS/OpenMP pools numpy and scikit-lear
 
 On a shared CPU the threads of one step wait for each other at every parallel region; libgomp's
 default spin before a waiting thread sleeps (300,000 spins) lets them spin on a core another
-process needs, and a 2-thread MAE step beside one competing process ran 4-7x slower than alone.
-A short spin (:data:`SPIN_COUNT`) keeps that near a fair share (2x) but costs 15-30% alone. So
-every command, when it starts and before torch loads, looks at the machine (:func:`openmp_defaults`): busy with
-other work (or ``HRP_PIPELINE_JOBS`` > 1), it sets ``GOMP_SPINCOUNT`` to :data:`SPIN_COUNT`;
-quiet, it leaves libgomp's default; a ``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY`` of the user's
-own is kept. Waiting changes no result, only time. Measured in docs/experiments.md, "Threads".
+process needs, and a 2-thread MAE step beside one competing process ran 4-12x slower than alone.
+Sleeping at once (``OMP_WAIT_POLICY=PASSIVE``, :data:`BUSY_WAIT_POLICY`) keeps it below the
+2.5x target (1.8-1.9x of its time alone with libgomp's default), better than a short spin
+(``GOMP_SPINCOUNT`` 3,000: 2.1-2.6x; 300: 2.1x), but alone it costs about as much as that
+spin (1.7-1.8x). So every command, when it starts and before torch loads, looks at the machine
+(:func:`openmp_defaults`): busy with other work (or ``HRP_PIPELINE_JOBS`` > 1), it sets
+``OMP_WAIT_POLICY=PASSIVE``; quiet, it leaves libgomp's default; a ``GOMP_SPINCOUNT`` or
+``OMP_WAIT_POLICY`` of the user's own is kept. Waiting changes no result, only time. Measured in
+docs/experiments.md, "Threads".
 
     >>> resolve_threads("auto", jobs=2, cores=16)
     8
@@ -32,16 +35,17 @@ import math
 import os
 from pathlib import Path
 
-__all__ = ["AUTO", "JOBS_ENV", "SPIN_COUNT", "apply", "available_cores", "check_threads", "configure",
+__all__ = ["AUTO", "BUSY_WAIT_POLICY", "JOBS_ENV", "apply", "available_cores", "check_threads", "configure",
            "for_workers", "openmp_defaults", "resolve_threads"]
 
 AUTO = "auto"
 #: Jobs beside this one that share the machine's cores and that the pipeline cannot see.
 JOBS_ENV = "HRP_PIPELINE_JOBS"
 
-#: libgomp's spins before a waiting thread sleeps, on a busy machine: a 2-thread step beside a
-#: competing process 1.5-1.9x its time alone with it, against 3.7-6.7x with libgomp's 300,000.
-SPIN_COUNT = 3000
+#: OpenMP's waiting on a busy machine: a waiting thread sleeps at once. Beside one competing
+#: process on 2 cores, the 2-thread MAE step took 1.8-1.9x its time alone (libgomp's default,
+#: quiet), against 2.1-2.6x with 3,000 spins and 4-12x with libgomp's 300,000.
+BUSY_WAIT_POLICY = "PASSIVE"
 #: Cores of other work (over a short look at /proc/stat) from which the machine counts as busy.
 BUSY_CORES = 0.5
 
@@ -69,14 +73,15 @@ def busy_cores(seconds: float = 0.1, stat: Path = Path("/proc/stat")) -> float:
 
 
 def openmp_defaults(environ=os.environ, busy: float | None = None) -> None:
-    """Before torch (and its libgomp) loads: a short OpenMP spin (:data:`SPIN_COUNT`) when the
-    machine is busy with other work (``busy`` cores, default :func:`busy_cores`) or shared by
-    ``HRP_PIPELINE_JOBS`` > 1 jobs; libgomp's default when quiet; the user's own choice kept."""
+    """Before torch (and its libgomp) loads: OpenMP threads that sleep at once when waiting
+    (:data:`BUSY_WAIT_POLICY`) when the machine is busy with other work (``busy`` cores, default
+    :func:`busy_cores`) or shared by ``HRP_PIPELINE_JOBS`` > 1 jobs; libgomp's default when
+    quiet; the user's own ``GOMP_SPINCOUNT`` or ``OMP_WAIT_POLICY`` kept."""
     if "GOMP_SPINCOUNT" in environ or "OMP_WAIT_POLICY" in environ:
         return
     shared = environ.get(JOBS_ENV, "").strip() not in ("", "0", "1")
     if shared or (busy_cores() if busy is None else busy) >= BUSY_CORES:
-        environ["GOMP_SPINCOUNT"] = str(SPIN_COUNT)
+        environ["OMP_WAIT_POLICY"] = BUSY_WAIT_POLICY
 
 
 def check_threads(value: int | str) -> None:

@@ -84,15 +84,15 @@ def test_a_bad_threads_param_is_one_line_before_work(tmp_path):
     assert not (tmp_path / "demos").exists()
 
 
-def test_openmp_waits_briefly_on_a_busy_or_shared_machine_unless_the_user_chose():
+def test_openmp_threads_sleep_when_waiting_on_a_busy_or_shared_machine_unless_the_user_chose():
     env = {}
     threads.openmp_defaults(env, busy=0.0)
     assert env == {}  # quiet: libgomp's own default
     threads.openmp_defaults(env, busy=1.0)
-    assert env == {"GOMP_SPINCOUNT": str(threads.SPIN_COUNT)}
+    assert env == {"OMP_WAIT_POLICY": "PASSIVE"}
     env = {threads.JOBS_ENV: "2"}
     threads.openmp_defaults(env, busy=0.0)
-    assert env["GOMP_SPINCOUNT"] == str(threads.SPIN_COUNT)
+    assert env == {threads.JOBS_ENV: "2", "OMP_WAIT_POLICY": "PASSIVE"}
     for chosen in ({"GOMP_SPINCOUNT": "300000"}, {"OMP_WAIT_POLICY": "ACTIVE"}):
         env = dict(chosen)
         threads.openmp_defaults(env, busy=2.0)
@@ -108,7 +108,7 @@ def test_busy_cores_reads_proc_stat(tmp_path):
 
 
 def test_the_command_line_decides_openmp_before_torch_loads():
-    """In a fresh interpreter: running a command on a shared machine sets GOMP_SPINCOUNT before the
+    """In a fresh interpreter: running a command on a shared machine sets OMP_WAIT_POLICY before the
     command loads torch (libgomp reads it when torch loads); importing the CLI alone (``--help``)
     neither looks at the machine nor loads torch."""
     import subprocess
@@ -117,10 +117,10 @@ def test_the_command_line_decides_openmp_before_torch_loads():
     env = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")}
     env[threads.JOBS_ENV] = "2"
     code = ("import os, sys, stages.cli, stages.common\n"
-            "seen = [os.environ.get('GOMP_SPINCOUNT'), 'torch' in sys.modules]\n"
+            "seen = [os.environ.get('OMP_WAIT_POLICY'), 'torch' in sys.modules]\n"
             "def main():\n"
-            "    seen.extend([os.environ.get('GOMP_SPINCOUNT'), 'torch' in sys.modules])\n"
+            "    seen.extend([os.environ.get('OMP_WAIT_POLICY'), 'torch' in sys.modules])\n"
             "stages.common.one_line_errors(main)()\n"
             "print(*seen)")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout.split()
-    assert out == ["None", "False", str(threads.SPIN_COUNT), "False"]
+    assert out == ["None", "False", "PASSIVE", "False"]

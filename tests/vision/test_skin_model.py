@@ -166,7 +166,8 @@ def test_lab_is_the_per_pixel_conversion_whatever_the_layout() -> None:
     from hrp_pipeline.vision.skin_model import lab
 
     image = photo("china.jpg")
-    alone = np.stack([cv2.cvtColor(image[r:r + 1, c:c + 1].astype(np.float32) * np.float32(1.0 / 255.0), cv2.COLOR_RGB2Lab)[0, 0]
+    scale = np.float32(1.0 / 255.0)
+    alone = np.stack([cv2.cvtColor(image[r:r + 1, c:c + 1].astype(np.float32) * scale, cv2.COLOR_RGB2Lab)[0, 0]
                       for r, c in np.random.default_rng(0).integers(0, SIZE, (200, 2))])
     picked = lab(image)[tuple(np.random.default_rng(0).integers(0, SIZE, (200, 2)).T)]
     assert np.array_equal(picked, alone)
