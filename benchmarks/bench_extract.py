@@ -2,13 +2,14 @@
 time that is SIFT itself (features + descriptors), matching and homographies, and the rest.
 
     .venv/bin/python benchmarks/bench_extract.py [--clips 16] [--frames 64] [--size 128] [--workers 1 2]
-                                                 [--max-features 150 0]
+                                                 [--max-features 0 150] [--repeats 3]
 
 Ingests the default synthetic clips (the realistic world, as params.yaml) and detects them with the
 classical detector into a temporary folder, then, for each ``extract.homography.max_features``:
 
 - what one worker does, in one thread (a worker computes with its share of the cores): read a
-  clip's frames and label it, clip after clip; frames/s is the rate one worker keeps up;
+  clip's frames and label it, clip after clip; frames/s is the rate one worker keeps up, the
+  fastest of ``--repeats`` passes (the one other work on a shared machine disturbed least);
 - the `extract` stage per worker count, wall clock, and what of it is the fixed cost of starting
   the worker processes (imports: scipy, scikit-learn, pandas) and writing the output and QA.
 
@@ -62,8 +63,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=64)
     parser.add_argument("--size", type=int, default=128, help="frame side (px); the paper preset stores 224")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--max-features", type=int, nargs="+", default=[HomographyConfig().max_features, 0],
-                        help="extract.homography.max_features to compare (0: every SIFT keypoint)")
+    parser.add_argument("--max-features", type=int, nargs="+", default=[HomographyConfig().max_features, 150],
+                        help="extract.homography.max_features to compare (0, the default: every SIFT keypoint)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed passes of the one-worker loop")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
@@ -75,9 +77,11 @@ def main() -> None:
         for max_features in args.max_features:
             config = ExtractConfig(homography=HomographyConfig(max_features=max_features))
             one_worker(root, config)  # warm: imports, first calls
-            rate, spent = one_worker(root, config)
+            passes = sorted((one_worker(root, config) for _ in range(args.repeats)), key=lambda p: -p[0])
+            rate, spent = passes[0]  # the fastest pass: the least disturbed by other work on the machine
             total = sum(spent.values())
-            print(f"\nmax_features {max_features}: one worker (one thread) {rate:.0f} frames/s; of its time "
+            print(f"\nmax_features {max_features}: one worker (one thread) {rate:.0f} frames/s (fastest of "
+                  f"{args.repeats} passes; slowest {passes[-1][0]:.0f}); of its time "
                   + ", ".join(f"{name} {seconds / total:.0%}" for name, seconds in spent.items()))
             for workers in args.workers:
                 start = time.perf_counter()

@@ -132,12 +132,21 @@ def resolve_threads(setting: int | str, jobs: int = 1, cores: int | None = None)
 
 
 def apply(threads: int) -> None:
-    """Compute with ``threads`` threads in this process: torch, OpenCV and the BLAS/OpenMP pools."""
+    """Compute with ``threads`` threads in this process: torch, OpenCV and the BLAS/OpenMP pools.
+
+    torch is set directly where it is loaded; where it is not, through ``OMP_NUM_THREADS``, which
+    its OpenMP runtime reads when it loads: a worker that never needs torch (ingest, classical
+    detect, extract, demos) does not pay its import (about 1.3 s of CPU per worker).
+    """
+    import sys
+
     import cv2
-    import torch
     from threadpoolctl import threadpool_limits
 
-    torch.set_num_threads(threads)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)
+    else:
+        os.environ["OMP_NUM_THREADS"] = str(threads)
     cv2.setNumThreads(threads)
     threadpool_limits(limits=threads)
 

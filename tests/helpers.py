@@ -99,3 +99,11 @@ def load_script(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def loaded(name: str) -> bool:
+    """Whether module ``name`` is loaded in this process (a worker-side probe; this module never
+    imports torch itself)."""
+    import sys
+
+    return name in sys.modules

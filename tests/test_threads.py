@@ -73,6 +73,14 @@ def test_each_worker_of_a_pool_computes_with_its_share(monkeypatch):
         torch.set_num_threads(before)
 
 
+def test_a_worker_that_needs_no_torch_does_not_load_it():
+    """Setting a worker's threads must not import torch (1.3 s of CPU per worker): torch gets its
+    threads from OMP_NUM_THREADS when, and if, the worker loads it (the test above)."""
+    from tests.helpers import loaded
+
+    assert list(map_in_workers(loaded, ["torch", "cv2"], 2, "modules")) == [False, True]
+
+
 def test_a_bad_threads_param_is_one_line_before_work(tmp_path):
     params = yaml.safe_load(open("params.yaml"))
     params["threads"] = 0
