@@ -85,8 +85,10 @@ def _d2(x: np.ndarray, mean: np.ndarray, inv_cov: np.ndarray) -> np.ndarray:
     to the bit (tests/vision/test_skin_model.py), at about a quarter of the time (on 128x128
     frames, 0.17 against 0.65 ms).
     """
-    diff = np.moveaxis(np.asarray(x - mean), -1, 0).copy()  # (3, ...), each coordinate contiguous
-    total = np.zeros(diff.shape[1:], diff.dtype)
+    diff = np.asarray(x - mean)
+    dtype = np.result_type(diff, inv_cov)  # einsum's: float32 only when all three are
+    diff = np.ascontiguousarray(np.moveaxis(diff, -1, 0), dtype=dtype)  # (3, ...), each coordinate contiguous
+    total = np.zeros(diff.shape[1:], dtype)
     term = np.empty_like(total)
     for i in range(3):
         for j in range(3):
