@@ -181,7 +181,8 @@ def _ratio_matches(a: Features, b: Features, ratio: float) -> tuple[np.ndarray, 
     square root in float32. SIFT's descriptors are whole numbers from 0 to 255, so every term is
     an integer far below 2^53 and the product is exact: the same matches pass as with OpenCV's
     matcher (a test checks it on real frames), at about a third of its time, which loops in
-    Python over one object per match. A match passes when ``d1 < ratio * d2``; a tie for the
+    Python over one object per match. Hand-built :class:`Features` with fractional descriptors
+    are matched exactly to float64 rounding. A match passes when ``d1 < ratio * d2``; a tie for the
     nearest (``d1 == d2``) never passes, so which of the tied is "nearest" does not matter.
     """
     if len(a) == 0 or len(b) < 2:
