@@ -15,7 +15,7 @@ process needs, and a 2-thread MAE step beside one competing process ran 4-12x sl
 Sleeping at once (``OMP_WAIT_POLICY=PASSIVE``, :data:`BUSY_WAIT_POLICY`) keeps it below the
 2.5x target (1.8-1.9x of its time alone with libgomp's default), better than a short spin
 (``GOMP_SPINCOUNT`` 3,000: 2.1-2.6x; 300: 2.1x), but alone it costs about as much as that
-spin (1.7-1.8x). So every command, when it starts and before torch loads, looks at the machine
+spin (1.7-1.9x). So every command, when it starts and before torch loads, looks at the machine
 (:func:`openmp_defaults`): busy with other work (or ``HRP_PIPELINE_JOBS`` > 1), it sets
 ``OMP_WAIT_POLICY=PASSIVE``; quiet, it leaves libgomp's default; a ``GOMP_SPINCOUNT`` or
 ``OMP_WAIT_POLICY`` of the user's own is kept. Waiting changes no result, only time. Measured in
