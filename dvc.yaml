@@ -226,6 +226,7 @@ stages:
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
       - hrp_pipeline/checkpoint_files.py
+      - hrp_pipeline/hashing.py
     params:
       - threads
       - policy
@@ -263,6 +264,7 @@ stages:
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
       - hrp_pipeline/checkpoint_files.py
+      - hrp_pipeline/hashing.py
     params:
       - threads
       - policy
@@ -354,6 +356,7 @@ stages:
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
       - hrp_pipeline/checkpoint_files.py
+      - hrp_pipeline/hashing.py
     params:
       - threads
       - probe

@@ -103,6 +103,9 @@ DETECT_CACHE_DIR = Path(".cache/detect")
 POLICY_WEIGHTS, POLICY_METADATA = "policy.safetensors", "policy.json"
 #: Persistent per-job rollout cache (``evaluate``): outside every DVC output, so `dvc repro` keeps it.
 ROLLOUT_CACHE_DIR = Path(".cache/rollouts")
+#: Persistent cache of frozen-mode demo embeddings (``train_policy``), shared by the policy seeds
+#: of one encoder: outside every DVC output, so `dvc repro` keeps it.
+EMBEDDING_CACHE_DIR = Path(".cache/embeddings")
 
 
 def shard_part(root: Path, stem: str, shard_index: int, num_shards: int, suffix: str = "") -> Path:

@@ -1,9 +1,11 @@
-"""Content hashes of input files, for cache keys and run keys."""
+"""Content hashes of input files, for cache keys and run keys; the code and folder fingerprints
+that the rollout and embedding caches key their entries by."""
 
 from __future__ import annotations
 
 import functools
 import hashlib
+import json
 from pathlib import Path
 
 
@@ -21,3 +23,37 @@ def _sha256(path: str, size: int, mtime_ns: int) -> str:
 def file_sha256(path: str | Path) -> str:
     stat = Path(path).stat()
     return _sha256(str(path), stat.st_size, stat.st_mtime_ns)
+
+
+#: The libraries whose versions can change an outcome: stepping, rendering, the networks.
+_LIBRARIES = ("mujoco", "metaworld", "gymnasium", "torch", "numpy")
+
+
+def _files_digest(paths: list[Path], root: Path) -> str:
+    """One hash of ``paths``: each one's name under ``root`` and content hash
+    (:func:`file_sha256`, which hashes a file again only once it changed)."""
+    digest = hashlib.sha256()
+    for path in sorted(paths):
+        digest.update(f"{path.relative_to(root)}:{file_sha256(path)}\n".encode())
+    return digest.hexdigest()
+
+
+@functools.lru_cache(maxsize=None)
+def code_fingerprint() -> str:
+    """What an outcome depends on besides its inputs: every source file of this package, the
+    versions of :data:`_LIBRARIES` and the CPU path torch takes (kernels differ in rounding)."""
+    from importlib.metadata import version
+
+    import torch
+
+    package = Path(__file__).resolve().parent
+    libraries = {name: version(name) for name in _LIBRARIES}
+    return hashlib.sha256(json.dumps({"source": _files_digest(list(package.rglob("*.py")), package),
+                                      "libraries": libraries,
+                                      "cpu": torch.backends.cpu.get_cpu_capability()}).encode()).hexdigest()
+
+
+def folder_fingerprint(folder: str) -> str:
+    """The content hash of every file under ``folder`` (a policy, an encoder)."""
+    root = Path(folder)
+    return _files_digest([p for p in root.rglob("*") if p.is_file()], root)

@@ -15,7 +15,6 @@ job is the job run again."""
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -25,7 +24,7 @@ import numpy as np
 
 from hrp_pipeline import atomic
 from hrp_pipeline.config import ConfigError
-from hrp_pipeline.hashing import file_sha256
+from hrp_pipeline.hashing import code_fingerprint, folder_fingerprint
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.sim.config import SimConfig
 
@@ -184,40 +183,6 @@ def episode_rows(rows: list[dict]) -> list[dict]:
     return [{"encoder": r["encoder"], "task": r["task"].removesuffix("-v3"), "policy_seed": r["seed"],
              "episode": i, "start_seed": start, "success": int(s), "steps": steps}
             for r in rows for i, (s, steps, start) in enumerate(zip(r["successes"], r["steps"], r["seeds"]))]
-
-
-#: The libraries whose versions can change an outcome: stepping, rendering, the networks.
-_LIBRARIES = ("mujoco", "metaworld", "gymnasium", "torch", "numpy")
-
-
-def _files_digest(paths: list[Path], root: Path) -> str:
-    """One hash of ``paths``: each one's name under ``root`` and content hash
-    (:func:`~hrp_pipeline.hashing.file_sha256`, which hashes a file again only once it changed)."""
-    digest = hashlib.sha256()
-    for path in sorted(paths):
-        digest.update(f"{path.relative_to(root)}:{file_sha256(path)}\n".encode())
-    return digest.hexdigest()
-
-
-@functools.lru_cache(maxsize=None)
-def code_fingerprint() -> str:
-    """What an outcome depends on besides its inputs: every source file of this package, the
-    versions of :data:`_LIBRARIES` and the CPU path torch takes (kernels differ in rounding)."""
-    from importlib.metadata import version
-
-    import torch
-
-    package = Path(__file__).resolve().parent
-    libraries = {name: version(name) for name in _LIBRARIES}
-    return hashlib.sha256(json.dumps({"source": _files_digest(list(package.rglob("*.py")), package),
-                                      "libraries": libraries,
-                                      "cpu": torch.backends.cpu.get_cpu_capability()}).encode()).hexdigest()
-
-
-def folder_fingerprint(folder: str) -> str:
-    """The content hash of every file under ``folder`` (a policy, an encoder)."""
-    root = Path(folder)
-    return _files_digest([p for p in root.rglob("*") if p.is_file()], root)
 
 
 class RolloutCache:

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from hrp_pipeline.contract import DEMOS_DIR
+from hrp_pipeline.contract import DEMOS_DIR, EMBEDDING_CACHE_DIR
 from stages.common import ParamsOption, stage_params, user_errors
 
 
@@ -23,6 +23,9 @@ def main(
     reference: Annotated[str | None, typer.Option(
         help="A reference policy instead: proprio (no image), pose (the true object and goal pose from the "
              "simulator, no image) or random (a random encoder of --encoder's architecture).")] = None,
+    cache: Annotated[Path, typer.Option(help="Frozen-mode demo embeddings kept across policy seeds (outside DVC's "
+                                        "outputs): a seed after the first reads them.")] = EMBEDDING_CACHE_DIR,
+    no_cache: Annotated[bool, typer.Option("--no-cache", help="Embed every task's demos, and keep none.")] = False,
 ) -> None:
     """Embed each task's demos with the encoder (frozen) or fine-tune it (finetune) and train a GMM
     policy per task, policy.workers tasks at a time (the same policies for any number)."""
@@ -34,9 +37,14 @@ def main(
         values = stage_params(params)
         config = PolicyConfig.from_params(values)
         tasks = list(task) if task else list(SimConfig.from_params(values).tasks)
-        metas = train_policies(config, encoder, demos, tasks, out, seed=seed, reference=reference, plots=plots)
+        hits: list[int] = []
+        metas = train_policies(config, encoder, demos, tasks, out, seed=seed, reference=reference, plots=plots,
+                               cache=None if no_cache else cache, hits=hits)
     what = {"proprio": "no image", "random": "random encoder", "pose": "true object and goal pose, no image"
             }.get(reference or "", f"{config.encoder_mode} encoder")
     for meta in metas:
         typer.echo(f"{meta['task']} on {reference or encoder}, seed {seed}: policy trained on {meta['n_frames']} "
                    f"frames ({meta['n_episodes']} demos, {what}), written to {out / meta['task']}")
+    if hits and hits[0]:
+        typer.echo(f"{hits[0]} task(s)' demo embeddings from the embedding cache ({cache}): the same encoder, demos "
+                   "and code embedded them for an earlier seed")

@@ -20,6 +20,7 @@ policies are the same for any number of workers and in any order.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import replace
@@ -103,11 +104,53 @@ def embed_demos(policy: BCPolicy, images: np.ndarray, batch: int = 64) -> torch.
     return torch.cat(out)
 
 
+class EmbeddingCache:
+    """Frozen-mode demo embeddings, one file per (encoder, task's demos, precision, code): every
+    policy seed of an encoder embeds the same demos the same way, so seeds after the first read
+    them (a study's 5 seeds embed each task's demos once per encoder, not 5 times). Keyed like the
+    rollout cache (:mod:`hrp_pipeline.rollouts`, :func:`hrp_pipeline.hashing.code_fingerprint`): the encoder's and the demos' file contents, the
+    embedding's precision, and the package's sources, library versions and torch's CPU path.
+    Written by rename; a damaged entry counts as none. A random-init encoder is never cached (it
+    exists nowhere on disk, and each seed draws its own)."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.hits = 0
+
+    def key(self, encoder_dir: Path, demos_task: Path, embed_bf16: bool) -> str:
+        from hrp_pipeline.hashing import code_fingerprint, folder_fingerprint
+
+        payload = {"code": code_fingerprint(), "encoder": folder_fingerprint(str(encoder_dir)),
+                   "demos": folder_fingerprint(str(demos_task)), "embed_bf16": bool(embed_bf16)}
+        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+    def path(self, key: str) -> Path:
+        return self.root / key[:2] / f"{key}.safetensors"
+
+    def get(self, key: str) -> torch.Tensor | None:
+        if not self.path(key).is_file():
+            return None
+        try:
+            embedding = safetensors.torch.load_file(self.path(key))["embedding"]
+        except Exception:  # noqa: BLE001  a damaged or foreign file: embed again and replace it
+            return None
+        self.hits += 1
+        return embedding
+
+    def put(self, key: str, embedding: torch.Tensor) -> None:
+        self.path(key).parent.mkdir(parents=True, exist_ok=True)
+        atomic.replace_atomically(self.path(key), lambda tmp: safetensors.torch.save_file(
+            {"embedding": embedding.contiguous()}, tmp))
+
+
 def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, task: str, out_dir: Path,
-                     seed: int = 0, log=None, stop_at: int | None = None, reference: str | None = None) -> dict:
+                     seed: int = 0, log=None, stop_at: int | None = None, reference: str | None = None,
+                     cache: EmbeddingCache | None = None) -> dict:
     """Train the policy of (encoder, task) with ``seed`` (initialisation, batches, augmentation) and
     write ``out_dir`` (weights + metadata). ``reference`` (one of :data:`REFERENCES`): the
-    proprio-only policy, or one on a random encoder of ``encoder_dir``'s architecture."""
+    proprio-only policy, or one on a random encoder of ``encoder_dir``'s architecture. ``cache``:
+    where frozen-mode demo embeddings are kept across seeds (None: embed, keep nothing; its
+    ``hits`` counts the embeddings found there)."""
     if reference is not None and reference not in REFERENCES:
         raise ValueError(f"reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
     torch.manual_seed(seed)
@@ -130,7 +173,13 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
         data[EMBEDDING] = torch.from_numpy(pose_features(demos["states"][:]))
     elif encoder is not None:
         # Once per frame, cached for all steps; computed as act_batch() computes it at evaluation.
-        data[EMBEDDING] = embed_demos(policy, images)
+        # Embedding draws no random numbers, so a cached one leaves the training exactly as it was.
+        key = cache.key(encoder_dir, zarr_stores.demos_path(demos_dir, task), config.embed_bf16) \
+            if cache is not None and reference is None else None
+        found = cache.get(key) if key else None
+        data[EMBEDDING] = embed_demos(policy, images) if found is None else found
+        if key and found is None:
+            cache.put(key, data[EMBEDDING])
     n = len(actions)
 
     def make_batch(step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
@@ -166,21 +215,24 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     return meta
 
 
-def _train_one(job: tuple) -> dict:
-    """One task of :func:`train_policies` (module level: runs in a worker process)."""
+def _train_one(job: tuple) -> tuple[dict, int]:
+    """One task of :func:`train_policies` (module level: runs in a worker process): its metadata,
+    and 1 if its demo embeddings came from the embedding cache."""
     from hrp_pipeline.training import DvcLiveLogger
 
-    config, encoder_dir, demos_dir, task, out_dir, seed, reference, plots = job
+    config, encoder_dir, demos_dir, task, out_dir, seed, reference, plots, cache_root = job
+    cache = EmbeddingCache(Path(cache_root)) if cache_root else None
     if config.encoder_mode == "frozen" or reference in WITHOUT_ENCODER:
         # Only small MLP steps: one thread is as fast, and two spin badly on a busy machine
         # (measured under load: 24 ms vs 437 ms per step). Workers run one thread anyway.
         torch.set_num_threads(1)
     logger = DvcLiveLogger(Path(plots) if plots else None)
     try:
-        return run_train_policy(config, Path(encoder_dir), Path(demos_dir), task, Path(out_dir), seed=seed,
-                                log=logger, reference=reference)
+        meta = run_train_policy(config, Path(encoder_dir), Path(demos_dir), task, Path(out_dir), seed=seed,
+                                log=logger, reference=reference, cache=cache)
     finally:
         logger.close()
+    return meta, cache.hits if cache else 0
 
 
 def check_policy_options(tasks: Sequence[str], reference: str | None, seed: int = 0) -> None:
@@ -198,10 +250,12 @@ def check_policy_options(tasks: Sequence[str], reference: str | None, seed: int 
 
 
 def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tasks: Sequence[str], out_dir: Path,
-                   seed: int = 0, reference: str | None = None, plots: Path | None = None) -> list[dict]:
+                   seed: int = 0, reference: str | None = None, plots: Path | None = None,
+                   cache: Path | None = None, hits: list | None = None) -> list[dict]:
     """The policy of every task in ``tasks`` on (encoder, ``seed``), written to ``out_dir/<task>``
     (loss curves to ``plots/<task>``), ``config.workers`` tasks at a time; the tasks' metadata,
-    in the order of ``tasks``."""
+    in the order of ``tasks``. ``cache``: the :class:`EmbeddingCache` folder (None: none); the
+    number of tasks whose demo embeddings came from it is appended to ``hits``."""
     check_policy_options(tasks, reference, seed)
     # The inputs every worker will read, checked here, before any worker starts: one line each.
     for task in tasks:
@@ -209,7 +263,7 @@ def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tas
     if reference not in WITHOUT_ENCODER:
         load_encoder(encoder_dir, "native")
     jobs = [(config, str(encoder_dir), str(demos_dir), task, str(Path(out_dir) / task), seed, reference,
-             str(Path(plots) / task) if plots else None) for task in tasks]
+             str(Path(plots) / task) if plots else None, str(cache) if cache else None) for task in tasks]
     name = reference or Path(encoder_dir).name
     if reference not in WITHOUT_ENCODER:
         resolved = resolved_precision(config)
@@ -217,7 +271,11 @@ def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tas
             announce(f"policies of {name}: frozen embedding", resolved.embed_bf16)
         else:
             announce(f"policies of {name}: fine-tuning", resolved.bf16)
-    return list(map_in_workers(_train_one, jobs, config.workers, f"policies of {name}, seed {seed}", unit="policy"))
+    results = list(map_in_workers(_train_one, jobs, config.workers, f"policies of {name}, seed {seed}",
+                                  unit="policy"))
+    if hits is not None:
+        hits.append(sum(hit for _, hit in results))
+    return [meta for meta, _ in results]
 
 
 class PoseReference:

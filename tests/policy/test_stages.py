@@ -174,3 +174,40 @@ def test_one_stage_trains_every_tasks_policy_the_same_in_any_number_of_workers(t
     assert any(p.name == "policy.safetensors" for p in outputs[1]) and outputs[1] == outputs[2]
     weights = [outputs[1][p] for p in outputs[1] if p.name == "policy.safetensors"]
     assert weights[0] != weights[1], "each task trains its own policy"
+
+
+def test_a_later_seed_reads_the_demo_embeddings_and_trains_the_same_policy(tmp_path):
+    """The embedding cache (frozen mode): seed 4 after seed 3 finds every task's demo embeddings,
+    and its policies are byte for byte those trained without any cache; a damaged entry, a changed
+    encoder and the random-init reference all embed again."""
+    from hrp_pipeline.policy.train import PolicyConfig, train_policies
+    from hrp_pipeline.sim.config import SimConfig
+    from hrp_pipeline.sim.demos import run_demos
+
+    tasks = (TASK, "drawer-open-v3")
+    run_demos(SimConfig(tasks=tasks, image_size=32, demos_per_task=1, workers=1), tmp_path / "demos")
+    torch.manual_seed(0)
+    save_native(VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32), tmp_path / "base")
+    config = PolicyConfig(steps=20, batch_size=8, hidden=(16, 16), bf16=False, log_every=10, workers=1)
+    cache = tmp_path / "cache"
+
+    def train(seed: int, out: str, use_cache: bool = True, encoder: str = "base", reference=None) -> tuple[dict, int]:
+        hits: list[int] = []
+        train_policies(config, tmp_path / encoder, tmp_path / "demos", tasks, tmp_path / out, seed=seed,
+                       reference=reference, cache=cache if use_cache else None, hits=hits)
+        files = {p.relative_to(tmp_path / out): p.read_bytes() for p in sorted((tmp_path / out).rglob("*")) if p.is_file()}
+        return files, hits[0]
+
+    assert train(3, "s3")[1] == 0  # the first seed embeds, and keeps the embeddings
+    cached, hits = train(4, "s4")
+    assert hits == len(tasks)
+    assert cached == train(4, "s4-plain", use_cache=False)[0]
+    entries = sorted(cache.rglob("*.safetensors"))
+    assert len(entries) == len(tasks)
+    entries[0].write_bytes(b"damaged")
+    assert train(5, "s5")[1] == len(tasks) - 1  # the damaged one embedded again, and replaced
+    assert train(6, "s6")[1] == len(tasks)
+    torch.manual_seed(1)
+    save_native(VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32), tmp_path / "other")
+    assert train(3, "o3", encoder="other")[1] == 0  # another encoder's weights: another key
+    assert train(3, "r3", reference="random")[1] == 0 and train(4, "r4", reference="random")[1] == 0
