@@ -24,6 +24,7 @@ stages:
       - hrp_pipeline/worlds
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
+      - hrp_pipeline/hashing.py
     params:
       - threads
       - future_offset

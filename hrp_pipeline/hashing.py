@@ -20,6 +20,12 @@ def _sha256(path: str, size: int, mtime_ns: int) -> str:
     return digest.hexdigest()
 
 
+def json_sha256(value: object) -> str:
+    """sha256 of ``value`` as JSON with sorted keys (anything JSON cannot write, as ``str``): the
+    key of a cache entry or a run, equal exactly when the payloads are."""
+    return hashlib.sha256(json.dumps(value, sort_keys=True, default=str).encode()).hexdigest()
+
+
 def file_sha256(path: str | Path) -> str:
     stat = Path(path).stat()
     return _sha256(str(path), stat.st_size, stat.st_mtime_ns)

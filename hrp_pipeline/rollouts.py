@@ -15,8 +15,6 @@ job is the job run again."""
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,7 +22,7 @@ import numpy as np
 
 from hrp_pipeline import atomic
 from hrp_pipeline.config import ConfigError
-from hrp_pipeline.hashing import code_fingerprint, folder_fingerprint
+from hrp_pipeline.hashing import code_fingerprint, folder_fingerprint, json_sha256
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.sim.config import SimConfig
 
@@ -201,7 +199,7 @@ class RolloutCache:
                    "image_size": config.image_size, "camera": config.camera,
                    "policies": [(name, folder_fingerprint(policy), folder_fingerprint(encoder) if encoder else "")
                                 for name, policy, encoder in job.policies]}
-        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+        return json_sha256(payload)
 
     def path(self, key: str) -> Path:
         return self.root / key[:2] / f"{key}.json"

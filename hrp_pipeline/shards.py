@@ -12,7 +12,6 @@ run writes.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 from collections.abc import Iterable, Sequence
@@ -20,6 +19,7 @@ from pathlib import Path
 from typing import TypeVar
 
 from hrp_pipeline import contract
+from hrp_pipeline.hashing import json_sha256
 
 T = TypeVar("T")
 
@@ -41,7 +41,7 @@ def shard_of(items: Sequence[T], shard_index: int, num_shards: int) -> list[T]:
 
 def fingerprint(*parts: object) -> str:
     """sha256 of ``parts`` as JSON: equal for two shards exactly when their inputs and params are."""
-    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()
+    return json_sha256(parts)
 
 
 def write_record(root: Path, stage: str, shard_index: int, num_shards: int, fingerprint: str, payload: dict) -> Path:

@@ -30,21 +30,21 @@ def main(
     """Embed each task's demos with the encoder (frozen) or fine-tune it (finetune) and train a GMM
     policy per task, policy.workers tasks at a time (the same policies for any number)."""
     from hrp_pipeline.checkpoint_files import CheckpointError
-    from hrp_pipeline.policy.train import PolicyConfig, train_policies
+    from hrp_pipeline.policy.train import EmbeddingCache, PolicyConfig, train_policies
     from hrp_pipeline.sim.config import SimConfig
 
     with user_errors(CheckpointError):
         values = stage_params(params)
         config = PolicyConfig.from_params(values)
         tasks = list(task) if task else list(SimConfig.from_params(values).tasks)
-        hits: list[int] = []
+        kept = None if no_cache else EmbeddingCache(cache)
         metas = train_policies(config, encoder, demos, tasks, out, seed=seed, reference=reference, plots=plots,
-                               cache=None if no_cache else cache, hits=hits)
+                               cache=kept)
     what = {"proprio": "no image", "random": "random encoder", "pose": "true object and goal pose, no image"
             }.get(reference or "", f"{config.encoder_mode} encoder")
     for meta in metas:
         typer.echo(f"{meta['task']} on {reference or encoder}, seed {seed}: policy trained on {meta['n_frames']} "
                    f"frames ({meta['n_episodes']} demos, {what}), written to {out / meta['task']}")
-    if hits and hits[0]:
-        typer.echo(f"{hits[0]} task(s)' demo embeddings from the embedding cache ({cache}): the same encoder, demos "
+    if kept is not None and kept.hits:
+        typer.echo(f"{kept.hits} task(s)' demo embeddings from the embedding cache ({cache}): the same encoder, demos "
                    "and code embedded them for an earlier seed")

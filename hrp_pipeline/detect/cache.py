@@ -10,7 +10,6 @@ outside every DVC output (``.cache/detect`` by default) and so survives ``dvc re
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections import Counter
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 from hrp_pipeline import contract
 from hrp_pipeline.detect.base import ClipInfo, Detector, from_frame, to_columns
 from hrp_pipeline.detect.types import ClipDetections
+from hrp_pipeline.hashing import json_sha256
 
 SKIPPED_KEY = "hrp_skipped"
 
@@ -30,7 +30,7 @@ def cache_key(detector: Detector, clip: ClipInfo) -> str:
         "config": detector.cache_config(),
         "inputs": detector.input_fingerprint(clip),
     }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=str).encode()).hexdigest()
+    return json_sha256(payload)
 
 
 class DetectionCache:

@@ -20,7 +20,6 @@ policies are the same for any number of workers and in any order.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import replace
@@ -40,6 +39,7 @@ from hrp_pipeline.config import (POSITIVE, TRUE_FALSE_AUTO, Check, ConfigError, 
                                  one_of, result_fields, section, within)
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer
+from hrp_pipeline.hashing import code_fingerprint, folder_fingerprint, json_sha256
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.precision import AUTO, announce, resolve_bf16
 from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, IMAGE, PROPRIO, BCPolicy, augment_seeds, bc_loss
@@ -108,21 +108,19 @@ class EmbeddingCache:
     """Frozen-mode demo embeddings, one file per (encoder, task's demos, precision, code): every
     policy seed of an encoder embeds the same demos the same way, so seeds after the first read
     them (a study's 5 seeds embed each task's demos once per encoder, not 5 times). Keyed like the
-    rollout cache (:mod:`hrp_pipeline.rollouts`, :func:`hrp_pipeline.hashing.code_fingerprint`): the encoder's and the demos' file contents, the
-    embedding's precision, and the package's sources, library versions and torch's CPU path.
-    Written by rename; a damaged entry counts as none. A random-init encoder is never cached (it
-    exists nowhere on disk, and each seed draws its own)."""
+    rollout cache (:mod:`hrp_pipeline.rollouts`): the encoder's and the demos' file contents, the
+    embedding's precision, and :func:`~hrp_pipeline.hashing.code_fingerprint` (the package's
+    sources, library versions and torch's CPU path). Written by rename; a damaged entry counts as
+    none. A random-init encoder is never cached (it exists nowhere on disk, and each seed draws
+    its own). ``hits`` counts the embeddings found (:func:`train_policies` adds its workers')."""
 
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
         self.hits = 0
 
     def key(self, encoder_dir: Path, demos_task: Path, embed_bf16: bool) -> str:
-        from hrp_pipeline.hashing import code_fingerprint, folder_fingerprint
-
-        payload = {"code": code_fingerprint(), "encoder": folder_fingerprint(str(encoder_dir)),
-                   "demos": folder_fingerprint(str(demos_task)), "embed_bf16": bool(embed_bf16)}
-        return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+        return json_sha256({"code": code_fingerprint(), "encoder": folder_fingerprint(str(encoder_dir)),
+                            "demos": folder_fingerprint(str(demos_task)), "embed_bf16": bool(embed_bf16)})
 
     def path(self, key: str) -> Path:
         return self.root / key[:2] / f"{key}.safetensors"
@@ -149,8 +147,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     """Train the policy of (encoder, task) with ``seed`` (initialisation, batches, augmentation) and
     write ``out_dir`` (weights + metadata). ``reference`` (one of :data:`REFERENCES`): the
     proprio-only policy, or one on a random encoder of ``encoder_dir``'s architecture. ``cache``:
-    where frozen-mode demo embeddings are kept across seeds (None: embed, keep nothing; its
-    ``hits`` counts the embeddings found there)."""
+    where frozen-mode demo embeddings are kept across seeds (None: embed, keep nothing)."""
     if reference is not None and reference not in REFERENCES:
         raise ValueError(f"reference must be one of {', '.join(REFERENCES)}, got {reference!r}")
     torch.manual_seed(seed)
@@ -217,7 +214,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
 
 def _train_one(job: tuple) -> tuple[dict, int]:
     """One task of :func:`train_policies` (module level: runs in a worker process): its metadata,
-    and 1 if its demo embeddings came from the embedding cache."""
+    and how many demo embeddings it found in the embedding cache (0 or 1)."""
     from hrp_pipeline.training import DvcLiveLogger
 
     config, encoder_dir, demos_dir, task, out_dir, seed, reference, plots, cache_root = job
@@ -251,11 +248,11 @@ def check_policy_options(tasks: Sequence[str], reference: str | None, seed: int 
 
 def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tasks: Sequence[str], out_dir: Path,
                    seed: int = 0, reference: str | None = None, plots: Path | None = None,
-                   cache: Path | None = None, hits: list | None = None) -> list[dict]:
+                   cache: EmbeddingCache | None = None) -> list[dict]:
     """The policy of every task in ``tasks`` on (encoder, ``seed``), written to ``out_dir/<task>``
     (loss curves to ``plots/<task>``), ``config.workers`` tasks at a time; the tasks' metadata,
-    in the order of ``tasks``. ``cache``: the :class:`EmbeddingCache` folder (None: none); the
-    number of tasks whose demo embeddings came from it is appended to ``hits``."""
+    in the order of ``tasks``. ``cache``: the demo embeddings kept across seeds (None: none); its
+    ``hits`` grows by the tasks whose embeddings came from it."""
     check_policy_options(tasks, reference, seed)
     # The inputs every worker will read, checked here, before any worker starts: one line each.
     for task in tasks:
@@ -263,7 +260,7 @@ def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tas
     if reference not in WITHOUT_ENCODER:
         load_encoder(encoder_dir, "native")
     jobs = [(config, str(encoder_dir), str(demos_dir), task, str(Path(out_dir) / task), seed, reference,
-             str(Path(plots) / task) if plots else None, str(cache) if cache else None) for task in tasks]
+             str(Path(plots) / task) if plots else None, str(cache.root) if cache else None) for task in tasks]
     name = reference or Path(encoder_dir).name
     if reference not in WITHOUT_ENCODER:
         resolved = resolved_precision(config)
@@ -273,8 +270,8 @@ def train_policies(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, tas
             announce(f"policies of {name}: fine-tuning", resolved.bf16)
     results = list(map_in_workers(_train_one, jobs, config.workers, f"policies of {name}, seed {seed}",
                                   unit="policy"))
-    if hits is not None:
-        hits.append(sum(hit for _, hit in results))
+    if cache is not None:
+        cache.hits += sum(hits for _, hits in results)
     return [meta for meta, _ in results]
 
 

@@ -180,7 +180,7 @@ def test_a_later_seed_reads_the_demo_embeddings_and_trains_the_same_policy(tmp_p
     """The embedding cache (frozen mode): seed 4 after seed 3 finds every task's demo embeddings,
     and its policies are byte for byte those trained without any cache; a damaged entry, a changed
     encoder and the random-init reference all embed again."""
-    from hrp_pipeline.policy.train import PolicyConfig, train_policies
+    from hrp_pipeline.policy.train import EmbeddingCache, PolicyConfig, train_policies
     from hrp_pipeline.sim.config import SimConfig
     from hrp_pipeline.sim.demos import run_demos
 
@@ -192,11 +192,11 @@ def test_a_later_seed_reads_the_demo_embeddings_and_trains_the_same_policy(tmp_p
     cache = tmp_path / "cache"
 
     def train(seed: int, out: str, use_cache: bool = True, encoder: str = "base", reference=None) -> tuple[dict, int]:
-        hits: list[int] = []
+        kept = EmbeddingCache(cache) if use_cache else None
         train_policies(config, tmp_path / encoder, tmp_path / "demos", tasks, tmp_path / out, seed=seed,
-                       reference=reference, cache=cache if use_cache else None, hits=hits)
+                       reference=reference, cache=kept)
         files = {p.relative_to(tmp_path / out): p.read_bytes() for p in sorted((tmp_path / out).rglob("*")) if p.is_file()}
-        return files, hits[0]
+        return files, kept.hits if kept else 0
 
     assert train(3, "s3")[1] == 0  # the first seed embeds, and keeps the embeddings
     cached, hits = train(4, "s4")
