@@ -59,12 +59,18 @@ def paired_table(rows: list[dict], tasks: list[str], first: str = "hrp", second:
     return {f"{first}-{second}": table}
 
 
-def paired_tables(rows: list[dict], tasks: list[str]) -> dict:
-    """:func:`paired_table` for every pair of :data:`COMPARISONS` whose two rows were evaluated."""
+def paired_tables(rows: list[dict], tasks: list[str], extra: tuple[tuple[str, str], ...] = ()) -> dict:
+    """:func:`paired_table` for every pair of :data:`COMPARISONS` whose two rows were evaluated,
+    then for each ``(first, second)`` of ``extra`` (both rows must be there)."""
     names = {r["encoder"] for r in rows}
+    for pair in extra:
+        missing = [name for name in pair if name not in names]
+        if missing:
+            raise ValueError(f"cannot compare {pair[0]} with {pair[1]}: no rows of {', '.join(missing)} "
+                             f"(the rows hold {', '.join(sorted(names))})")
     out: dict = {}
-    for first, second in COMPARISONS:
-        if {first, second} <= names:
+    for first, second in (*COMPARISONS, *extra):
+        if {first, second} <= names and f"{first}-{second}" not in out:
             out.update(paired_table(rows, tasks, first, second))
     return out
 
@@ -217,16 +223,19 @@ def rows_from_episodes(episodes: list[dict]) -> list[dict]:
     return list(grouped.values())
 
 
-def tables_from_episodes(episodes: list[dict]) -> tuple[dict, dict]:
+def tables_from_episodes(episodes: list[dict], extra: tuple[tuple[str, str], ...] = ()) -> tuple[dict, dict]:
     """The success table and the paired tables, recomputed from the per-rollout rows alone
-    (what evaluate writes to metrics/eval.json and metrics/eval_paired.json)."""
+    (what evaluate writes to metrics/eval.json and metrics/eval_paired.json), with the comparisons
+    of ``extra`` too (:func:`paired_tables`)."""
     rows = rows_from_episodes(episodes)
-    return tables(rows, list(dict.fromkeys(r["encoder"] for r in rows)), list(dict.fromkeys(r["task"] for r in rows)))
+    return tables(rows, list(dict.fromkeys(r["encoder"] for r in rows)), list(dict.fromkeys(r["task"] for r in rows)),
+                  extra)
 
 
-def tables(rows: list[dict], encoders: list[str], tasks: list[str]) -> tuple[dict, dict]:
+def tables(rows: list[dict], encoders: list[str], tasks: list[str],
+           extra: tuple[tuple[str, str], ...] = ()) -> tuple[dict, dict]:
     """The success table (with the gap closed) and the paired tables of evaluated rows."""
-    return add_gap_closed(eval_table(rows, encoders, tasks)), paired_tables(rows, tasks)
+    return add_gap_closed(eval_table(rows, encoders, tasks)), paired_tables(rows, tasks, extra)
 
 
 def run_evaluate(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path], policies_root: Path,

@@ -16,6 +16,9 @@ def main(
     episodes: Annotated[Path | None, typer.Option(
         help="Recompute the success table and the paired tests from these per-rollout rows (evaluate's "
              "metrics/eval_episodes.json, or a study's kept copy) instead of reading --metrics and --paired.")] = None,
+    compare: Annotated[list[str] | None, typer.Option(
+        help="With --episodes: also compare two rows, FIRST:SECOND (e.g. base:random, or a screened encoder's "
+             "rows kept beside a study's: docs/experiments.md); repeat for several.")] = None,
 ) -> None:
     """Print success rates per encoder and task, mean ± standard error, the share of the gap from no
     image to the true pose each row closes, the paired HRP-minus-base test and the probe's R^2."""
@@ -24,13 +27,18 @@ def main(
     from hrp_pipeline.probe import format_probe
     from stages.common import user_errors
 
+    pairs_asked = tuple(_pair(text) for text in compare or [])
+    if pairs_asked and episodes is None:
+        typer.secho("error: --compare needs --episodes (the comparisons are recomputed from the rows)",
+                    fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
     source = episodes if episodes is not None else metrics
     if not source.exists():
         typer.secho(f"error: {source} does not exist (run `dvc repro` first)", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
-    with user_errors():
+    with user_errors(ValueError):
         if episodes is not None:
-            table, pairs = tables_from_episodes(read_json(episodes, list))
+            table, pairs = tables_from_episodes(read_json(episodes, list), pairs_asked)
         else:
             table = read_json(metrics)
             pairs = read_json(paired, allow_empty=True) if paired.exists() else {}
@@ -45,3 +53,13 @@ def main(
     if probes:
         typer.echo("Probe: R^2 of a ridge read-out of each position from the frozen embedding, on held-out episodes:")
         typer.echo(format_probe(probes, tasks))
+
+
+def _pair(text: str) -> tuple[str, str]:
+    """``FIRST:SECOND`` of ``--compare`` as two row names."""
+    first, colon, second = text.partition(":")
+    if not (colon and first and second and ":" not in second) or "-" in text:
+        typer.secho(f"error: --compare {text!r}: expected FIRST:SECOND, two row names without '-' (e.g. base:random)",
+                    fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+    return first, second

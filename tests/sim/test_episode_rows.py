@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
-from hrp_pipeline.evaluation import add_gap_closed, eval_table, paired_tables, rows_from_episodes, tables_from_episodes
+from hrp_pipeline.evaluation import (add_gap_closed, eval_table, paired_table, paired_tables, rows_from_episodes,
+                                     tables_from_episodes)
 from hrp_pipeline.rollouts import episode_rows
 
 
@@ -37,3 +39,14 @@ def test_rows_round_trip_and_the_tables_are_the_same_bytes():
     assert json.dumps(table) == json.dumps(add_gap_closed(eval_table(rows, names, tasks)))
     assert json.dumps(paired) == json.dumps(paired_tables(rows, tasks))
     assert set(paired) == {"hrp-base", "base-proprio", "base-random", "hrp-proprio"}
+
+
+def test_comparisons_asked_for_are_added_and_an_unknown_row_is_named():
+    rows, tasks = _rows(1)
+    episodes = json.loads(json.dumps(episode_rows(rows)))
+    _, paired = tables_from_episodes(episodes, (("random", "proprio"), ("hrp", "base")))
+    assert list(paired) == ["hrp-base", "base-proprio", "base-random", "hrp-proprio", "random-proprio"]
+    assert paired["random-proprio"] == paired_table(rows, tasks, "random", "proprio")["random-proprio"]
+    assert paired["random-proprio"]["average"]["n"] == 2 * 3 * 6
+    with pytest.raises(ValueError, match="no rows of mae1000 .the rows hold base, hrp, pose, proprio, random"):
+        tables_from_episodes(episodes, (("mae1000", "random"),))

@@ -1,0 +1,71 @@
+"""Keep a screened encoder's rollouts beside a study's, paired on the same starts.
+
+A screen tries one encoder change cheaply: its base policies alone, on some of the study's tasks
+and seeds, evaluated from the study's starts (``eval_starts`` depends only on ``sim.seed``, the
+policy seed and the episode), without re-running the study's controls. This writes one
+per-rollout file holding the screen's ``base`` rows renamed ``NAME`` and the study's rows of the
+same tasks (base, references, random), so that::
+
+    python scripts/keep_screen.py mae1000 SCREEN/eval_episodes.json reports/study/study/eval_episodes.json \\
+        --params SCREEN/params.yaml
+    hrp-pipeline show-results --episodes reports/study/screens/mae1000/eval_episodes.json \\
+        --compare mae1000:random --compare mae1000:base --compare mae1000:proprio
+
+recomputes every number of the screen (docs/experiments.md, "Encoders above the blind floor").
+The screen's own rows of a reference the study also has (e.g. ``proprio``) must equal the
+study's, rollout for rollout: that is the check that both were rolled out from the same starts
+by the same simulator; a screen whose rows differ is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+
+def merge(name: str, screen: list[dict], study: list[dict]) -> list[dict]:
+    """The study's rows of the screen's tasks, then the screen's base rows as ``name``."""
+    def key(row: dict) -> tuple:
+        return row["task"], row["policy_seed"], row["episode"], row["start_seed"]
+
+    tasks = {r["task"] for r in screen}
+    names = {r["encoder"] for r in study}
+    if name in names:
+        raise SystemExit(f"error: the study already has rows named {name!r}: pick another name")
+    kept = [r for r in study if r["task"] in tasks]
+    for reference in sorted({r["encoder"] for r in screen} - {"base"}):
+        theirs = {key(r): (r["success"], r["steps"]) for r in kept if r["encoder"] == reference}
+        mine = {key(r): (r["success"], r["steps"]) for r in screen if r["encoder"] == reference}
+        if reference in names and mine != theirs:
+            raise SystemExit(f"error: the screen's {reference} rollouts differ from the study's: "
+                             "not the same starts, or not the same simulator")
+    starts = {key(r) for r in kept if r["encoder"] == "base"}
+    rows = [dict(r, encoder=name) for r in screen if r["encoder"] == "base"]
+    if {key(r) for r in rows} - starts:
+        raise SystemExit("error: the screen has rollouts from starts the study's base rows do not have")
+    return kept + rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("name", help="the screened encoder's row name (no '-')")
+    parser.add_argument("screen", type=Path, help="the screen's evaluate rows (eval_episodes.json)")
+    parser.add_argument("study", type=Path, help="the study's kept rows, e.g. reports/study/study/eval_episodes.json")
+    parser.add_argument("--params", type=Path, help="the screen's params.yaml, kept beside the rows")
+    parser.add_argument("--out", type=Path, default=Path("reports/study/screens"))
+    args = parser.parse_args()
+    if "-" in args.name:
+        raise SystemExit(f"error: {args.name!r}: a row name may not contain '-'")
+    rows = merge(args.name, json.loads(args.screen.read_text()), json.loads(args.study.read_text()))
+    out = args.out / args.name
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "eval_episodes.json").write_text(json.dumps(rows, indent=1) + "\n")
+    if args.params:
+        shutil.copyfile(args.params, out / "params.yaml")
+    print(f"{len(rows)} rollouts -> {out / 'eval_episodes.json'}")
+
+
+if __name__ == "__main__":
+    main()

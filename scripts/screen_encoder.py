@@ -1,0 +1,104 @@
+"""Screen one base-encoder change against a kept study, from the study's own starts.
+
+A full study costs over an hour here; a screen asks one question of one change (e.g. longer MAE)
+for a fraction of it: it builds the changed base encoder, trains its base policies on the tasks
+that need the image at the study's seeds, and rolls them out from the study's starts with the
+no-image floor as the check that the starts are the same. Its rows are then kept beside the
+study's (scripts/keep_screen.py), so the changed encoder is compared pair for pair with the
+study's base, random-init encoder and floor, without re-running them::
+
+    python scripts/screen_encoder.py mae1000 encoder.mae.steps=1000      # after `make run`
+    hrp-pipeline show-results --episodes reports/study/screens/mae1000/eval_episodes.json \\
+        --compare mae1000:random --compare mae1000:base --compare mae1000:proprio
+
+It runs in the checkout (reading ``data/clips`` and ``data/demos``), with the study's seeds,
+episodes and precision (read from the kept study's ``params.yaml``: a study run with float32
+forced is screened in float32), and works under ``.cache/screens/NAME/``, outside DVC's outputs.
+What it cannot show: the screened encoder's HRP; a screen of 3 tasks x 5 seeds x 12 episodes
+(180 pairs) resolves about 0.1, not 0.05.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+#: The tasks a blind policy cannot solve (docs/experiments.md): where an encoder can show.
+IMAGE_TASKS = ["assembly-v3", "bin-picking-v3", "hammer-v3"]
+PRECISION_KEYS = (("encoder", "bf16"), ("pretrain", "bf16"), ("policy", "bf16"), ("policy", "embed_bf16"))
+
+
+def screen_params(params: dict, study: dict, overrides: list[str]) -> dict:
+    """params.yaml for the screen: the study's seeds, episodes and precision, the image tasks, the
+    floor as the only reference, then ``KEY=VALUE`` overrides (dotted keys, YAML values)."""
+    out = yaml.safe_load(yaml.safe_dump(params))
+    out["seeds"] = study["seeds"]
+    out["sim"]["eval_episodes"] = study["sim"]["eval_episodes"]
+    out["sim"]["seed"] = study["sim"]["seed"]
+    out["sim"]["tasks"] = IMAGE_TASKS
+    out["sim"]["references"] = ["proprio"]
+    for section, key in PRECISION_KEYS:
+        out[section][key] = study[section][key]
+    for text in overrides:
+        key, eq, value = text.partition("=")
+        if not eq:
+            raise SystemExit(f"error: {text!r}: expected KEY=VALUE, e.g. encoder.mae.steps=1000")
+        *parents, last = key.split(".")
+        node = out
+        for part in parents:
+            if not isinstance(node.get(part), dict):
+                raise SystemExit(f"error: {key}: params.yaml has no section {part!r} there")
+            node = node[part]
+        if last not in node:
+            raise SystemExit(f"error: {key}: params.yaml has no such key")
+        node[last] = yaml.safe_load(value)
+    return out
+
+
+def run(*args: str) -> None:
+    print("+", " ".join(args), flush=True)
+    subprocess.run(args, check=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("name", help="the screened encoder's row name (no '-')")
+    parser.add_argument("overrides", nargs="*", help="KEY=VALUE params of the change, e.g. encoder.mae.steps=1000")
+    parser.add_argument("--study", type=Path, default=Path("reports/study/study"), help="the kept study to pair with")
+    args = parser.parse_args()
+    if "-" in args.name:
+        raise SystemExit(f"error: {args.name!r}: a row name may not contain '-'")
+    study = yaml.safe_load((args.study / "params.yaml").read_text())
+    params = screen_params(yaml.safe_load(Path("params.yaml").read_text()), study, args.overrides)
+    work = Path(".cache/screens") / args.name
+    work.mkdir(parents=True, exist_ok=True)
+    path = Path("params.yaml").resolve().parent / f"params-screen-{args.name}.yaml"  # paths in it: the checkout's
+    path.write_text(yaml.safe_dump(params, sort_keys=False))
+    cli = [sys.executable, "-m", "stages.cli"]
+    try:
+        encoder = work / "encoder"
+        if not (encoder / "encoder.safetensors").exists():  # a screen stopped after its MAE resumes there
+            run(*cli, "base-encoder", "--params", str(path), "--out", str(encoder), "--plots", str(work / "mae"))
+        for seed in params["seeds"]:
+            run(*cli, "train-policy", "--params", str(path), "--encoder", str(encoder), "--seed", str(seed),
+                "--out", str(work / "policies" / "base" / f"seed-{seed}"), "--plots", str(work / "plots"))
+            run(*cli, "train-policy", "--params", str(path), "--encoder", str(encoder), "--reference", "proprio",
+                "--seed", str(seed), "--out", str(work / "policies" / "proprio" / f"seed-{seed}"),
+                "--plots", str(work / "plots"))
+        out = work / "eval"
+        run(*cli, "evaluate", "--params", str(path), "--encoder", f"base={encoder}", "--policies",
+            str(work / "policies"), "--metrics", str(out / "eval.json"), "--plot-rows", str(out / "eval_episodes.json"),
+            "--paired", str(out / "eval_paired.json"), "--chart", str(out / "eval.png"), "--gifs", str(out / "gifs"))
+        (work / "params.yaml").write_text(path.read_text())
+    finally:
+        path.unlink(missing_ok=True)
+    run(sys.executable, str(Path(__file__).with_name("keep_screen.py")), args.name, str(out / "eval_episodes.json"),
+        str(args.study / "eval_episodes.json"), "--params", str(work / "params.yaml"))
+
+
+if __name__ == "__main__":
+    main()

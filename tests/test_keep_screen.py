@@ -1,0 +1,89 @@
+"""scripts/keep_screen.py keeps a screened encoder's rollouts beside a study's, on the same starts."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+import yaml
+
+from hrp_pipeline.config import Params
+from hrp_pipeline.sim.config import SimConfig
+from stages.cli import app
+from tests.conftest import REPO
+from tests.helpers import load_script
+from typer.testing import CliRunner
+
+keep_screen = load_script("keep_screen")
+
+
+def _rollouts(encoder, tasks=("assembly", "hammer"), seeds=(0, 1), flip=False):
+    return [{"encoder": encoder, "task": task, "policy_seed": seed, "episode": i, "start_seed": 1000 * seed + i,
+             "success": int((i + seed + len(encoder)) % 3 == 0) ^ int(flip and i == 0), "steps": 100 + i}
+            for task in tasks for seed in seeds for i in range(4)]
+
+
+def test_the_screen_rows_join_the_study_rows_of_their_tasks_under_their_name(tmp_path, monkeypatch):
+    study = [r for e in ("base", "proprio", "random") for r in _rollouts(e, tasks=("assembly", "bin-picking", "hammer"))]
+    screen = _rollouts("base") + _rollouts("proprio")
+    for r in screen:
+        if r["encoder"] == "base":
+            r["success"] = 1 - r["success"]  # the screened encoder: other outcomes than the study's base
+    (tmp_path / "screen.json").write_text(json.dumps(screen))
+    (tmp_path / "study.json").write_text(json.dumps(study))
+    monkeypatch.setattr(sys, "argv", ["keep_screen", "wide", str(tmp_path / "screen.json"), str(tmp_path / "study.json"),
+                                      "--out", str(tmp_path / "kept")])
+    keep_screen.main()
+    kept = json.loads((tmp_path / "kept" / "wide" / "eval_episodes.json").read_text())
+    assert {r["task"] for r in kept} == {"assembly", "hammer"}  # bin-picking: not screened
+    assert [r for r in kept if r["encoder"] == "wide"] == [dict(r, encoder="wide") for r in screen[:16]]
+    assert len([r for r in kept if r["encoder"] == "base"]) == 16
+    result = CliRunner().invoke(app, ["show-results", "--episodes", str(tmp_path / "kept" / "wide" / "eval_episodes.json"),
+                                      "--probe", str(tmp_path / "none.json"), "--compare", "wide:random"])
+    assert result.exit_code == 0, result.output
+    random = {(r["task"], r["policy_seed"], r["start_seed"]): r["success"] for r in study if r["encoder"] == "random"}
+    pairs = [(w["success"], random[w["task"], w["policy_seed"], w["start_seed"]]) for w in screen[:16]]
+    wins, losses = sum(w and not r for w, r in pairs), sum(r and not w for w, r in pairs)
+    assert f"{wins} pairs only wide succeeds, {losses} only random encoder, n = 16 pairs" in result.output
+    assert "seed-aware: wide − random encoder" in result.output
+
+
+def test_a_screen_from_other_starts_is_refused():
+    study = _rollouts("base") + _rollouts("proprio")
+    with pytest.raises(SystemExit, match="proprio rollouts differ from the study's"):
+        keep_screen.merge("wide", _rollouts("base") + _rollouts("proprio", flip=True), study)
+    with pytest.raises(SystemExit, match="already has rows named 'proprio'"):
+        keep_screen.merge("proprio", _rollouts("base"), study)
+
+
+def test_compare_is_checked_in_one_line(tmp_path):
+    (tmp_path / "rows.json").write_text(json.dumps(_rollouts("base") + _rollouts("random")))
+    runner = CliRunner()
+    for args, message in ((["--compare", "base:random"], "--compare needs --episodes"),
+                          (["--episodes", str(tmp_path / "rows.json"), "--compare", "base-random"], "expected FIRST:SECOND"),
+                          (["--episodes", str(tmp_path / "rows.json"), "--compare", "base:wide"], "no rows of wide")):
+        result = runner.invoke(app, ["show-results", "--probe", str(tmp_path / "none.json"), *args])
+        assert result.exit_code == 1 and result.output.strip().splitlines()[-1].startswith("error: ")
+        assert message in result.output and "Traceback" not in result.output
+
+
+screen_encoder = load_script("screen_encoder")
+
+
+def test_a_screen_takes_the_study_seeds_and_episodes_the_image_tasks_and_its_overrides():
+    params = yaml.safe_load(open(REPO / "params.yaml"))
+    study = {"seeds": [0, 1, 2, 3, 4], "sim": {"eval_episodes": 12, "seed": 0}, "encoder": {"bf16": False},
+             "pretrain": {"bf16": False}, "policy": {"bf16": False, "embed_bf16": False}}  # a float32 study
+    screen = screen_encoder.screen_params(params, study, ["encoder.mae.steps=1000", "encoder.pool=mean"])
+    assert screen["seeds"] == [0, 1, 2, 3, 4] and screen["sim"]["eval_episodes"] == 12
+    assert screen["sim"]["tasks"] == ["assembly-v3", "bin-picking-v3", "hammer-v3"]
+    assert screen["sim"]["references"] == ["proprio"]
+    assert screen["encoder"]["mae"]["steps"] == 1000 and screen["encoder"]["pool"] == "mean"
+    assert screen["policy"]["embed_bf16"] is False and params["policy"]["embed_bf16"] == "auto"  # a copy
+    sim = SimConfig.from_params(Params.of(screen))  # params the stages accept
+    assert sim.references == ("proprio",) and sim.eval_episodes == 12
+    for bad, message in (("encoder.mae.stepz=1", "no such key"), ("encoder.mae", "expected KEY=VALUE"),
+                         ("encoderx.mae.steps=1", "no section 'encoderx'")):
+        with pytest.raises(SystemExit, match=message):
+            screen_encoder.screen_params(params, study, [bad])
