@@ -155,7 +155,7 @@ encoder:                   # the base encoder HRP starts from (stage base_encode
   checkpoint: ''           # init checkpoint: a public checkpoint file ...
   format: ''               # ... and its layout: mae | vc1 | mvp | dino | hrp | clip | timm | hf | native
   seed: 0
-  bf16: false               # bf16 autocast: auto (where the device has native bf16: AMX, AVX512-BF16, CUDA;
+  bf16: auto               # bf16 autocast: auto (where the device has native bf16: AMX, AVX512-BF16, CUDA;
                            #   fp32 elsewhere, 5-20x faster there) | true | false (hrp_pipeline/precision.py)
   pool: grid2              # how the embedding is read from the final tokens, for HRP's heads and the policies
                            #   alike: cls (the paper's) | mean (of the patch tokens) | grid2 (patch tokens per
@@ -181,7 +181,7 @@ pretrain:                  # HRP fine-tuning (stage pretrain -> models/hrp)
   lr: 0.001                # Adam
   image_size: 0            # 0: the base encoder's
   seed: 0
-  bf16: false               # auto | true | false, as encoder.bf16
+  bf16: auto               # auto | true | false, as encoder.bf16
   head_hidden: 256
   augment: true            # brightness/contrast jitter and blur (labels are positions: no crops)
   loader_workers: 0        # processes reading the next batches' frames ahead (0: in the training process;
@@ -235,8 +235,8 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   dropout: 0.2
   modes: 5                 # GMM modes
   augment: true            # random resized crop + blur (finetune mode)
-  bf16: false               # finetune mode: autocast; auto | true | false, as encoder.bf16
-  embed_bf16: false         # frozen mode: demos and live frames embedded with bfloat16 weights (auto | true | false)
+  bf16: auto               # finetune mode: autocast; auto | true | false, as encoder.bf16
+  embed_bf16: auto         # frozen mode: demos and live frames embedded with bfloat16 weights (auto | true | false)
   log_every: 100
   checkpoint_every: 1000
   workers: 2               # processes training one stage's task policies at once (same policies for any number)
