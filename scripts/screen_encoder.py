@@ -60,8 +60,11 @@ def screen_params(params: dict, study: dict, overrides: list[str]) -> dict:
 
 
 def run(*args: str) -> None:
+    """Run one command; a failing one ends the screen with its exit code (its own error line says why)."""
     print("+", " ".join(args), flush=True)
-    subprocess.run(args, check=True)
+    code = subprocess.run(args).returncode
+    if code:
+        raise SystemExit(code)
 
 
 def main() -> None:
@@ -80,9 +83,13 @@ def main() -> None:
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     cli = [sys.executable, "-m", "stages.cli"]
     try:
-        encoder = work / "encoder"
-        if not (encoder / "encoder.safetensors").exists():  # a screen stopped after its MAE resumes there
+        encoder, built_from = work / "encoder", work / "encoder-params.yaml"
+        # A screen stopped after its MAE resumes there, with the same params only.
+        if not ((encoder / "encoder.safetensors").exists() and built_from.exists()
+                and built_from.read_text() == path.read_text()):
+            built_from.unlink(missing_ok=True)
             run(*cli, "base-encoder", "--params", str(path), "--out", str(encoder), "--plots", str(work / "mae"))
+            built_from.write_text(path.read_text())
         for seed in params["seeds"]:
             run(*cli, "train-policy", "--params", str(path), "--encoder", str(encoder), "--seed", str(seed),
                 "--out", str(work / "policies" / "base" / f"seed-{seed}"), "--plots", str(work / "plots"))
