@@ -54,9 +54,8 @@ def code_fingerprint() -> str:
 
     package = Path(__file__).resolve().parent
     libraries = {name: version(name) for name in _LIBRARIES}
-    return hashlib.sha256(json.dumps({"source": _files_digest(list(package.rglob("*.py")), package),
-                                      "libraries": libraries,
-                                      "cpu": torch.backends.cpu.get_cpu_capability()}).encode()).hexdigest()
+    return json_sha256({"source": _files_digest(list(package.rglob("*.py")), package), "libraries": libraries,
+                        "cpu": torch.backends.cpu.get_cpu_capability()})
 
 
 def folder_fingerprint(folder: str) -> str:

@@ -27,8 +27,7 @@ from pathlib import Path
 
 import yaml
 
-#: The tasks a blind policy cannot solve (docs/experiments.md): where an encoder can show.
-IMAGE_TASKS = ["assembly-v3", "bin-picking-v3", "hammer-v3"]
+from hrp_pipeline.evaluation import IMAGE_TASKS  # the tasks a blind policy cannot solve: where an encoder can show
 PRECISION_KEYS = (("encoder", "bf16"), ("pretrain", "bf16"), ("policy", "bf16"), ("policy", "embed_bf16"))
 
 
@@ -39,7 +38,7 @@ def screen_params(params: dict, study: dict, overrides: list[str]) -> dict:
     out["seeds"] = study["seeds"]
     out["sim"]["eval_episodes"] = study["sim"]["eval_episodes"]
     out["sim"]["seed"] = study["sim"]["seed"]
-    out["sim"]["tasks"] = IMAGE_TASKS
+    out["sim"]["tasks"] = list(IMAGE_TASKS)
     out["sim"]["references"] = ["proprio"]
     for section, key in PRECISION_KEYS:
         out[section][key] = study[section][key]
