@@ -25,8 +25,10 @@ import shutil
 from pathlib import Path
 
 
-def merge(name: str, screen: list[dict], study: list[dict]) -> list[dict]:
-    """The study's rows of the screen's tasks, then the screen's base rows as ``name``."""
+def merge(name: str, screen: list[dict], study: list[dict], with_random: bool = False) -> list[dict]:
+    """The study's rows of the screen's tasks, then the screen's base rows as ``name`` (and, with
+    ``with_random``, its own random-init rows as ``NAME_random``: a screen that changes how every
+    encoder is read, e.g. the pooling, rolls its random-init control again)."""
     def key(row: dict) -> tuple:
         return row["task"], row["policy_seed"], row["episode"], row["start_seed"]
 
@@ -35,14 +37,17 @@ def merge(name: str, screen: list[dict], study: list[dict]) -> list[dict]:
     if name in names:
         raise SystemExit(f"error: the study already has rows named {name!r}: pick another name")
     kept = [r for r in study if r["task"] in tasks]
-    for reference in sorted({r["encoder"] for r in screen} - {"base"}):
+    renamed = {"base": name, **({"random": f"{name}_random"} if with_random else {})}
+    if with_random and not any(r["encoder"] == "random" for r in screen):
+        raise SystemExit("error: --with-random, but the screen has no random rows")
+    for reference in sorted({r["encoder"] for r in screen} - set(renamed)):
         theirs = {key(r): (r["success"], r["steps"]) for r in kept if r["encoder"] == reference}
         mine = {key(r): (r["success"], r["steps"]) for r in screen if r["encoder"] == reference}
         if reference in names and mine != theirs:
             raise SystemExit(f"error: the screen's {reference} rollouts differ from the study's: "
                              "not the same starts, or not the same simulator")
     starts = {key(r) for r in kept if r["encoder"] == "base"}
-    rows = [dict(r, encoder=name) for r in screen if r["encoder"] == "base"]
+    rows = [dict(r, encoder=renamed[r["encoder"]]) for r in screen if r["encoder"] in renamed]
     if {key(r) for r in rows} - starts:
         raise SystemExit("error: the screen has rollouts from starts the study's base rows do not have")
     return kept + rows
@@ -54,11 +59,14 @@ def main() -> None:
     parser.add_argument("screen", type=Path, help="the screen's evaluate rows (eval_episodes.json)")
     parser.add_argument("study", type=Path, help="the study's kept rows, e.g. reports/study/study/eval_episodes.json")
     parser.add_argument("--params", type=Path, help="the screen's params.yaml, kept beside the rows")
+    parser.add_argument("--with-random", action="store_true",
+                        help="keep the screen's own random-init rows as NAME_random (not checked against the study's)")
     parser.add_argument("--out", type=Path, default=Path("reports/study/screens"))
     args = parser.parse_args()
     if "-" in args.name:
         raise SystemExit(f"error: {args.name!r}: a row name may not contain '-'")
-    rows = merge(args.name, json.loads(args.screen.read_text()), json.loads(args.study.read_text()))
+    rows = merge(args.name, json.loads(args.screen.read_text()), json.loads(args.study.read_text()),
+                 args.with_random)
     out = args.out / args.name
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval_episodes.json").write_text(json.dumps(rows, indent=1) + "\n")

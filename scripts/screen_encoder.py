@@ -31,15 +31,16 @@ from hrp_pipeline.evaluation import IMAGE_TASKS  # the tasks a blind policy cann
 PRECISION_KEYS = (("encoder", "bf16"), ("pretrain", "bf16"), ("policy", "bf16"), ("policy", "embed_bf16"))
 
 
-def screen_params(params: dict, study: dict, overrides: list[str]) -> dict:
+def screen_params(params: dict, study: dict, overrides: list[str], with_random: bool = False) -> dict:
     """params.yaml for the screen: the study's seeds, episodes and precision, the image tasks, the
-    floor as the only reference, then ``KEY=VALUE`` overrides (dotted keys, YAML values)."""
+    floor as the only reference (and the random-init control, ``with_random``), then ``KEY=VALUE``
+    overrides (dotted keys, YAML values)."""
     out = yaml.safe_load(yaml.safe_dump(params))
     out["seeds"] = study["seeds"]
     out["sim"]["eval_episodes"] = study["sim"]["eval_episodes"]
     out["sim"]["seed"] = study["sim"]["seed"]
     out["sim"]["tasks"] = list(IMAGE_TASKS)
-    out["sim"]["references"] = ["proprio"]
+    out["sim"]["references"] = ["proprio", "random"] if with_random else ["proprio"]
     for section, key in PRECISION_KEYS:
         out[section][key] = study[section][key]
     for text in overrides:
@@ -71,11 +72,14 @@ def main() -> None:
     parser.add_argument("name", help="the screened encoder's row name (no '-')")
     parser.add_argument("overrides", nargs="*", help="KEY=VALUE params of the change, e.g. encoder.mae.steps=1000")
     parser.add_argument("--study", type=Path, default=Path("reports/study/study"), help="the kept study to pair with")
+    parser.add_argument("--with-random", action="store_true",
+                        help="also train and roll out the random-init control on the changed encoder (for a change "
+                             "that reads every encoder differently, e.g. encoder.pool): kept as NAME_random")
     args = parser.parse_args()
     if "-" in args.name:
         raise SystemExit(f"error: {args.name!r}: a row name may not contain '-'")
     study = yaml.safe_load((args.study / "params.yaml").read_text())
-    params = screen_params(yaml.safe_load(Path("params.yaml").read_text()), study, args.overrides)
+    params = screen_params(yaml.safe_load(Path("params.yaml").read_text()), study, args.overrides, args.with_random)
     work = Path(".cache/screens") / args.name
     work.mkdir(parents=True, exist_ok=True)
     path = Path("params.yaml").resolve().parent / f"params-screen-{args.name}.yaml"  # paths in it: the checkout's
@@ -92,9 +96,10 @@ def main() -> None:
         for seed in params["seeds"]:
             run(*cli, "train-policy", "--params", str(path), "--encoder", str(encoder), "--seed", str(seed),
                 "--out", str(work / "policies" / "base" / f"seed-{seed}"), "--plots", str(work / "plots"))
-            run(*cli, "train-policy", "--params", str(path), "--encoder", str(encoder), "--reference", "proprio",
-                "--seed", str(seed), "--out", str(work / "policies" / "proprio" / f"seed-{seed}"),
-                "--plots", str(work / "plots"))
+            for reference in params["sim"]["references"]:
+                run(*cli, "train-policy", "--params", str(path), "--encoder", str(encoder), "--reference", reference,
+                    "--seed", str(seed), "--out", str(work / "policies" / reference / f"seed-{seed}"),
+                    "--plots", str(work / "plots"))
         out = work / "eval"
         run(*cli, "evaluate", "--params", str(path), "--encoder", f"base={encoder}", "--policies",
             str(work / "policies"), "--metrics", str(out / "eval.json"), "--plot-rows", str(out / "eval_episodes.json"),
@@ -103,7 +108,8 @@ def main() -> None:
     finally:
         path.unlink(missing_ok=True)
     run(sys.executable, str(Path(__file__).with_name("keep_screen.py")), args.name, str(out / "eval_episodes.json"),
-        str(args.study / "eval_episodes.json"), "--params", str(work / "params.yaml"))
+        str(args.study / "eval_episodes.json"), "--params", str(work / "params.yaml"),
+        *(["--with-random"] if args.with_random else []))
 
 
 if __name__ == "__main__":

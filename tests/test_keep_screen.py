@@ -57,6 +57,22 @@ def test_a_screen_from_other_starts_is_refused():
         keep_screen.merge("proprio", _rollouts("base"), study)
 
 
+def test_a_screen_with_its_own_random_control_keeps_it_under_its_own_name():
+    """A pooling screen reads the random-init encoder differently too: its random rows are kept as
+    NAME_random beside the study's random rows, while its floor is still checked."""
+    study = [r for e in ("base", "proprio", "random") for r in _rollouts(e)]
+    own_random = _rollouts("random", flip=True)  # other outcomes than the study's random rows
+    kept = keep_screen.merge("kp", _rollouts("base") + _rollouts("proprio") + own_random, study, with_random=True)
+    assert [r for r in kept if r["encoder"] == "kp_random"] == [dict(r, encoder="kp_random") for r in own_random]
+    assert [r for r in kept if r["encoder"] == "random"] == _rollouts("random")
+    with pytest.raises(SystemExit, match="random rollouts differ"):  # without the flag: checked, and refused
+        keep_screen.merge("kp", _rollouts("base") + own_random, study)
+    with pytest.raises(SystemExit, match="proprio rollouts differ"):
+        keep_screen.merge("kp", _rollouts("base") + _rollouts("proprio", flip=True) + own_random, study, with_random=True)
+    with pytest.raises(SystemExit, match="no random rows"):
+        keep_screen.merge("kp", _rollouts("base"), study, with_random=True)
+
+
 def test_compare_is_checked_in_one_line(tmp_path):
     (tmp_path / "rows.json").write_text(json.dumps(_rollouts("base") + _rollouts("random")))
     runner = CliRunner()
@@ -83,6 +99,9 @@ def test_a_screen_takes_the_study_seeds_and_episodes_the_image_tasks_and_its_ove
     assert screen["policy"]["embed_bf16"] is False and params["policy"]["embed_bf16"] == "auto"  # a copy
     sim = SimConfig.from_params(Params.of(screen))  # params the stages accept
     assert sim.references == ("proprio",) and sim.eval_episodes == 12
+    with_random = screen_encoder.screen_params(params, study, ["encoder.pool=grid2kp"], with_random=True)
+    assert with_random["sim"]["references"] == ["proprio", "random"] and with_random["encoder"]["pool"] == "grid2kp"
+    assert SimConfig.from_params(Params.of(with_random)).references == ("proprio", "random")
     for bad, message in (("encoder.mae.stepz=1", "no such key"), ("encoder.mae", "expected KEY=VALUE"),
                          ("encoderx.mae.steps=1", "no section 'encoderx'")):
         with pytest.raises(SystemExit, match=message):

@@ -36,8 +36,23 @@ ACTIVATIONS = ("gelu", "quick_gelu")
 #: How :meth:`VisionTransformer.forward` reads the final tokens into one embedding
 #: (:attr:`VisionTransformer.pool`): ``cls``, the CLS token (width D, the paper's); ``mean``, the
 #: mean patch token (D); ``grid2``, the patch tokens averaged over the 2 x 2 quadrants of the
-#: patch grid, concatenated (4 D), which keeps roughly where things are (docs/experiments.md).
-POOLS = ("cls", "mean", "grid2")
+#: patch grid, concatenated (4 D), which keeps roughly where things are (docs/experiments.md);
+#: ``grid2kp``, ``grid2`` followed by each channel's spatial soft-argmax over the patch grid (its
+#: expected x, then y, in [-1, 1] at the patch centres: 6 D), where a channel's strongest patches are.
+POOLS = ("cls", "mean", "grid2", "grid2kp")
+_POOL_WIDTH = {"cls": 1, "mean": 1, "grid2": 4, "grid2kp": 6}  # out_dim / embed_dim
+
+
+def spatial_soft_argmax(maps: torch.Tensor) -> torch.Tensor:
+    """``(B, D, H, W)`` -> ``(B, 2 D)``: per channel, the mean position under a softmax over the
+    H x W cells (x of every channel, then y), cell centres spanning [-1, 1]; a single cell: 0."""
+    b, d, h, w = maps.shape
+    weights = torch.softmax(maps.flatten(2).float(), dim=-1).reshape(b, d, h, w)
+    xs = torch.linspace(-1, 1, w) if w > 1 else torch.zeros(1)
+    ys = torch.linspace(-1, 1, h) if h > 1 else torch.zeros(1)
+    x = (weights.sum(2) * xs.to(weights.device)).sum(-1)
+    y = (weights.sum(3) * ys.to(weights.device)).sum(-1)
+    return torch.cat([x, y], dim=1).to(maps.dtype)
 
 
 class QuickGELU(nn.Module):
@@ -342,8 +357,8 @@ class VisionTransformer(nn.Module):
 
     @property
     def out_dim(self) -> int:
-        """Width of :meth:`forward`'s embedding: ``embed_dim``, or 4 x it for ``grid2``."""
-        return self.embed_dim * (4 if self.pool == "grid2" else 1)
+        """Width of :meth:`forward`'s embedding: ``embed_dim``, 4 x it for ``grid2``, 6 x for ``grid2kp``."""
+        return self.embed_dim * _POOL_WIDTH[self.pool]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Normalised ``(B, 3, H, W)`` -> ``(B, out_dim)``: the final tokens (after the final norm)
@@ -359,7 +374,10 @@ class VisionTransformer(nn.Module):
         b, _, d = patch_out.shape
         grid = self.input_grid(x.shape[2], x.shape[3])
         maps = patch_out.transpose(1, 2).reshape(b, d, *grid)
-        return F.adaptive_avg_pool2d(maps, 2).flatten(1)  # (B, D * 4): channels of quadrant 0..3
+        quadrants = F.adaptive_avg_pool2d(maps, 2).flatten(1)  # (B, D * 4): channels of quadrant 0..3
+        if self.pool == "grid2":
+            return quadrants
+        return torch.cat([quadrants, spatial_soft_argmax(maps)], dim=1)  # grid2kp: (B, D * 6)
 
     def extra_repr(self) -> str:
         return f"image_size={self.image_size}, patch_size={self.patch_size}, grid={self.grid_size}"

@@ -64,6 +64,9 @@ class PolicyConfig:
     dropout: Annotated[float, within(0, 1, low_open=False, high_open=True)] = 0.2
     modes: Annotated[int, at_least(1)] = 5
     augment: bool = True  # random resized crop + blur (finetune mode; frozen embeddings are fixed)
+    #: frozen mode: each demo frame also embedded this many times augmented (crop + blur, as
+    #: finetune mode), one of its 1 + frozen_copies embeddings drawn per sample and step (0: none)
+    frozen_copies: Annotated[int, at_least(0)] = 0
     bf16: Annotated[bool | str, TRUE_FALSE_AUTO] = AUTO  # finetune mode: autocast (hrp_pipeline.precision)
     embed_bf16: Annotated[bool | str, TRUE_FALSE_AUTO] = AUTO  # frozen mode: demos and live frames embedded in bf16
     log_every: Annotated[int, at_least(1)] = 100
@@ -104,6 +107,29 @@ def embed_demos(policy: BCPolicy, images: np.ndarray, batch: int = 64) -> torch.
     return torch.cat(out)
 
 
+#: Seed of the augmentations of :func:`embed_augmented_copies` (fixed, not the policy seed: every
+#: seed of an encoder reads the same copies, so they are cached once, like the plain embedding).
+COPIES_SEED = 0
+
+
+def embed_augmented_copies(policy: BCPolicy, images: np.ndarray, copies: int, batch: int = 64) -> torch.Tensor:
+    """(N, S, S, 3) uint8 -> (copies, N, D): each frame resized to the encoder's side, augmented as
+    finetune mode augments (:func:`hrp_pipeline.policy.augment.augment`, ``COPIES_SEED``), embedded."""
+    from hrp_pipeline.images import images_to_float, resize_square
+    from hrp_pipeline.policy.augment import AugmentConfig, augment
+
+    generator = torch.Generator().manual_seed(COPIES_SEED)
+    out = []
+    for _ in range(copies):
+        rows = []
+        for i in range(0, len(images), batch):
+            x = torch.from_numpy(np.ascontiguousarray(images[i : i + batch])).permute(0, 3, 1, 2)
+            x = augment(images_to_float(resize_square(x, policy.image_size)), generator, AugmentConfig())
+            rows.append(policy.embed_frozen(x))
+        out.append(torch.cat(rows))
+    return torch.stack(out)
+
+
 class EmbeddingCache:
     """Frozen-mode demo embeddings, one file per (encoder, task's demos, precision, code): every
     policy seed of an encoder embeds the same demos the same way, so seeds after the first read
@@ -118,9 +144,10 @@ class EmbeddingCache:
         self.root = Path(root)
         self.hits = 0
 
-    def key(self, encoder_dir: Path, demos_task: Path, embed_bf16: bool) -> str:
-        return json_sha256({"code": code_fingerprint(), "encoder": folder_fingerprint(str(encoder_dir)),
-                            "demos": folder_fingerprint(str(demos_task)), "embed_bf16": bool(embed_bf16)})
+    def key(self, encoder_dir: Path, demos_task: Path, embed_bf16: bool, copies: int = 0) -> str:
+        payload = {"code": code_fingerprint(), "encoder": folder_fingerprint(str(encoder_dir)),
+                   "demos": folder_fingerprint(str(demos_task)), "embed_bf16": bool(embed_bf16)}
+        return json_sha256({**payload, "copies": copies} if copies else payload)  # 0: the keys of before
 
     def path(self, key: str) -> Path:
         return self.root / key[:2] / f"{key}.safetensors"
@@ -177,11 +204,23 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
         data[EMBEDDING] = embed_demos(policy, images) if found is None else found
         if key and found is None:
             cache.put(key, data[EMBEDDING])
+        if config.frozen_copies:
+            key = cache.key(encoder_dir, zarr_stores.demos_path(demos_dir, task), config.embed_bf16,
+                            config.frozen_copies) if cache is not None and reference is None else None
+            found = cache.get(key) if key else None
+            copies = embed_augmented_copies(policy, images, config.frozen_copies) if found is None else found
+            if key and found is None:
+                cache.put(key, copies)
+            data[EMBEDDING] = torch.cat([data[EMBEDDING][None], copies])  # (1 + copies, N, D): the plain one first
     n = len(actions)
+    variants = 1 + config.frozen_copies if EMBEDDING in data and data[EMBEDDING].ndim == 3 else 0
 
     def make_batch(step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
         index = torch.randint(0, n, (config.batch_size,), generator=generator)
-        batch = {k: v[index] for k, v in data.items()}
+        batch = {k: v[index] for k, v in data.items() if k != EMBEDDING or not variants}
+        if variants:  # one of the frame's embeddings, plain or an augmented copy
+            batch[EMBEDDING] = data[EMBEDDING][torch.randint(0, variants, (config.batch_size,), generator=generator),
+                                               index]
         batch[AUG_SEED] = augment_seeds(config.batch_size, generator)
         return batch
 
@@ -203,8 +242,10 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
         save_native(encoder, out / RANDOM_ENCODER_DIR, source={"init": "random", "like": str(encoder_dir),
                                                                 "seed": seed + RANDOM_ENCODER_SEED_OFFSET})
     # workers changes how the stage runs, not the policy: it is not part of the policy's record.
+    # frozen_copies is recorded only when used: a policy without copies keeps the record it had.
+    unrecorded = ("workers",) if config.frozen_copies else ("workers", "frozen_copies")
     meta = {"task": task, "seed": seed, "encoder_dir": str(encoder_dir), "reference": reference,
-            "config": result_fields(config, "workers"), "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
+            "config": result_fields(config, *unrecorded), "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
             "embed_dim": embed_dim, "proprio_dim": int(proprio.shape[1]),
             "action_dim": int(actions.shape[1])}
     text = json.dumps(meta, indent=2) + "\n"

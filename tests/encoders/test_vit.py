@@ -405,7 +405,8 @@ def test_layernorm_parameters_of_a_wrapper_and_training_only_them():
 
 def test_pools_read_the_final_tokens_and_survive_the_native_format(tmp_path):
     """cls: the CLS token; mean: the mean patch token; grid2: the patch tokens averaged per 2 x 2
-    quadrant of the grid (4 D). The pool travels in the native metadata (not a weight)."""
+    quadrant of the grid (4 D); grid2kp: grid2, then each channel's soft-argmax x and y over the
+    grid (6 D). The pool travels in the native metadata (not a weight)."""
     from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 
     torch.manual_seed(0)
@@ -425,8 +426,26 @@ def test_pools_read_the_final_tokens_and_survive_the_native_format(tmp_path):
         out = model(x)
         assert out.shape == (2, 128) and model.out_dim == 128
         torch.testing.assert_close(out, expected)
+        model.pool = "grid2kp"
+        out = model(x)
+        assert out.shape == (2, 192) and model.out_dim == 192
+        torch.testing.assert_close(out[:, :128], expected)
+        weights = torch.softmax(grid.reshape(2, 16, 32), dim=1).reshape(2, 4, 4, 32)  # over the 16 cells
+        centres = torch.tensor([-1.0, -1 / 3, 1 / 3, 1.0])
+        torch.testing.assert_close(out[:, 128:160], (weights.sum(1) * centres[None, :, None]).sum(1))  # x: columns
+        torch.testing.assert_close(out[:, 160:], (weights.sum(2) * centres[None, :, None]).sum(1))  # y: rows
     save_native(model, tmp_path / "enc")
     loaded = load_encoder(tmp_path / "enc", "native")
-    assert loaded.pool == "grid2" and loaded.out_dim == 128
+    assert loaded.pool == "grid2kp" and loaded.out_dim == 192
     with pytest.raises(ValueError, match="pool must be one of"):
         model.pool = "max"
+
+
+def test_spatial_soft_argmax_finds_a_peak():
+    """A channel whose one strong cell dominates reads that cell's centre; a flat channel the middle."""
+    from hrp_pipeline.encoders.vit import spatial_soft_argmax
+
+    maps = torch.zeros(1, 2, 3, 5)
+    maps[0, 0, 2, 4] = 50.0  # bottom-right cell of channel 0; channel 1 stays flat
+    out = spatial_soft_argmax(maps)
+    torch.testing.assert_close(out, torch.tensor([[1.0, 0.0, 1.0, 0.0]]))

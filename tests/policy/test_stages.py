@@ -211,3 +211,47 @@ def test_a_later_seed_reads_the_demo_embeddings_and_trains_the_same_policy(tmp_p
     save_native(VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32), tmp_path / "other")
     assert train(3, "o3", encoder="other")[1] == 0  # another encoder's weights: another key
     assert train(3, "r3", reference="random")[1] == 0 and train(4, "r4", reference="random")[1] == 0
+
+
+def test_frozen_copies_train_on_augmented_embeddings_cached_once(tmp_path):
+    """policy.frozen_copies: every demo frame also embedded augmented (the same copies for every
+    seed: cached once); a later seed reads them and trains byte for byte as without the cache;
+    the copies are other embeddings than the plain frame's, and the policies they train differ;
+    a policy without copies keeps the record it had (no frozen_copies key)."""
+    from hrp_pipeline import zarr_stores
+    from hrp_pipeline.policy.policy import BCPolicy
+    from hrp_pipeline.policy.train import (EmbeddingCache, PolicyConfig, embed_augmented_copies, embed_demos,
+                                           train_policies)
+    from hrp_pipeline.sim.config import SimConfig
+    from hrp_pipeline.sim.demos import run_demos
+
+    run_demos(SimConfig(tasks=(TASK,), image_size=32, demos_per_task=1, workers=1), tmp_path / "demos")
+    torch.manual_seed(0)
+    encoder = VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32)
+    save_native(encoder, tmp_path / "base")
+    images = zarr_stores.open_demos(zarr_stores.demos_path(tmp_path / "demos", TASK))["images"][:8]
+    policy = BCPolicy(32, 4, 4, encoder=encoder)
+    copies = embed_augmented_copies(policy, images, 2)
+    assert copies.shape == (2, 8, 32)
+    torch.testing.assert_close(copies, embed_augmented_copies(policy, images, 2))  # a fixed seed
+    plain = embed_demos(policy, images)
+    assert not torch.allclose(copies[0], plain) and not torch.allclose(copies[0], copies[1])
+
+    def train(seed: int, out: str, copies: int, cache: bool = True) -> tuple[dict, int]:
+        config = PolicyConfig(steps=20, batch_size=8, hidden=(16, 16), bf16=False, log_every=10, workers=1,
+                              frozen_copies=copies)
+        kept = EmbeddingCache(tmp_path / "cache") if cache else None
+        train_policies(config, tmp_path / "base", tmp_path / "demos", (TASK,), tmp_path / out, seed=seed, cache=kept)
+        files = {p.relative_to(tmp_path / out): p.read_bytes() for p in sorted((tmp_path / out).rglob("*")) if p.is_file()}
+        return files, kept.hits if kept else 0
+
+    assert train(0, "c0", 2)[1] == 0
+    found, hits = train(1, "c1", 2)
+    assert hits == 2  # the plain embedding and the copies
+    assert found == train(1, "c1-plain", 2, cache=False)[0]
+    without = train(1, "n1", 0)[0]
+    weights = [k for k in found if k.name == "policy.safetensors"][0]
+    assert found[weights] != without[weights]
+    meta = json.loads(without[weights.with_name("policy.json")])
+    assert "frozen_copies" not in meta["config"] and json.loads(found[weights.with_name("policy.json")])[
+        "config"]["frozen_copies"] == 2
