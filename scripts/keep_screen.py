@@ -14,7 +14,9 @@ same tasks (base, references, random), so that::
 recomputes every number of the screen (docs/experiments.md, "Encoders above the blind floor").
 The screen's own rows of a reference the study also has (e.g. ``proprio``) must equal the
 study's, rollout for rollout: that is the check that both were rolled out from the same starts
-by the same simulator; a screen whose rows differ is refused.
+by the same simulator; a screen whose rows differ is refused. A screen run ``--unpaired`` (on a
+machine whose simulator differs from the study's: another CPU renders other frames) carries its
+own default ``base`` rows and is kept alone, its rows unchanged but ``random`` (``NAME_random``).
 """
 
 from __future__ import annotations
@@ -29,8 +31,6 @@ def merge(name: str, screen: list[dict], study: list[dict], with_random: bool = 
     """The study's rows of the screen's tasks, then the screen's base rows as ``name`` (and, with
     ``with_random``, its own random-init rows as ``NAME_random``: a screen that changes how every
     encoder is read, e.g. the pooling, rolls its random-init control again)."""
-    def key(row: dict) -> tuple:
-        return row["task"], row["policy_seed"], row["episode"], row["start_seed"]
 
     tasks = {r["task"] for r in screen}
     names = {r["encoder"] for r in study}
@@ -53,6 +53,25 @@ def merge(name: str, screen: list[dict], study: list[dict], with_random: bool = 
     return kept + rows
 
 
+def key(row: dict) -> tuple:
+    return row["task"], row["policy_seed"], row["episode"], row["start_seed"]
+
+
+def own_rows(name: str, screen: list[dict], with_random: bool = False) -> list[dict]:
+    """An unpaired screen's rows as they are (``NAME``, its own default ``base``, the references),
+    its random-init rows renamed ``NAME_random`` with ``with_random``: every row on the same starts."""
+    names = {r["encoder"] for r in screen}
+    for needed in (name, "base", *(["random"] if with_random else [])):
+        if needed not in names:
+            raise SystemExit(f"error: an unpaired screen needs its own {needed!r} rows; it has {sorted(names)}")
+    if f"{name}_random" in names:
+        raise SystemExit(f"error: the screen already has rows named {name}_random")
+    starts = {e: {key(r) for r in screen if r["encoder"] == e} for e in names}
+    if len({frozenset(s) for s in starts.values()}) > 1:
+        raise SystemExit("error: the screen's rows are not all from the same starts")
+    return [dict(r, encoder=f"{name}_random") if with_random and r["encoder"] == "random" else r for r in screen]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("name", help="the screened encoder's row name (no '-')")
@@ -61,12 +80,15 @@ def main() -> None:
     parser.add_argument("--params", type=Path, help="the screen's params.yaml, kept beside the rows")
     parser.add_argument("--with-random", action="store_true",
                         help="keep the screen's own random-init rows as NAME_random (not checked against the study's)")
+    parser.add_argument("--unpaired", action="store_true",
+                        help="keep the screen's rows alone (it has its own default base rows), not beside the study's")
     parser.add_argument("--out", type=Path, default=Path("reports/study/screens"))
     args = parser.parse_args()
     if "-" in args.name:
         raise SystemExit(f"error: {args.name!r}: a row name may not contain '-'")
-    rows = merge(args.name, json.loads(args.screen.read_text()), json.loads(args.study.read_text()),
-                 args.with_random)
+    screen = json.loads(args.screen.read_text())
+    rows = own_rows(args.name, screen, args.with_random) if args.unpaired else \
+        merge(args.name, screen, json.loads(args.study.read_text()), args.with_random)
     out = args.out / args.name
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval_episodes.json").write_text(json.dumps(rows, indent=1) + "\n")

@@ -14,6 +14,13 @@ study's base, random-init encoder and floor, without re-running them::
 It runs in the checkout (reading ``data/clips`` and ``data/demos``), with the study's seeds,
 episodes and precision (read from the kept study's ``params.yaml``: a study run with float32
 forced is screened in float32), and works under ``.cache/screens/NAME/``, outside DVC's outputs.
+On a machine whose simulator differs from the study's (another CPU renders other frames, so the
+floor's rollouts differ and pairing is refused), ``--unpaired`` takes only the study's seeds,
+episodes and precision and rolls out, beside the screened encoder (as ``NAME``), the checkout's
+own default base encoder (``models/base``, from ``make run``, as ``base``), each row's policies
+trained with the screen's params: every comparison then stays within the screen. A policy-side
+change (e.g. ``policy.frozen_copies``) is screened paired against such a screen's kept rows
+instead, whose floor this machine reproduces.
 What it cannot show: the screened encoder's HRP; a screen of 3 tasks x 5 seeds x 12 episodes
 (180 pairs) resolves about 0.1, not 0.05.
 """
@@ -75,6 +82,9 @@ def main() -> None:
     parser.add_argument("--with-random", action="store_true",
                         help="also train and roll out the random-init control on the changed encoder (for a change "
                              "that reads every encoder differently, e.g. encoder.pool): kept as NAME_random")
+    parser.add_argument("--unpaired", action="store_true",
+                        help="also roll out the checkout's models/base as base and keep the screen's rows alone "
+                             "(on another CPU than the study's: its floor cannot match)")
     args = parser.parse_args()
     if "-" in args.name:
         raise SystemExit(f"error: {args.name!r}: a row name may not contain '-'")
@@ -85,6 +95,9 @@ def main() -> None:
     path = Path("params.yaml").resolve().parent / f"params-screen-{args.name}.yaml"  # paths in it: the checkout's
     path.write_text(yaml.safe_dump(params, sort_keys=False))
     cli = [sys.executable, "-m", "stages.cli"]
+    default = Path("models/base")
+    if args.unpaired and not (default / "encoder.safetensors").exists():
+        raise SystemExit(f"error: --unpaired rolls out the checkout's {default}, which is missing: run `make run` first")
     try:
         encoder, built_from = work / "encoder", work / "encoder-params.yaml"
         # A screen stopped after its MAE resumes there, with the same params only.
@@ -93,15 +106,19 @@ def main() -> None:
             built_from.unlink(missing_ok=True)
             run(*cli, "base-encoder", "--params", str(path), "--out", str(encoder), "--plots", str(work / "mae"))
             built_from.write_text(path.read_text())
+        # paired: the screened encoder's rows are its base rows (keep_screen renames them NAME)
+        encoders = {args.name: encoder, "base": default} if args.unpaired else {"base": encoder}
         for seed in params["seeds"]:
-            run(*cli, "train-policy", "--params", str(path), "--encoder", str(encoder), "--seed", str(seed),
-                "--out", str(work / "policies" / "base" / f"seed-{seed}"), "--plots", str(work / "plots"))
+            for row, encoder_dir in encoders.items():
+                run(*cli, "train-policy", "--params", str(path), "--encoder", str(encoder_dir), "--seed", str(seed),
+                    "--out", str(work / "policies" / row / f"seed-{seed}"), "--plots", str(work / "plots"))
             for reference in params["sim"]["references"]:
                 run(*cli, "train-policy", "--params", str(path), "--encoder", str(encoder), "--reference", reference,
                     "--seed", str(seed), "--out", str(work / "policies" / reference / f"seed-{seed}"),
                     "--plots", str(work / "plots"))
         out = work / "eval"
-        run(*cli, "evaluate", "--params", str(path), "--encoder", f"base={encoder}", "--policies",
+        run(*cli, "evaluate", "--params", str(path), *(a for row, d in encoders.items() for a in ("--encoder", f"{row}={d}")),
+            "--policies",
             str(work / "policies"), "--metrics", str(out / "eval.json"), "--plot-rows", str(out / "eval_episodes.json"),
             "--paired", str(out / "eval_paired.json"), "--chart", str(out / "eval.png"), "--gifs", str(out / "gifs"))
         (work / "params.yaml").write_text(path.read_text())
@@ -109,7 +126,7 @@ def main() -> None:
         path.unlink(missing_ok=True)
     run(sys.executable, str(Path(__file__).with_name("keep_screen.py")), args.name, str(out / "eval_episodes.json"),
         str(args.study / "eval_episodes.json"), "--params", str(work / "params.yaml"),
-        *(["--with-random"] if args.with_random else []))
+        *(["--with-random"] if args.with_random else []), *(["--unpaired"] if args.unpaired else []))
 
 
 if __name__ == "__main__":

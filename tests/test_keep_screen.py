@@ -73,6 +73,24 @@ def test_a_screen_with_its_own_random_control_keeps_it_under_its_own_name():
         keep_screen.merge("kp", _rollouts("base"), study, with_random=True)
 
 
+def test_an_unpaired_screen_is_kept_alone_with_its_own_base_rows(tmp_path, monkeypatch):
+    """On another CPU the study's floor cannot be matched: the screen carries its own default base
+    rows and is kept as it is (its random rows renamed), all its rows from the same starts."""
+    screen = [r for e in ("kp", "base", "proprio", "random") for r in _rollouts(e)]
+    (tmp_path / "screen.json").write_text(json.dumps(screen))
+    monkeypatch.setattr(sys, "argv", ["keep_screen", "kp", str(tmp_path / "screen.json"), str(tmp_path / "absent.json"),
+                                      "--with-random", "--unpaired", "--out", str(tmp_path / "kept")])
+    keep_screen.main()  # the study's rows are not read
+    kept = json.loads((tmp_path / "kept" / "kp" / "eval_episodes.json").read_text())
+    assert kept == [dict(r, encoder="kp_random") if r["encoder"] == "random" else r for r in screen]
+    with pytest.raises(SystemExit, match="needs its own 'base' rows"):
+        keep_screen.own_rows("kp", [r for r in screen if r["encoder"] != "base"])
+    with pytest.raises(SystemExit, match="needs its own 'random' rows"):
+        keep_screen.own_rows("kp", [r for r in screen if r["encoder"] != "random"], with_random=True)
+    with pytest.raises(SystemExit, match="not all from the same starts"):
+        keep_screen.own_rows("kp", screen + _rollouts("pose", seeds=(0, 2)))
+
+
 def test_compare_is_checked_in_one_line(tmp_path):
     (tmp_path / "rows.json").write_text(json.dumps(_rollouts("base") + _rollouts("random")))
     runner = CliRunner()
