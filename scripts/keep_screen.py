@@ -28,15 +28,15 @@ from pathlib import Path
 
 
 def merge(name: str, screen: list[dict], study: list[dict], with_random: bool = False) -> list[dict]:
-    """The study's rows of the screen's tasks, then the screen's base rows as ``name`` (and, with
+    """The study's rows of the screen's tasks and seeds, then the screen's base rows as ``name`` (and, with
     ``with_random``, its own random-init rows as ``NAME_random``: a screen that changes how every
     encoder is read, e.g. the pooling, rolls its random-init control again)."""
 
-    tasks = {r["task"] for r in screen}
+    cells = {(r["task"], r["policy_seed"]) for r in screen}  # a screen may take fewer seeds than its study
     names = {r["encoder"] for r in study}
     if name in names:
         raise SystemExit(f"error: the study already has rows named {name!r}: pick another name")
-    kept = [r for r in study if r["task"] in tasks]
+    kept = [r for r in study if (r["task"], r["policy_seed"]) in cells]
     renamed = {"base": name, **({"random": f"{name}_random"} if with_random else {})}
     if with_random and not any(r["encoder"] == "random" for r in screen):
         raise SystemExit("error: --with-random, but the screen has no random rows")

@@ -55,6 +55,9 @@ def test_a_screen_from_other_starts_is_refused():
         keep_screen.merge("wide", _rollouts("base") + _rollouts("proprio", flip=True), study)
     with pytest.raises(SystemExit, match="already has rows named 'proprio'"):
         keep_screen.merge("proprio", _rollouts("base"), study)
+    fewer = keep_screen.merge("wide", _rollouts("base", seeds=(1,)) + _rollouts("proprio", seeds=(1,)), study)
+    assert {r["policy_seed"] for r in fewer} == {1}  # a screen of fewer seeds keeps the study's rows of its seeds
+    assert len(fewer) == 3 * 8
 
 
 def test_a_screen_with_its_own_random_control_keeps_it_under_its_own_name():
