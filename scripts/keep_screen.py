@@ -28,10 +28,9 @@ from pathlib import Path
 
 
 def merge(name: str, screen: list[dict], study: list[dict], with_random: bool = False) -> list[dict]:
-    """The study's rows of the screen's tasks and seeds, then the screen's base rows as ``name`` (and, with
-    ``with_random``, its own random-init rows as ``NAME_random``: a screen that changes how every
-    encoder is read, e.g. the pooling, rolls its random-init control again)."""
-
+    """The study's rows of the screen's tasks and seeds, then the screen's base rows as ``name``
+    (and, with ``with_random``, its own random-init rows as ``NAME_random``: a screen that changes
+    how every encoder is read, e.g. the pooling, rolls its random-init control again)."""
     cells = {(r["task"], r["policy_seed"]) for r in screen}  # a screen may take fewer seeds than its study
     names = {r["encoder"] for r in study}
     if name in names:

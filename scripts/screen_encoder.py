@@ -97,7 +97,8 @@ def main() -> None:
     cli = [sys.executable, "-m", "stages.cli"]
     default = Path("models/base")
     if args.unpaired and not (default / "encoder.safetensors").exists():
-        raise SystemExit(f"error: --unpaired rolls out the checkout's {default}, which is missing: run `make run` first")
+        raise SystemExit(f"error: --unpaired rolls out the checkout's {default}, which is missing: "
+                         "run `make run` first")
     try:
         encoder, built_from = work / "encoder", work / "encoder-params.yaml"
         # A screen stopped after its MAE resumes there, with the same params only.
@@ -117,9 +118,9 @@ def main() -> None:
                     "--seed", str(seed), "--out", str(work / "policies" / reference / f"seed-{seed}"),
                     "--plots", str(work / "plots"))
         out = work / "eval"
-        run(*cli, "evaluate", "--params", str(path), *(a for row, d in encoders.items() for a in ("--encoder", f"{row}={d}")),
-            "--policies",
-            str(work / "policies"), "--metrics", str(out / "eval.json"), "--plot-rows", str(out / "eval_episodes.json"),
+        named = [arg for row, encoder_dir in encoders.items() for arg in ("--encoder", f"{row}={encoder_dir}")]
+        run(*cli, "evaluate", "--params", str(path), *named, "--policies", str(work / "policies"),
+            "--metrics", str(out / "eval.json"), "--plot-rows", str(out / "eval_episodes.json"),
             "--paired", str(out / "eval_paired.json"), "--chart", str(out / "eval.png"), "--gifs", str(out / "gifs"))
         (work / "params.yaml").write_text(path.read_text())
     finally:
