@@ -1,4 +1,5 @@
-"""The README's study table is what the kept per-rollout rows say (reports/study/NAME/eval_episodes.json).
+"""The README's study table is what the kept per-rollout rows say (reports/study/NAME/eval_episodes.json),
+and so are its sentences on the kept screens (reports/study/screens/NAME/eval_episodes.json).
 
 Every row of the table "The study" is recomputed here from the rows alone, with the same code as
 `hrp-pipeline show-results --episodes`, and compared with the README's text to its printed digits.
@@ -40,3 +41,27 @@ def test_the_readme_study_rows_are_recomputed_from_the_kept_rollouts(label):
     assert interval == f"{test['ci_low']:+.2f} to {test['ci_high']:+.2f}"
     assert p == f"{test['p_value']:#.2g}"
     assert power == f"{test['power_at_0.05']:.2f}"
+
+
+SCREENS = {  # a README sentence on a kept screen -> (screen, FIRST, SECOND)
+    "read 0.24 against 0.13 for a\n  random-init encoder pooled the same way: +0.12 (+0.02 to +0.23, seed-aware p = 0.080":
+        ("kp", "kp", "kp_random"),
+    "only +0.03 over `grid2` base (p = 0.68)": ("kp", "kp", "base"),
+    "did not help base (-0.03, p = 0.73": ("copies4", "copies4", "base"),
+}
+
+
+@pytest.mark.parametrize("sentence", list(SCREENS))
+def test_the_readme_screen_numbers_are_recomputed_from_the_kept_rollouts(sentence):
+    """Each number of the README's sentences on the screens is what reports/study/screens/NAME says."""
+    assert sentence in (REPO / "README.md").read_text()
+    screen, first, second = SCREENS[sentence]
+    rows = json.loads((REPO / "reports" / "study" / "screens" / screen / "eval_episodes.json").read_text())
+    table, pairs = tables_from_episodes(rows, ((first, second),))
+    test = pairs[f"{first}-{second}"]["average"]["clustered"]
+    numbers = re.findall(r"[-+]?\d+\.\d+", sentence)
+    assert f"{test['delta']:+.2f}" in numbers
+    assert f"{test['p_value']:.2g}" in {n.rstrip("0") for n in numbers}  # the README prints 0.080 for 0.08
+    if "against" in sentence:  # the two success rates, pooled over the screen's tasks
+        assert numbers[:2] == [f"{table[first]['average']['mean']:.2f}", f"{table[second]['average']['mean']:.2f}"]
+        assert f"{test['ci_low']:+.2f} to {test['ci_high']:+.2f}" in sentence
