@@ -61,7 +61,7 @@ def test_the_readme_screen_numbers_are_recomputed_from_the_kept_rollouts(sentenc
     test = pairs[f"{first}-{second}"]["average"]["clustered"]
     numbers = re.findall(r"[-+]?\d+\.\d+", sentence)
     assert f"{test['delta']:+.2f}" in numbers
-    assert f"{test['p_value']:.2g}" in {n.rstrip("0") for n in numbers}  # the README prints 0.080 for 0.08
+    assert f"{test['p_value']:#.2g}" in numbers  # printed as the study rows print it (0.080, not 0.08)
     if "against" in sentence:  # the two success rates, pooled over the screen's tasks
         assert numbers[:2] == [f"{table[first]['average']['mean']:.2f}", f"{table[second]['average']['mean']:.2f}"]
         assert f"{test['ci_low']:+.2f} to {test['ci_high']:+.2f}" in sentence
