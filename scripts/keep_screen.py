@@ -17,6 +17,9 @@ study's, rollout for rollout: that is the check that both were rolled out from t
 by the same simulator; a screen whose rows differ is refused. A screen run ``--unpaired`` (on a
 machine whose simulator differs from the study's: another CPU renders other frames) carries its
 own default ``base`` rows and is kept alone, its rows unchanged but ``random`` (``NAME_random``).
+A kept screen is given more seeds with ``--extend``: a second run of the same screen at other seeds
+(``seeds=[...]``) that repeats at least one kept seed, whose rollouts there must equal the kept
+ones (the same simulator, the same policies); its other seeds' rows join the kept file.
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ import argparse
 import json
 import shutil
 from pathlib import Path
+
+import yaml
 
 
 def merge(name: str, screen: list[dict], study: list[dict], with_random: bool = False) -> list[dict]:
@@ -71,6 +76,36 @@ def own_rows(name: str, screen: list[dict], with_random: bool = False) -> list[d
     return [dict(r, encoder=f"{name}_random") if with_random and r["encoder"] == "random" else r for r in screen]
 
 
+def extend(kept: list[dict], new: list[dict], kept_params: dict | None = None,
+           new_params: dict | None = None) -> tuple[list[dict], dict | None]:
+    """The kept rows plus the new run's rows of the (task, seed) cells the kept rows lack, and the
+    params with the seeds of both. The cells both have must match rollout for rollout (every row the
+    same), and both runs must be the same screen but for its seeds."""
+    names = {r["encoder"] for r in kept}
+    if {r["encoder"] for r in new} != names:
+        raise SystemExit(f"error: --extend: the new rows are of {sorted({r['encoder'] for r in new})}, "
+                         f"the kept ones of {sorted(names)}")
+    if kept_params is not None and new_params is not None:
+        if dict(kept_params, seeds=None) != dict(new_params, seeds=None):
+            raise SystemExit("error: --extend: the new run's params differ from the kept ones in more than the seeds")
+    cells = {(r["task"], r["policy_seed"]) for r in kept}
+    both = sorted({(r["task"], r["policy_seed"]) for r in new} & cells)
+    if not both:
+        raise SystemExit("error: --extend: the new run repeats none of the kept (task, seed) cells, so nothing "
+                         "checks that it ran on the same simulator: include one kept seed")
+    theirs = sorted((key(r), r["encoder"], r["success"], r["steps"]) for r in kept
+                    if (r["task"], r["policy_seed"]) in both)
+    mine = sorted((key(r), r["encoder"], r["success"], r["steps"]) for r in new
+                  if (r["task"], r["policy_seed"]) in both)
+    if mine != theirs:
+        raise SystemExit(f"error: --extend: the rollouts of the cells both runs have ({len(both)}) differ: "
+                         "another simulator (CPU) or other policies than the kept screen's")
+    rows = kept + [r for r in new if (r["task"], r["policy_seed"]) not in cells]
+    params = None if new_params is None else \
+        dict(new_params, seeds=sorted({*(kept_params or {}).get("seeds", []), *new_params["seeds"]}))
+    return rows, params
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("name", help="the screened encoder's row name (no '-')")
@@ -81,6 +116,8 @@ def main() -> None:
                         help="keep the screen's own random-init rows as NAME_random (not checked against the study's)")
     parser.add_argument("--unpaired", action="store_true",
                         help="keep the screen's rows alone (it has its own default base rows), not beside the study's")
+    parser.add_argument("--extend", action="store_true",
+                        help="add the screen's other seeds to the kept screen of this name (a repeated seed is checked)")
     parser.add_argument("--out", type=Path, default=Path("reports/study/screens"))
     args = parser.parse_args()
     if "-" in args.name:
@@ -89,9 +126,17 @@ def main() -> None:
     rows = own_rows(args.name, screen, args.with_random) if args.unpaired else \
         merge(args.name, screen, json.loads(args.study.read_text()), args.with_random)
     out = args.out / args.name
+    params = yaml.safe_load(args.params.read_text()) if args.params else None
+    if args.extend:
+        if not (out / "eval_episodes.json").exists():
+            raise SystemExit(f"error: --extend: no kept screen at {out}")
+        kept_params = yaml.safe_load((out / "params.yaml").read_text()) if (out / "params.yaml").exists() else None
+        rows, params = extend(json.loads((out / "eval_episodes.json").read_text()), rows, kept_params, params)
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval_episodes.json").write_text(json.dumps(rows, indent=1) + "\n")
-    if args.params:
+    if args.extend and params is not None:
+        (out / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    elif args.params:
         shutil.copyfile(args.params, out / "params.yaml")
     print(f"{len(rows)} rollouts -> {out / 'eval_episodes.json'}")
 

@@ -21,6 +21,12 @@ own default base encoder (``models/base``, from ``make run``, as ``base``), each
 trained with the screen's params: every comparison then stays within the screen. A policy-side
 change (e.g. ``policy.frozen_copies``) is screened paired against such a screen's kept rows
 instead, whose floor this machine reproduces.
+A kept screen takes more seeds with ``--extend`` and ``seeds=[...]``, one of them a kept seed: the
+check that this machine rolls out the same there (evaluate then runs ``--no-cache``, so the repeated
+seed is rolled out again, not read from the rollout cache)::
+
+    python scripts/screen_encoder.py kp encoder.pool=grid2kp "seeds=[4,5,6,7,8,9]" --with-random --unpaired --extend
+
 What it cannot show: the screened encoder's HRP; a screen of 3 tasks x 5 seeds x 12 episodes
 (180 pairs) resolves about 0.1, not 0.05.
 """
@@ -85,6 +91,9 @@ def main() -> None:
     parser.add_argument("--unpaired", action="store_true",
                         help="also roll out the checkout's models/base as base and keep the screen's rows alone "
                              "(on another CPU than the study's: its floor cannot match)")
+    parser.add_argument("--extend", action="store_true",
+                        help="add this run's seeds to the kept screen of this name (e.g. seeds=[4,5,6] after a screen "
+                             "of seeds 0-4: a repeated seed must roll out the same)")
     args = parser.parse_args()
     if "-" in args.name:
         raise SystemExit(f"error: {args.name!r}: a row name may not contain '-'")
@@ -121,13 +130,15 @@ def main() -> None:
         named = [arg for row, encoder_dir in encoders.items() for arg in ("--encoder", f"{row}={encoder_dir}")]
         run(*cli, "evaluate", "--params", str(path), *named, "--policies", str(work / "policies"),
             "--metrics", str(out / "eval.json"), "--plot-rows", str(out / "eval_episodes.json"),
-            "--paired", str(out / "eval_paired.json"), "--chart", str(out / "eval.png"), "--gifs", str(out / "gifs"))
+            "--paired", str(out / "eval_paired.json"), "--chart", str(out / "eval.png"), "--gifs", str(out / "gifs"),
+            *(["--no-cache"] if args.extend else []))
         (work / "params.yaml").write_text(path.read_text())
     finally:
         path.unlink(missing_ok=True)
     run(sys.executable, str(Path(__file__).with_name("keep_screen.py")), args.name, str(out / "eval_episodes.json"),
         str(args.study / "eval_episodes.json"), "--params", str(work / "params.yaml"),
-        *(["--with-random"] if args.with_random else []), *(["--unpaired"] if args.unpaired else []))
+        *(["--with-random"] if args.with_random else []), *(["--unpaired"] if args.unpaired else []),
+        *(["--extend"] if args.extend else []))
 
 
 if __name__ == "__main__":

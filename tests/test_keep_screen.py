@@ -94,6 +94,41 @@ def test_an_unpaired_screen_is_kept_alone_with_its_own_base_rows(tmp_path, monke
         keep_screen.own_rows("kp", screen + _rollouts("pose", seeds=(0, 2)))
 
 
+def test_a_kept_screen_is_extended_by_a_run_of_other_seeds_that_repeats_one(tmp_path, monkeypatch):
+    """More seeds for a kept screen: the repeated seed must roll out the same (the same simulator and
+    policies), the new seeds' rows join the kept ones, and the kept params take the seeds of both."""
+    encoders = ("kp", "base", "proprio", "random")
+    first = [r for e in encoders for r in _rollouts(e, seeds=(0, 1))]
+    second = [r for e in encoders for r in _rollouts(e, seeds=(1, 2, 3))]
+    params = {"seeds": [0, 1], "sim": {"eval_episodes": 4}}
+    (tmp_path / "first.json").write_text(json.dumps(first))
+    (tmp_path / "second.json").write_text(json.dumps(second))
+    (tmp_path / "first.yaml").write_text(yaml.safe_dump(params))
+    (tmp_path / "second.yaml").write_text(yaml.safe_dump(dict(params, seeds=[1, 2, 3])))
+    common = ["--with-random", "--unpaired", "--out", str(tmp_path / "kept")]
+    for rows, extra in (("first", []), ("second", ["--extend"])):
+        monkeypatch.setattr(sys, "argv", ["keep_screen", "kp", str(tmp_path / f"{rows}.json"), str(tmp_path / "absent"),
+                                          "--params", str(tmp_path / f"{rows}.yaml"), *common, *extra])
+        keep_screen.main()
+    kept = json.loads((tmp_path / "kept" / "kp" / "eval_episodes.json").read_text())
+    assert len(kept) == 4 * 2 * 4 * 4  # 4 encoders x 2 tasks x seeds 0-3 x 4 episodes, seed 1 once
+    assert sorted(map(keep_screen.key, kept)) == sorted(map(keep_screen.key, keep_screen.own_rows(
+        "kp", [r for e in encoders for r in _rollouts(e, seeds=(0, 1, 2, 3))], with_random=True)))
+    assert yaml.safe_load((tmp_path / "kept" / "kp" / "params.yaml").read_text())["seeds"] == [0, 1, 2, 3]
+
+    renamed = keep_screen.own_rows("kp", first, with_random=True)
+    with pytest.raises(SystemExit, match="differ: another simulator"):  # seed 1 rolled out otherwise
+        keep_screen.extend(renamed, keep_screen.own_rows("kp", [
+            r for e in encoders for r in _rollouts(e, seeds=(1, 2), flip=e == "proprio")], with_random=True))
+    with pytest.raises(SystemExit, match="repeats none of the kept"):
+        keep_screen.extend(renamed, keep_screen.own_rows(
+            "kp", [r for e in encoders for r in _rollouts(e, seeds=(2, 3))], with_random=True))
+    with pytest.raises(SystemExit, match="more than the seeds"):
+        keep_screen.extend(renamed, renamed, params, dict(params, sim={"eval_episodes": 8}))
+    with pytest.raises(SystemExit, match="the new rows are of"):
+        keep_screen.extend(renamed, [r for r in renamed if r["encoder"] != "kp_random"])
+
+
 def test_compare_is_checked_in_one_line(tmp_path):
     (tmp_path / "rows.json").write_text(json.dumps(_rollouts("base") + _rollouts("random")))
     runner = CliRunner()
