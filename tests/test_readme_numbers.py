@@ -43,8 +43,8 @@ def test_the_readme_study_rows_are_recomputed_from_the_kept_rollouts(label):
     assert power == f"{test['power_at_0.05']:.2f}"
 
 
-SCREENS = {  # a README sentence on a kept screen -> (screen, FIRST, SECOND)
-    "read 0.24 against 0.13 for a\n  random-init encoder pooled the same way: +0.12 (+0.02 to +0.23, seed-aware p = 0.080":
+SCREENS = {  # a README sentence on a kept screen (however the README wraps it) -> (screen, FIRST, SECOND)
+    "read 0.24 against 0.13 for a random-init encoder pooled the same way: +0.12 (+0.02 to +0.23, seed-aware p = 0.080":
         ("kp", "kp", "kp_random"),
     "only +0.03 over `grid2` base (p = 0.68)": ("kp", "kp", "base"),
     "did not help base (-0.03, p = 0.73": ("copies4", "copies4", "base"),
@@ -54,7 +54,7 @@ SCREENS = {  # a README sentence on a kept screen -> (screen, FIRST, SECOND)
 @pytest.mark.parametrize("sentence", list(SCREENS))
 def test_the_readme_screen_numbers_are_recomputed_from_the_kept_rollouts(sentence):
     """Each number of the README's sentences on the screens is what reports/study/screens/NAME says."""
-    assert sentence in (REPO / "README.md").read_text()
+    assert sentence in " ".join((REPO / "README.md").read_text().split())  # line breaks read as spaces
     screen, first, second = SCREENS[sentence]
     rows = json.loads((REPO / "reports" / "study" / "screens" / screen / "eval_episodes.json").read_text())
     table, pairs = tables_from_episodes(rows, ((first, second),))
