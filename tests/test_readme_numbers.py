@@ -44,9 +44,10 @@ def test_the_readme_study_rows_are_recomputed_from_the_kept_rollouts(label):
 
 
 SCREENS = {  # a README sentence on a kept screen (however the README wraps it) -> (screen, FIRST, SECOND)
-    "read 0.24 against 0.13 for a random-init encoder pooled the same way: +0.12 (+0.02 to +0.23, seed-aware p = 0.080":
+    "read 0.25 against 0.14 for a random-init encoder pooled the same way: +0.11 (+0.05 to +0.17, seed-aware p = 0.0029":
         ("kp", "kp", "kp_random"),
-    "only +0.03 over `grid2` base (p = 0.68)": ("kp", "kp", "base"),
+    "only +0.03 over `grid2` base (p = 0.31)": ("kp", "kp", "base"),
+    "+0.07 over no image (p = 0.088)": ("kp", "kp", "proprio"),
     "did not help base (-0.03, p = 0.73": ("copies4", "copies4", "base"),
 }
 

@@ -185,6 +185,11 @@ seeds:
 - 2
 - 3
 - 4
+- 5
+- 6
+- 7
+- 8
+- 9
 sim:
   camera: top_cap2
   demos_per_task: 10
