@@ -146,10 +146,11 @@ encoder:                   # the base encoder HRP starts from (stage base_encode
   seed: 0
   bf16: auto               # bf16 autocast: auto (where the device has native bf16: AMX, AVX512-BF16, CUDA;
                            #   fp32 elsewhere, 5-20x faster there) | true | false (hrp_pipeline/precision.py)
-  pool: grid2              # how the embedding is read from the final tokens, for HRP's heads and the policies
+  pool: grid2kp            # how the embedding is read from the final tokens, for HRP's heads and the policies
                            #   alike: cls (the paper's) | mean (of the patch tokens) | grid2 (patch tokens per
-                           #   2x2 quadrant, 4x wider: keeps where things are; docs/experiments.md) | grid2kp
-                           #   (grid2 + each channel's spatial soft-argmax, 6x wider)
+                           #   2x2 quadrant, 4x wider: keeps where things are) | grid2kp (grid2 + each
+                           #   channel's spatial soft-argmax, 6x wider: the one under which pre-training
+                           #   beats a random-init encoder; docs/experiments.md)
   mae:                     # the standard MAE recipe, at small scale
     steps: 200
     batch_size: 32

@@ -46,7 +46,7 @@ class EncoderConfig:
     format: str = ""  # its layout: mae | vc1 | mvp | dino | hrp | clip | timm | hf | native
     seed: Annotated[int, at_least(0)] = 0
     bf16: Annotated[bool | str, TRUE_FALSE_AUTO] = AUTO  # auto | true | false (hrp_pipeline.precision)
-    pool: Annotated[str, one_of(POOLS)] = "grid2"  # the embedding from the final tokens: cls | mean | grid2 | grid2kp
+    pool: Annotated[str, one_of(POOLS)] = "grid2kp"  # the embedding from the final tokens: cls | mean | grid2 | grid2kp
     mae: MAEConfig = field(default_factory=MAEConfig)
 
     PARAMS: ClassVar[tuple[str, ...]] = ("encoder",)
