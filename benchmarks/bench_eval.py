@@ -93,7 +93,7 @@ def main() -> None:
     parser.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
                         help="embedding precision, as policy.embed_bf16 (auto: bf16 where the device has it natively)")
     parser.add_argument("--device", default="cpu", help="where the policy runs: cpu | cuda")
-    parser.add_argument("--pool", default="grid2", help="how the embedding is read (encoder.pool: cls | mean | grid2)")
+    parser.add_argument("--pool", default="grid2kp", help="how the embedding is read (encoder.pool: cls | mean | grid2 | grid2kp)")
     args = parser.parse_args()
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
