@@ -36,11 +36,11 @@ def merge(name: str, screen: list[dict], study: list[dict], with_random: bool = 
     """The study's rows of the screen's tasks and seeds, then the screen's base rows as ``name``
     (and, with ``with_random``, its own random-init rows as ``NAME_random``: a screen that changes
     how every encoder is read, e.g. the pooling, rolls its random-init control again)."""
-    cells = {(r["task"], r["policy_seed"]) for r in screen}  # a screen may take fewer seeds than its study
+    cells = {cell(r) for r in screen}  # a screen may take fewer seeds than its study
     names = {r["encoder"] for r in study}
     if name in names:
         raise SystemExit(f"error: the study already has rows named {name!r}: pick another name")
-    kept = [r for r in study if (r["task"], r["policy_seed"]) in cells]
+    kept = [r for r in study if cell(r) in cells]
     renamed = {"base": name, **({"random": f"{name}_random"} if with_random else {})}
     if with_random and not any(r["encoder"] == "random" for r in screen):
         raise SystemExit("error: --with-random, but the screen has no random rows")
@@ -59,6 +59,11 @@ def merge(name: str, screen: list[dict], study: list[dict], with_random: bool = 
 
 def key(row: dict) -> tuple:
     return row["task"], row["policy_seed"], row["episode"], row["start_seed"]
+
+
+def cell(row: dict) -> tuple:
+    """The (task, policy seed) a rollout belongs to: the unit a policy is trained for."""
+    return row["task"], row["policy_seed"]
 
 
 def own_rows(name: str, screen: list[dict], with_random: bool = False) -> list[dict]:
@@ -88,19 +93,19 @@ def extend(kept: list[dict], new: list[dict], kept_params: dict | None = None,
     if kept_params is not None and new_params is not None:
         if dict(kept_params, seeds=None) != dict(new_params, seeds=None):
             raise SystemExit("error: --extend: the new run's params differ from the kept ones in more than the seeds")
-    cells = {(r["task"], r["policy_seed"]) for r in kept}
-    both = sorted({(r["task"], r["policy_seed"]) for r in new} & cells)
+    cells = {cell(r) for r in kept}
+    both = {cell(r) for r in new} & cells
     if not both:
         raise SystemExit("error: --extend: the new run repeats none of the kept (task, seed) cells, so nothing "
                          "checks that it ran on the same simulator: include one kept seed")
-    theirs = sorted((key(r), r["encoder"], r["success"], r["steps"]) for r in kept
-                    if (r["task"], r["policy_seed"]) in both)
-    mine = sorted((key(r), r["encoder"], r["success"], r["steps"]) for r in new
-                  if (r["task"], r["policy_seed"]) in both)
-    if mine != theirs:
+
+    def outcomes(rows: list[dict]) -> list[tuple]:
+        return sorted((key(r), r["encoder"], r["success"], r["steps"]) for r in rows if cell(r) in both)
+
+    if outcomes(new) != outcomes(kept):
         raise SystemExit(f"error: --extend: the rollouts of the cells both runs have ({len(both)}) differ: "
                          "another simulator (CPU) or other policies than the kept screen's")
-    rows = kept + [r for r in new if (r["task"], r["policy_seed"]) not in cells]
+    rows = kept + [r for r in new if cell(r) not in cells]
     params = None if new_params is None else \
         dict(new_params, seeds=sorted({*(kept_params or {}).get("seeds", []), *new_params["seeds"]}))
     return rows, params
@@ -126,15 +131,16 @@ def main() -> None:
     rows = own_rows(args.name, screen, args.with_random) if args.unpaired else \
         merge(args.name, screen, json.loads(args.study.read_text()), args.with_random)
     out = args.out / args.name
-    params = yaml.safe_load(args.params.read_text()) if args.params else None
+    params = None
     if args.extend:
         if not (out / "eval_episodes.json").exists():
             raise SystemExit(f"error: --extend: no kept screen at {out}")
         kept_params = yaml.safe_load((out / "params.yaml").read_text()) if (out / "params.yaml").exists() else None
-        rows, params = extend(json.loads((out / "eval_episodes.json").read_text()), rows, kept_params, params)
+        new_params = yaml.safe_load(args.params.read_text()) if args.params else None
+        rows, params = extend(json.loads((out / "eval_episodes.json").read_text()), rows, kept_params, new_params)
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval_episodes.json").write_text(json.dumps(rows, indent=1) + "\n")
-    if args.extend and params is not None:
+    if params is not None:  # extended: both runs' seeds
         (out / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     elif args.params:
         shutil.copyfile(args.params, out / "params.yaml")
