@@ -6,16 +6,17 @@ reference rows, from the same starts), ``sim.eval_batch`` envs stepping together
 (:func:`hrp_pipeline.sim.evaluate.run_episodes`). All jobs of a run share the workers, so a long
 job of one policy overlaps short ones of another.
 
-:class:`RolloutCache` keeps each job's outcomes under a key of everything they depend on (the
-policy's and its encoder's files, the starts and the rollout params, the package's source and
+:class:`RolloutCache` keeps each rollout's outcome under a key of everything it depends on (the
+policy's and its encoder's files, its start and the rollout params, the package's source and
 the libraries that step, render and compute), outside every DVC output (``.cache/rollouts``): an
 experiment that changes only HRP (an ablation, the labels) re-runs ``evaluate``, but rolls out
-only HRP again. Outcomes do not depend on the batch or the workers (docs/design.md), so a cached
-job is the job run again."""
+only HRP again, and one with more episodes or seeds rolls out only the starts no run had (the
+starts of a seed are a prefix of its longer lists). Outcomes do not depend on the batch or the
+workers (docs/design.md), so a cached rollout is the rollout run again."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,7 @@ class EvalJob:
     seed: int
     policies: tuple[tuple[str, str, str], ...]
     record: str  # the name whose first episode is recorded for the GIF ("" = none)
+    starts: tuple[int, ...]  # the reset seeds to roll out (evaluate_rows: those the cache does not hold)
 
     def records(self) -> bool:
         """Whether one of this job's policies has its first episode recorded (the GIF's frames)."""
@@ -68,10 +70,10 @@ class _Worker:
 def _run_job(worker: _Worker, job: EvalJob) -> list[dict]:
     import hrp_pipeline  # noqa: F401  (headless GL before mujoco)
     from hrp_pipeline.policy.train import load_policy
-    from hrp_pipeline.sim.evaluate import eval_starts, run_episodes
+    from hrp_pipeline.sim.evaluate import run_episodes
 
     config = worker.config
-    starts = eval_starts(config.seed, config.eval_episodes, job.seed)
+    starts = list(job.starts)
     rows = []
     for name, policy_path, encoder_path in job.policies:
         policy = load_policy(Path(policy_path), Path(encoder_path) if encoder_path else None)
@@ -122,8 +124,10 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
     encoder directory, or to ``None`` for a reference policy that carries its own (or none).
     One job per (task, seed, policy) in worker processes (jobs of one task follow each other, so
     a worker mostly keeps its envs); every policy of a (task, seed) runs from the same starts.
-    With ``cache``, a job whose key it holds is not rolled out again (a recorded job, whose
-    frames make the GIF, always is); ``cache.hits`` counts them."""
+    With ``cache``, a rollout whose key it holds is not rolled out again (a recorded job, whose
+    first frames make the GIF, rolls out all its starts); ``cache.hits`` counts them."""
+    from hrp_pipeline.sim.evaluate import eval_starts
+
     tasks = list(config.tasks)
     names = list(encoders)
     missing = [str(policy_dir(policies_root, n, t, s)) for n in names for t in tasks for s in seeds
@@ -133,30 +137,33 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
     check_trained_on(encoders, [policy_dir(policies_root, n, t, s) for n in names for t in tasks for s in seeds])
     jobs = [EvalJob(task, seed, ((n, str(policy_dir(policies_root, n, task, seed)),
                                   str(encoders[n]) if encoders[n] is not None else ""),),
-                    record if seed == seeds[0] else "")
+                    record if seed == seeds[0] else "", tuple(eval_starts(config.seed, config.eval_episodes, seed)))
             for task in tasks for seed in seeds for n in names]
-    keys = [cache.key(job, config) if cache is not None and not job.records() else "" for job in jobs]
-    found: dict[int, dict] = {}
-    for i, key in enumerate(keys):
-        row = cache.get(key) if key else None
-        if row is not None:
-            found[i] = row
-    todo = [job for i, job in enumerate(jobs) if i not in found]
+    use_cache = cache is not None
+    keys = [cache.keys(job, config) if use_cache and not job.records() else {} for job in jobs]
+    found = [{start: outcome for start, key in job_keys.items() if (outcome := cache.get(key)) is not None}
+             for job_keys in keys]
+    todo = [replace(job, starts=tuple(s for s in job.starts if s not in job_found))
+            for job, job_found in zip(jobs, found)]
     worker = _Worker(config)
     try:
-        ran = iter(map_in_workers(_run_job, todo, config.workers, "evaluate: policy rollouts", _init,
-                                  unit="policy", context=worker) if todo else [])
+        runs = [job for job in todo if job.starts]
+        ran = iter(map_in_workers(_run_job, runs, config.workers, "evaluate: policy rollouts", _init,
+                                  unit="policy", context=worker) if runs else [])
         rows = []
-        for i in range(len(jobs)):
-            if i in found:
-                rows.append(found[i])
-                continue
-            job_rows = next(ran)
-            if keys[i]:
-                cache.put(keys[i], job_rows)
-            rows += job_rows
-        if cache is not None:
-            cache.hits += len(found)
+        for job, part, job_found, job_keys in zip(jobs, todo, found, keys):
+            new = next(ran)[0] if part.starts else {"seeds": [], "successes": [], "steps": [], "frames": []}
+            outcomes = {**job_found, **{start: {"success": bool(success), "steps": int(steps)} for start, success, steps
+                                        in zip(new["seeds"], new["successes"], new["steps"], strict=True)}}
+            for start in part.starts if job_keys else ():  # job_keys: the cache is on and the job not recorded
+                cache.put(job_keys[start], outcomes[start])
+            ((name, _, _),) = job.policies
+            rows.append({"encoder": name, "task": job.task, "seed": job.seed,
+                         "successes": [outcomes[s]["success"] for s in job.starts],
+                         "steps": [outcomes[s]["steps"] for s in job.starts], "seeds": list(job.starts),
+                         "frames": new["frames"]})
+        if use_cache:
+            cache.hits += sum(len(job_found) for job_found in found)
         return rows
     finally:  # inline (workers: 1) the envs live here: closed before the next renderer exists
         from hrp_pipeline.sim.evaluate import close_envs
@@ -184,39 +191,39 @@ def episode_rows(rows: list[dict]) -> list[dict]:
 
 
 class RolloutCache:
-    """One JSON file per evaluation job, keyed by :meth:`key`; written by rename (whole or not at
-    all, never into an existing file), so a killed run or a concurrent one leaves no half entry."""
+    """One JSON file per rollout (its success and steps), keyed by :meth:`keys`; written by rename
+    (whole or not at all, never into an existing file), so a killed run or a concurrent one leaves
+    no half entry."""
 
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
         self.hits = 0
 
-    def key(self, job: EvalJob, config: SimConfig) -> str:
-        from hrp_pipeline.sim.evaluate import eval_starts
-
-        payload = {"code": code_fingerprint(), "task": job.task, "seed": job.seed,
-                   "starts": eval_starts(config.seed, config.eval_episodes, job.seed), "horizon": config.horizon,
-                   "image_size": config.image_size, "camera": config.camera,
-                   "policies": [(name, folder_fingerprint(policy), folder_fingerprint(encoder) if encoder else "")
-                                for name, policy, encoder in job.policies]}
-        return json_sha256(payload)
+    def keys(self, job: EvalJob, config: SimConfig) -> dict[int, str]:
+        """The key of each of the job's rollouts, by its start (the job has one policy)."""
+        ((name, policy, encoder),) = job.policies
+        payload = {"code": code_fingerprint(), "task": job.task, "seed": job.seed, "horizon": config.horizon,
+                   "image_size": config.image_size, "camera": config.camera, "policy": name,
+                   "files": (folder_fingerprint(policy), folder_fingerprint(encoder) if encoder else "")}
+        return {start: json_sha256({**payload, "start": int(start)}) for start in job.starts}
 
     def path(self, key: str) -> Path:
         return self.root / key[:2] / f"{key}.json"
 
     def get(self, key: str) -> dict | None:
-        """The job's row, or ``None`` if the cache has none (a damaged entry counts as none: it is
-        rolled out again and replaced)."""
+        """The rollout's ``{"success", "steps"}``, or ``None`` if the cache has none (a damaged
+        entry counts as none: it is rolled out again and replaced)."""
         from hrp_pipeline.contract import DamagedStoreError, read_json
 
         if not self.path(key).is_file():
             return None
         try:
-            row = read_json(self.path(key))
+            outcome = read_json(self.path(key))
         except DamagedStoreError:
             return None
-        return {**row, "frames": []}
+        if not isinstance(outcome, dict) or set(outcome) != {"success", "steps"}:
+            return None
+        return outcome
 
-    def put(self, key: str, rows: list[dict]) -> None:
-        (row,) = rows  # one policy per job
-        atomic.write_json(self.path(key), {k: v for k, v in row.items() if k != "frames"})
+    def put(self, key: str, outcome: dict) -> None:
+        atomic.write_json(self.path(key), outcome)

@@ -23,8 +23,8 @@ def main(
         "metrics/eval_paired.json"),
     chart: Annotated[Path, typer.Option(help="Bar chart PNG.")] = Path("reports/eval.png"),
     gifs: Annotated[Path, typer.Option(help="Folder for one rollout GIF per task.")] = Path("reports/rollouts"),
-    cache: Annotated[Path, typer.Option(help="Per-job rollout cache (outside DVC's outputs); a job found there "
-                                             "is not rolled out again.")] = ROLLOUT_CACHE_DIR,
+    cache: Annotated[Path, typer.Option(help="Per-rollout cache (outside DVC's outputs); a rollout found "
+                                             "there is not rolled out again.")] = ROLLOUT_CACHE_DIR,
     no_cache: Annotated[bool, typer.Option("--no-cache", help="Roll out every job, and keep none.")] = False,
 ) -> None:
     """Roll out every (encoder, task, seed) policy and the reference policies (sim.references)
@@ -43,8 +43,8 @@ def main(
         table, pairs = run_evaluate(config, seeds, encoders, policies, metrics,
                                     plot_rows, chart, gifs, paired, cache=kept)
     if kept is not None and kept.hits:
-        typer.echo(f"{kept.hits} policy job(s) from the rollout cache ({cache}): the same policies, encoders, "
-                   f"starts, params and code as a run before")
+        typer.echo(f"{kept.hits} rollout(s) from the rollout cache ({cache}): each the same policy, encoder, "
+                   f"start, params and code as a rollout of a run before")
     typer.echo(f"MetaWorld success rate, mean ± standard error over {len(seeds)} seed(s) x "
                f"{config.eval_episodes} episodes:")
     typer.echo(format_table(table, list(config.tasks)))

@@ -98,7 +98,7 @@ def test_ablations_rerun_only_what_they_change_and_the_report_agrees_with_exp_sh
     out = dvc(run, "exp", "run", "-n", "no-hand", "-S", "lambda_hand=0")
     assert ran(out) == {"pretrain", "train_policy@hrp-0", "evaluate", "probe", "report"}, out
     # evaluate re-runs, but rolls out only HRP: base and the references come from the rollout cache.
-    assert "3 policy job(s) from the rollout cache" in out, out
+    assert "3 rollout(s) from the rollout cache" in out, out
     rows = report_rows(root)
     assert set(rows) == {"main", "no-hand"}
     shown = exp_show(run)

@@ -143,7 +143,7 @@ def test_robot_stages_end_to_end(write_params, tmp_path):
     # Again: every job but the recorded one (HRP's first seed, whose frames make the GIF) from the
     # rollout cache, and the same bytes as rolled out.
     again = evaluate(params)
-    assert again.exit_code == 0 and "9 policy job(s) from the rollout cache" in again.output, again.output
+    assert again.exit_code == 0 and "9 rollout(s) from the rollout cache" in again.output, again.output
     assert {name: (out / name).read_bytes() for name in before} == before
 
 

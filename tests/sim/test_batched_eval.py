@@ -97,8 +97,8 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
         rows[workers] = [(r["encoder"], r["seed"], r["seeds"], r["successes"], r["steps"]) for r in found]
     assert rows[1] == rows[2] and len(rows[1]) == 4
     assert rows[1][0][2] == eval_starts(0, 1, 0) and rows[1][2][2] == eval_starts(0, 1, 1)
-    # The rollout cache: a second run takes every job from it, with the same rows; a policy whose
-    # weights changed is rolled out again (and only it).
+    # The rollout cache: a second run takes every rollout from it, with the same rows; a policy
+    # whose weights changed is rolled out again (and only it).
     from hrp_pipeline.rollouts import EvalJob, RolloutCache
 
     config = SimConfig(tasks=(TASK,), image_size=32, eval_episodes=1, eval_batch=1, horizon=120, workers=1)
@@ -115,9 +115,18 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
     evaluate_rows(config, seeds, encoders, tmp_path / "policies", cache=changed)
     assert changed.hits == 3 and len(list((tmp_path / "cache").rglob("*.json"))) == 5
     # A damaged entry counts as none: rolled out again and replaced, not an error.
-    entry = changed.path(changed.key(EvalJob(TASK, 0, (("proprio", str(policy_dir(tmp_path / "policies", "proprio",
-                                                                                  TASK, 0)), ""),), ""), config))
-    entry.write_text('{"encoder": "pro')
+    job = EvalJob(TASK, 0, (("proprio", str(policy_dir(tmp_path / "policies", "proprio", TASK, 0)), ""),), "",
+                  tuple(eval_starts(0, 1, 0)))
+    (entry,) = [changed.path(key) for key in changed.keys(job, config).values()]
+    entry.write_text('{"success": tr')
     damaged = RolloutCache(tmp_path / "cache")
     assert evaluate_rows(config, seeds, encoders, tmp_path / "policies", cache=damaged)[1] == fresh[1]
-    assert damaged.hits == 3 and json.loads(entry.read_text())["encoder"] == "proprio"
+    assert damaged.hits == 3 and set(json.loads(entry.read_text())) == {"success", "steps"}
+    # More episodes: the first start of each job comes from the cache (a seed's starts are a prefix
+    # of its longer lists), only the second is rolled out, and the rows are those of a run without it.
+    longer = SimConfig(tasks=(TASK,), image_size=32, eval_episodes=2, eval_batch=1, horizon=120, workers=1)
+    extended = RolloutCache(tmp_path / "cache")
+    rows = evaluate_rows(longer, seeds, encoders, tmp_path / "policies", cache=extended)
+    assert extended.hits == 4 and len(list((tmp_path / "cache").rglob("*.json"))) == 9
+    assert rows == evaluate_rows(longer, seeds, encoders, tmp_path / "policies")
+    assert [r["seeds"] for r in rows] == [eval_starts(0, 2, 0)] * 2 + [eval_starts(0, 2, 1)] * 2
