@@ -157,9 +157,11 @@ encoder:                   # the base encoder HRP starts from (stage base_encode
   seed: 0
   bf16: auto               # bf16 autocast: auto (where the device has native bf16: AMX, AVX512-BF16, CUDA;
                            #   fp32 elsewhere, 5-20x faster there) | true | false (hrp_pipeline/precision.py)
-  pool: grid2              # how the embedding is read from the final tokens, for HRP's heads and the policies
+  pool: grid2kp            # how the embedding is read from the final tokens, for HRP's heads and the policies
                            #   alike: cls (the paper's) | mean (of the patch tokens) | grid2 (patch tokens per
-                           #   2x2 quadrant, 4x wider: keeps where things are; docs/experiments.md)
+                           #   2x2 quadrant, 4x wider: keeps where things are) | grid2kp (grid2 + each
+                           #   channel's spatial soft-argmax, 6x wider: the one under which pre-training
+                           #   beats a random-init encoder; docs/experiments.md)
   mae:                     # the standard MAE recipe, at small scale
     steps: 200
     batch_size: 32
@@ -235,6 +237,9 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   dropout: 0.2
   modes: 5                 # GMM modes
   augment: true            # random resized crop + blur (finetune mode)
+  frozen_copies: 0         # frozen mode: also embed each demo frame this many times augmented (crop + blur),
+                           #   one of its 1 + frozen_copies embeddings drawn per sample and step (0: none;
+                           #   docs/experiments.md, "Encoders above the blind floor")
   bf16: auto               # finetune mode: autocast; auto | true | false, as encoder.bf16
   embed_bf16: auto         # frozen mode: demos and live frames embedded with bfloat16 weights (auto | true | false)
   log_every: 100
