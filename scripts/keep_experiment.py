@@ -33,16 +33,23 @@ def experiment_commit(name: str, root: Path = Path(".")) -> str:
                      f"`dvc exp list` shows the names)")
 
 
-def keep(name: str, out_root: Path, root: Path = Path(".")) -> Path:
+def keep(name: str, out_root: Path, root: Path = Path(".")) -> tuple[Path, str | None]:
+    """Copy experiment ``name``'s files into ``out_root/name``; return the folder and the commit of
+    the experiment kept there before (``None`` if none). The files kept before are removed first, so
+    a file the new experiment lacks cannot stay behind beside its rows; other files (a README
+    written by hand) are left alone."""
     commit = experiment_commit(name, root)
     out = out_root / name
     out.mkdir(parents=True, exist_ok=True)
+    before = (out / "COMMIT").read_text().strip() if (out / "COMMIT").is_file() else None
+    for kept in (*(Path(path).name for path in FILES), "COMMIT"):
+        (out / kept).unlink(missing_ok=True)
     for path in FILES:
         shown = subprocess.run(["git", "show", f"{commit}:{path}"], cwd=root, capture_output=True)
         if shown.returncode == 0:
             (out / Path(path).name).write_bytes(shown.stdout)
     (out / "COMMIT").write_text(f"{commit}\n")
-    return out
+    return out, before
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("reports/study"))
     args = parser.parse_args(argv)
     for name in args.names:
-        print(f"kept {name}: {keep(name, args.out)}")
+        out, before = keep(name, args.out)
+        replaced = f" (replacing the files of experiment {before[:10]}; git has them)" if before else ""
+        print(f"kept {name}: {out}{replaced}")
     return 0
 
 

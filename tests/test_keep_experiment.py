@@ -32,8 +32,15 @@ def test_the_newest_experiment_of_a_name_is_kept(tmp_path):
         git(root, "commit", "-qm", f"exp {episodes}")
         git(root, "update-ref", f"refs/exps/{baseline[:2]}/{baseline[2:]}/study", "HEAD")
         git(root, "reset", "-q", "--hard", baseline)
-    out = keep_experiment.keep("study", root / "reports" / "study", root)
+    stale = root / "reports" / "study" / "study"
+    stale.mkdir(parents=True)
+    (stale / "probe.json").write_text("{}\n")  # kept from an older experiment that had a probe
+    (stale / "COMMIT").write_text("0123456789abcdef\n")
+    (stale / "README.md").write_text("notes\n")
+    out, before = keep_experiment.keep("study", root / "reports" / "study", root)
     assert (out / "eval_episodes.json").read_text() == "[1, 0]\n" and (out / "params.yaml").exists()
-    assert not (out / "probe.json").exists()  # not in that experiment: skipped
+    assert not (out / "probe.json").exists()  # not in that experiment: the older one's is gone
+    assert before == "0123456789abcdef" and (out / "README.md").read_text() == "notes\n"
+    assert keep_experiment.keep("study", root / "reports" / "study", root)[1] == (out / "COMMIT").read_text().strip()
     with pytest.raises(SystemExit, match="no experiment named 'nope'"):
         keep_experiment.keep("nope", root / "reports" / "study", root)
