@@ -75,9 +75,11 @@ def paired_tables(rows: list[dict], tasks: list[str], extra: tuple[tuple[str, st
     return out
 
 
-def format_paired(paired: dict, tasks: list[str]) -> str:
+def format_paired(paired: dict, tasks: list[str], plan_episodes: int | None = None) -> str:
     """The paired differences as lines of text: per comparison, one line per task (exact McNemar
-    over these policies' pairs), the pooled one, and the pooled seed-aware test."""
+    over these policies' pairs), the pooled one, and the pooled seed-aware test with the clusters
+    that power 0.8 for a 0.05 difference would take, each of this run's episodes per cluster or
+    of ``plan_episodes``."""
     from hrp_pipeline.sim.paired import POLICY_WORDS, describe, describe_clustered, mcnemar_view
 
     lines = []
@@ -89,7 +91,9 @@ def format_paired(paired: dict, tasks: list[str]) -> str:
             label = "all tasks" if task == "average" else task.removesuffix("-v3")
             lines.append(f"{label:>22}: {describe(mcnemar_view(table[task]), *words)}")
         if "clustered" in table["average"]:
-            lines.append(f"{'seed-aware':>22}: {describe_clustered(table['average']['clustered'], *words)}")
+            clustered = table["average"]["clustered"]
+            episodes = plan_episodes or round(table["average"]["n"] / clustered["clusters"])
+            lines.append(f"{'seed-aware':>22}: {describe_clustered(clustered, *words, episodes=episodes)}")
     return "\n".join(lines)
 
 

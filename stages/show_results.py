@@ -19,6 +19,10 @@ def main(
     compare: Annotated[list[str] | None, typer.Option(
         help="With --episodes: also compare two rows, FIRST:SECOND (e.g. base:random, or a screened encoder's "
              "rows kept beside a study's: docs/experiments.md); repeat for several.")] = None,
+    plan_episodes: Annotated[int | None, typer.Option(
+        min=1, help="For planning: give the (task, seed) clusters that power 0.8 for a 0.05 difference would "
+                    "take at this many episodes per policy seed (default: the run's own), from these "
+                    "comparisons' spread between and within seeds.")] = None,
 ) -> None:
     """Print success rates per encoder and task, mean ± standard error, the share of the gap from no
     image to the true pose each row closes, the paired HRP-minus-base test and the probe's R^2."""
@@ -49,7 +53,7 @@ def main(
     typer.echo(format_table(table, tasks))
     if pairs:
         typer.echo("Paired over (seed, start) pairs (exact McNemar, Newcombe 95% interval), then the seed-aware test:")
-        typer.echo(format_paired(pairs, tasks))
+        typer.echo(format_paired(pairs, tasks, plan_episodes))
     if probes:
         typer.echo("Probe: R^2 of a ridge read-out of each position from the frozen embedding, on held-out episodes:")
         typer.echo(format_probe(probes, tasks))

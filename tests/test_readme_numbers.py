@@ -1,5 +1,6 @@
 """The README's study table is what the kept per-rollout rows say (reports/study/NAME/eval_episodes.json),
-and so are its sentences on the kept screens (reports/study/screens/NAME/eval_episodes.json).
+and so are its sentences on the kept screens (reports/study/screens/NAME/eval_episodes.json) and
+its planning figures (the clusters power 0.8 would take).
 
 Every row of the table "The study" is recomputed here from the rows alone, with the same code as
 `hrp-pipeline show-results --episodes`, and compared with the README's text to its printed digits.
@@ -66,3 +67,24 @@ def test_the_readme_screen_numbers_are_recomputed_from_the_kept_rollouts(sentenc
     if "against" in sentence:  # the two success rates, pooled over the screen's tasks
         assert numbers[:2] == [f"{table[first]['average']['mean']:.2f}", f"{table[second]['average']['mean']:.2f}"]
         assert f"{test['ci_low']:+.2f} to {test['ci_high']:+.2f}" in sentence
+
+
+PLANS = {  # a README sentence's planning figures -> (experiment, [(comparison, episodes per cluster, clusters)])
+    "about 53 (task, seed) clusters for HRP − base and 151 for base − random-init at 12 episodes each":
+        ("study", [("hrp-base", 12, 53), ("base-random", 12, 151)]),
+    "at 30 episodes, 35 and 121": ("study", [("hrp-base", 30, 35), ("base-random", 30, 121)]),
+}
+
+
+@pytest.mark.parametrize("sentence", list(PLANS))
+def test_the_readme_planning_figures_are_recomputed_from_the_kept_rollouts(sentence):
+    """The clusters that power 0.8 for a 0.05 difference would take, as `show-results --plan-episodes`
+    gives them from the kept rows."""
+    from hrp_pipeline.sim.paired import clusters_needed
+
+    assert sentence in " ".join((REPO / "README.md").read_text().split())
+    experiment, figures = PLANS[sentence]
+    rows = json.loads((REPO / "reports" / "study" / experiment / "eval_episodes.json").read_text())
+    _, pairs = tables_from_episodes(rows)
+    for comparison, episodes, clusters in figures:
+        assert clusters_needed(pairs[comparison]["average"]["clustered"], episodes) == clusters

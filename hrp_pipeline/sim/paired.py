@@ -18,6 +18,7 @@ ALPHA = 0.05
 #: How the text names each evaluated policy (evaluate's printout and the report).
 POLICY_WORDS = {"hrp": "HRP", "base": "base", "proprio": "no image", "random": "random encoder", "pose": "true pose"}
 EFFECT = 0.05  # the difference whose power each comparison reports
+PLANNED_POWER = 0.8  # ... and the power whose number of clusters it reports (for planning a run)
 EXACT_UP_TO = 16  # clusters: all 2^k sign flips; beyond, random flips
 RANDOM_FLIPS = 20_000
 BOOTSTRAP_ROUNDS = 10_000
@@ -130,18 +131,47 @@ def cluster_test(clusters: Sequence[tuple[Sequence[bool], Sequence[bool]]], seed
         power = 1.0
     else:
         power = float(norm.cdf(EFFECT / se - z) + norm.cdf(-EFFECT / se - z))
+    parts = _variance_parts(clusters, per_cluster, n) if k > 1 else None
     smallest = 2.0 / 2**k if k <= EXACT_UP_TO else 1.0 / RANDOM_FLIPS
     if smallest >= ALPHA:
         call = "too few clusters"
     else:
         call = verdict(delta, p_value)
     return {"delta": delta, "p_value": p_value, "ci_low": low, "ci_high": high, "clusters": k,
-            "smallest_p": smallest, "power_at_0.05": None if power is None else round(power, 4), "verdict": call}
+            "smallest_p": smallest, "power_at_0.05": None if power is None else round(power, 4),
+            "var_between": None if parts is None else round(parts[0], 6),
+            "var_within": None if parts is None else round(parts[1], 6), "verdict": call}
 
 
-def describe_clustered(stats: dict, first: str = "HRP", second: str = "base") -> str:
-    """One sentence for :func:`cluster_test`'s result."""
+def _variance_parts(clusters, per_cluster: np.ndarray, sizes: np.ndarray) -> tuple[float, float]:
+    """The variance of a cluster's mean difference split in two: ``between`` clusters (what a
+    policy seed and a task add, whatever the episodes) and ``within`` (one pair's variance inside
+    its cluster, which more episodes average away): ``var(cluster means) = between + within / m``."""
+    within = [np.var([int(x) - int(y) for x, y in zip(*c)], ddof=1) for c in clusters if len(c[0]) > 1]
+    within_var = float(np.mean(within)) if within else 0.0
+    between = float(per_cluster.var(ddof=1)) - within_var / float(sizes.mean())
+    return max(between, 0.0), within_var
+
+
+def clusters_needed(stats: dict, episodes: int, effect: float = EFFECT, power: float = PLANNED_POWER) -> int | None:
+    """How many (task, seed) clusters of ``episodes`` pairs each the seed-aware test needs for
+    ``power`` against a true difference ``effect`` (two-sided, ALPHA; normal approximation), if new
+    seeds scatter as :func:`cluster_test`'s did (its ``var_between``, ``var_within``); ``None``
+    where it had no spread to go by. For planning a run, not a result."""
+    between, within = stats.get("var_between"), stats.get("var_within")
+    if between is None or within is None:
+        return None
+    z = float(norm.ppf(1 - ALPHA / 2)) + float(norm.ppf(power))
+    return max(2, math.ceil(z**2 * (between + within / episodes) / effect**2))
+
+
+def describe_clustered(stats: dict, first: str = "HRP", second: str = "base", episodes: int | None = None) -> str:
+    """One sentence for :func:`cluster_test`'s result; with ``episodes`` (the run's pairs per
+    cluster) also the clusters that power 0.8 would take (:func:`clusters_needed`)."""
     power = "—" if stats["power_at_0.05"] is None else f"{stats['power_at_0.05']:.2f}"
+    needed = clusters_needed(stats, episodes) if episodes else None
+    if needed is not None and (stats["power_at_0.05"] or 0) < PLANNED_POWER:
+        power += f", {PLANNED_POWER:g} at about {needed} clusters of {episodes} episodes"
     head = (f"{first} − {second} = {stats['delta']:+.2f} (cluster bootstrap 95% CI {stats['ci_low']:+.2f} to "
             f"{stats['ci_high']:+.2f}; seed-aware permutation p = {stats['p_value']:.3g} over {stats['clusters']} "
             f"(task, seed) clusters; power for a 0.05 difference {power})")

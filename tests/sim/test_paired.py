@@ -48,7 +48,7 @@ def test_the_interval_covers_the_true_difference_about_95_percent_of_the_time_at
 def test_cluster_test_by_hand():
     """Sign flips of per-cluster sums: (+2, +1, -1) of 4 pairs each is +2/12; |sum| >= 2 in 6 of
     the 8 flips, p = 0.75; 3 clusters cannot reach 0.05 (smallest p 2/8)."""
-    from hrp_pipeline.sim.paired import cluster_test
+    from hrp_pipeline.sim.paired import cluster_test, clusters_needed
 
     def cluster(only_first: int, only_second: int, n: int = 4):
         first = [True] * only_first + [False] * only_second + [True] * (n - only_first - only_second)
@@ -59,6 +59,14 @@ def test_cluster_test_by_hand():
     assert stats["delta"] == pytest.approx(2 / 12) and stats["p_value"] == pytest.approx(0.75)
     assert stats["clusters"] == 3 and stats["smallest_p"] == pytest.approx(0.25)
     assert stats["verdict"] == "too few clusters"
+    # The spread split in two: within a cluster the pairs' differences (1,1,0,0), (1,0,0,0), (-1,0,0,0)
+    # have variances 1/3, 1/4, 1/4: within = 5/18. The cluster means (1/2, 1/4, -1/4) have variance
+    # 7/48, of which within / 4 pairs is 5/72: between = 11/144.
+    assert stats["var_within"] == pytest.approx(5 / 18, abs=1e-6)
+    assert stats["var_between"] == pytest.approx(11 / 144, abs=1e-6)
+    # Power 0.8 against 0.05 takes k = ((1.960 + 0.842) / 0.05)^2 x (between + within / m) clusters of m
+    # pairs: at m = 4 that is 3139.6 x 7/48 = 457.9, so 458; at m = 40, 3139.6 x 1/12 = 261.6, so 262.
+    assert clusters_needed(stats, 4) == 458 and clusters_needed(stats, 40) == 262
     # Six clusters, each +2 of 4: only the all-plus and all-minus flips reach 12: p = 2/64.
     stats = cluster_test([cluster(2, 0)] * 6)
     assert stats["p_value"] == pytest.approx(2 / 64) and stats["verdict"] == "better"
