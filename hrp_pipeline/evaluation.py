@@ -206,7 +206,7 @@ def success_bars(labels: list[str], series: dict[str, list[dict]], path: Path, *
 
 
 def bar_chart(table: dict, tasks: list[str], path: Path) -> None:
-    """Base vs HRP per task and on average (the paper's Fig. 5)."""
+    """Every row (base, HRP, the references) per task and on average, like the paper's Fig. 5."""
     labels = [t.removesuffix("-v3") for t in tasks] + ["average"]
     keys = [*tasks, "average"]
     success_bars(labels, {encoder: [row[k] for k in keys] for encoder, row in table.items()}, path,

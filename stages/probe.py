@@ -19,7 +19,8 @@ def main(
     metrics: Annotated[Path, typer.Option(help="The probe's R^2 table (JSON).")] = Path("metrics/probe.json"),
 ) -> None:
     """Cross-validated (by episode) ridge read-outs of the object, goal and hand position from the
-    embedding of every demo frame, per encoder and task, with a random-init encoder as the control."""
+    embedding of every probe.frame_stride-th demo frame, per encoder and task, with a random-init
+    encoder as the control."""
     from hrp_pipeline.checkpoint_files import CheckpointError
     from hrp_pipeline.policy.train import PolicyConfig
     from hrp_pipeline.probe import ProbeConfig, format_probe, run_probe

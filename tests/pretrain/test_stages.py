@@ -75,14 +75,15 @@ def test_mae_base_encoder_then_hrp_pretrain(labelled, tmp_path):
 
 @pytest.mark.slow
 def test_paper_preset_vit_b16_at_224_from_a_public_mae_checkpoint(labelled, tmp_path):
-    """ViT-B/16 at 224 from an MAE-layout checkpoint, the paper's lambdas, LayerNorm-only, 2 steps."""
+    """ViT-B/16 at 224 from an MAE-layout checkpoint, the paper's lambdas, LayerNorm-only, its CLS embedding,
+    2 steps."""
     root, params = labelled
     torch.manual_seed(0)
     state = vit("base", image_size=224).state_dict()
     state.update({"mask_token": torch.zeros(1, 1, 512), "decoder_embed.weight": torch.zeros(512, 768)})
     torch.save({"model": state}, tmp_path / "mae_pretrain_vit_base.pth")
     p = write(root, params, encoder={"init": "checkpoint", "checkpoint": str(tmp_path / "mae_pretrain_vit_base.pth"),
-                                     "format": "mae", "image_size": 224},
+                                     "format": "mae", "image_size": 224, "pool": "cls"},
               pretrain={"steps": 2, "batch_size": 2, "image_size": 224},
               lambda_ct=0.005, lambda_hand=0.5, lambda_obj=0.05, finetune_scheme="layernorm")
     result = runner.invoke(app, ["base-encoder", "--params", p, "--clips", str(root / "clips"),
@@ -93,4 +94,5 @@ def test_paper_preset_vit_b16_at_224_from_a_public_mae_checkpoint(labelled, tmp_
                                  str(root / "labels"), "--clips", str(root / "clips"), "--out", str(tmp_path / "hrp"),
                                  "--plots", str(tmp_path / "live")])
     assert result.exit_code == 0, result.output
-    assert load_encoder(tmp_path / "hrp", "native").image_size == 224
+    hrp = load_encoder(tmp_path / "hrp", "native")
+    assert hrp.image_size == 224 and hrp.pool == "cls" and hrp.out_dim == 768  # the paper's CLS embedding
