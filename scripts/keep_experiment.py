@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     for name in args.names:
         out, before = keep(name, args.out)
-        replaced = f" (replacing the files of experiment {before[:10]}; git has them)" if before else ""
+        replaced = f" (replacing the files kept from experiment {before[:10]})" if before else ""
         print(f"kept {name}: {out}{replaced}")
     return 0
 

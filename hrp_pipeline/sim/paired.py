@@ -170,7 +170,7 @@ def describe_clustered(stats: dict, first: str = "HRP", second: str = "base", ep
     cluster) also the clusters that power 0.8 would take (:func:`clusters_needed`)."""
     power = "—" if stats["power_at_0.05"] is None else f"{stats['power_at_0.05']:.2f}"
     needed = clusters_needed(stats, episodes) if episodes else None
-    if needed is not None and (stats["power_at_0.05"] or 0) < PLANNED_POWER:
+    if needed is not None:
         power += f", {PLANNED_POWER:g} at about {needed} clusters of {episodes} episodes"
     head = (f"{first} − {second} = {stats['delta']:+.2f} (cluster bootstrap 95% CI {stats['ci_low']:+.2f} to "
             f"{stats['ci_high']:+.2f}; seed-aware permutation p = {stats['p_value']:.3g} over {stats['clusters']} "
