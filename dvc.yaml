@@ -174,7 +174,11 @@ stages:
     cmd: hrp-pipeline demos --params params.yaml --out data/demos
     deps:
       - stages/demos.py
-      - hrp_pipeline/sim
+      - hrp_pipeline/sim/__init__.py
+      - hrp_pipeline/sim/config.py
+      - hrp_pipeline/sim/demos.py
+      - hrp_pipeline/sim/experts.py
+      - hrp_pipeline/sim/metaworld_env.py
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/rendering.py
