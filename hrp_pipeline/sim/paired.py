@@ -101,12 +101,15 @@ def cluster_test(clusters: Sequence[tuple[Sequence[bool], Sequence[bool]]], seed
     difference, the sign-flip permutation p-value, a cluster-bootstrap 95% interval, the number of
     clusters, the smallest p-value they allow and the power against :data:`EFFECT` (module
     docstring)."""
-    sums, sizes = [], []
+    sums, sizes, within = [], [], []  # within: each cluster's variance of its pairs' differences
     for first, second in clusters:
         if len(first) != len(second) or not len(first):
             raise ValueError(f"a cluster's outcomes must align and be non-empty: {len(first)} vs {len(second)}")
-        sums.append(sum(int(x) - int(y) for x, y in zip(first, second)))
+        pairs = [int(x) - int(y) for x, y in zip(first, second)]
+        sums.append(sum(pairs))
         sizes.append(len(first))
+        if len(pairs) > 1:
+            within.append(float(np.var(pairs, ddof=1)))
     k = len(sums)
     if k == 0:
         raise ValueError("cluster_test needs at least one cluster")
@@ -131,7 +134,7 @@ def cluster_test(clusters: Sequence[tuple[Sequence[bool], Sequence[bool]]], seed
         power = 1.0
     else:
         power = float(norm.cdf(EFFECT / se - z) + norm.cdf(-EFFECT / se - z))
-    parts = _variance_parts(clusters, per_cluster, n) if k > 1 else None
+    parts = _variance_parts(per_cluster, n, within) if k > 1 else None
     smallest = 2.0 / 2**k if k <= EXACT_UP_TO else 1.0 / RANDOM_FLIPS
     if smallest >= ALPHA:
         call = "too few clusters"
@@ -143,11 +146,11 @@ def cluster_test(clusters: Sequence[tuple[Sequence[bool], Sequence[bool]]], seed
             "var_within": None if parts is None else round(parts[1], 6), "verdict": call}
 
 
-def _variance_parts(clusters, per_cluster: np.ndarray, sizes: np.ndarray) -> tuple[float, float]:
+def _variance_parts(per_cluster: np.ndarray, sizes: np.ndarray, within: list[float]) -> tuple[float, float]:
     """The variance of a cluster's mean difference split in two: ``between`` clusters (what a
     policy seed and a task add, whatever the episodes) and ``within`` (one pair's variance inside
-    its cluster, which more episodes average away): ``var(cluster means) = between + within / m``."""
-    within = [np.var([int(x) - int(y) for x, y in zip(*c)], ddof=1) for c in clusters if len(c[0]) > 1]
+    its cluster, the mean of ``within``, which more episodes average away):
+    ``var(cluster means) = between + within / m``."""
     within_var = float(np.mean(within)) if within else 0.0
     between = float(per_cluster.var(ddof=1)) - within_var / float(sizes.mean())
     return max(between, 0.0), within_var
