@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_eval.py [--task drawer-open-v3] [--steps 100] [--rounds 3] [--batch 8]
                                               [--precision auto|bf16|fp32]
-                                              [--device cpu|cuda]
+                                              [--device cpu|cuda] [--no-cull]
 
 A policy on the default encoder architecture (ViT-Ti/16 at 112 px, random weights: speed does
 not depend on training; ``--precision auto`` as the default ``policy.embed_bf16``) acts on every
@@ -22,8 +22,9 @@ with this encoder on this machine, and rollout / ceiling how close the harness c
 
 ``--device cuda`` puts the policy (encoder included) on the GPU, frames going up as uint8 each
 step; the envs step and render as always (MuJoCo on the CPU, EGL on the GPU's driver where
-there is one). On the project's 2-core CPUs the ViT-Ti forward alone costs a quarter to a third
-of an env step + render, so the ceiling there is about 0.75x.
+there is one). On the project's 2-core CPUs (AMD EPYC, float32, ``grid2kp``) the ViT-Ti forward
+costs about 1.5x an env step + render since the renderer culls what the camera cannot see
+(7.9 ms against 5.0 ms on hammer; 7.2 ms unculled), so the ceiling there is about 0.4x.
 """
 
 from __future__ import annotations
@@ -93,6 +94,8 @@ def main() -> None:
     parser.add_argument("--precision", choices=("auto", "bf16", "fp32"), default="auto",
                         help="embedding precision, as policy.embed_bf16 (auto: bf16 where the device has it natively)")
     parser.add_argument("--device", default="cpu", help="where the policy runs: cpu | cuda")
+    parser.add_argument("--no-cull", action="store_true",
+                        help="draw every mesh, also those outside the view (the same frames, slower: make_env's cull)")
     parser.add_argument("--pool", default="grid2kp", help="how the embedding is read (encoder.pool: cls | mean | grid2 | grid2kp)")
     args = parser.parse_args()
     device = torch.device(args.device)
@@ -106,7 +109,7 @@ def main() -> None:
     policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
     policy.fit_normaliser(np.random.default_rng(0).normal(size=(16, 4)), np.random.default_rng(1).uniform(-1, 1, (16, 4)))
     policy.to(device).eval()
-    envs = [make_env(args.task, seed=0, image_size=args.image_size) for _ in range(args.batch)]
+    envs = [make_env(args.task, seed=0, image_size=args.image_size, cull=not args.no_cull) for _ in range(args.batch)]
     rates: dict[str, list[float]] = {"raw 1": [], "single": [], "raw n": [], "batched": [], "embed": []}
     try:
         policy.act_batch([envs[0].reset(seed=0)], [None])  # warm up (and make the bf16 copy)
@@ -123,7 +126,8 @@ def main() -> None:
     median = {k: float(np.median(v)) for k, v in rates.items()}
     ratio_single = float(np.median(np.divide(rates["single"], rates["raw 1"])))
     ratio_batched = float(np.median(np.divide(rates["batched"], rates["raw n"])))
-    print(f"{args.task}, {args.image_size}x{args.image_size} frames, torch threads {args.threads}, "
+    print(f"{args.task}, {args.image_size}x{args.image_size} frames{' (unculled)' if args.no_cull else ''}, "
+          f"torch threads {args.threads}, "
           f"embedding ({args.pool}) in {describe(bf16, device)}; medians of {args.rounds} rounds")
     print(f"raw env step + render, 1 env:               {median['raw 1']:7.1f} steps/s")
     print(f"evaluation rollout, 1 env:                  {median['single']:7.1f} steps/s = {ratio_single:.2f} x the raw rate")

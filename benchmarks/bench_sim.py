@@ -4,8 +4,10 @@
                                              [--sizes 128 224]
 
 Every rate is the scripted expert driving the env (reset at the horizon). "fast" is the
-project's rendering (no MSAA, no shadows, no reflections); "default" is MetaWorld's own visual
-settings (4x MSAA, shadows, reflections), shown for comparison as the fast / default ratio.
+project's rendering (no MSAA, no shadows, no reflections, meshes outside the view culled);
+"unculled" the same without the culling (the same frames: tests/sim/test_metaworld_env.py), shown
+as the fast / unculled ratio; "default" is MetaWorld's own visual settings (4x MSAA, shadows,
+reflections), shown for comparison as the fast / default ratio.
 One env at a time, each closed and collected before the next (why: the "Rendering" item of
 :mod:`hrp_pipeline.sim.metaworld_env`).
 """
@@ -53,9 +55,9 @@ def raw_rate(task: str, n_steps: int) -> float:
         gc.collect()
 
 
-def render_rate(task: str, size: int, fast: bool, n_steps: int) -> float:
+def render_rate(task: str, size: int, fast: bool, n_steps: int, cull: bool = True) -> float:
     """Expert + SimEnv step, which renders one frame per step."""
-    env = make_env(task, seed=0, image_size=size, fast_render=fast)
+    env = make_env(task, seed=0, image_size=size, fast_render=fast, cull=cull)
     policy = expert_policy(task)
 
     def step(state):
@@ -88,10 +90,12 @@ def main() -> None:
     print(f"raw step (expert + env, no rendering): {raw_rate(args.task, args.raw_steps):8.1f} steps/s")
     for size in args.sizes:
         fast = render_rate(args.task, size, True, args.steps)
+        unculled = render_rate(args.task, size, True, args.steps, cull=False)
         default = render_rate(args.task, size, False, args.steps)
         print(
-            f"step + render {size}x{size}: fast {fast:7.1f} steps/s, MetaWorld default {default:6.1f} steps/s "
-            f"(fast / default = {fast / default:.1f}x)"
+            f"step + render {size}x{size}: fast {fast:7.1f} steps/s, unculled {unculled:7.1f} steps/s, "
+            f"MetaWorld default {default:6.1f} steps/s (fast / unculled = {fast / unculled:.2f}x, "
+            f"fast / default = {fast / default:.1f}x)"
         )
 
 

@@ -9,6 +9,7 @@ section hrp_pipeline/sim/metaworld_env.py.
 from __future__ import annotations
 
 import gc
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +51,11 @@ PROPRIO_DIM = 4  # hand xyz + gripper opening: the first entries of the state ve
 MAX_IMAGE_SIZE = 1024
 
 _BLANK_RANGE = 8  # a frame whose pixel values span less than this is blank
+
+#: Mesh geoms outside the camera's view spend one frame in this geom group, which no scene option
+#: of ours shows (MuJoCo shows groups 0-2 by default; MetaWorld uses 0, 1 and 4).
+_CULL_GROUP = 5
+_CULL_MARGIN = 0.01  # m added to every bounding sphere before it is tested against the view
 
 
 class BlankFrameError(RuntimeError):
@@ -115,6 +121,28 @@ def camera_names(model: mujoco.MjModel) -> list[str]:
     return [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
 
 
+def outside_view(model: mujoco.MjModel, data: mujoco.MjData, camera_id: int, aspect: float = 1.0) -> np.ndarray:
+    """Which of ``model``'s geoms are meshes whose bounding sphere lies wholly outside the view of
+    camera ``camera_id`` (a perspective camera; frames ``aspect`` wide per unit of height), as
+    ``data`` places them. Such a geom gives no pixel, so a frame drawn without it is the same
+    frame (as long as nothing draws shadows or reflections). All ``False`` for a camera this
+    test does not model (orthographic, or given by sensor intrinsics)."""
+    hidden = np.zeros(model.ngeom, dtype=bool)
+    if model.cam_orthographic[camera_id] or np.any(model.cam_sensorsize[camera_id]):
+        return hidden
+    # Every geom's centre in camera coordinates: x right, y up, looking along -z.
+    local = (data.geom_xpos - data.cam_xpos[camera_id]) @ data.cam_xmat[camera_id].reshape(3, 3)
+    depth = -local[:, 2]
+    radius = model.geom_rbound + _CULL_MARGIN
+    half_height = math.tan(math.radians(float(model.cam_fovy[camera_id])) / 2)
+    for half, axis in ((half_height * aspect, 0), (half_height, 1)):
+        # signed distance to the side plane |axis| = depth * half, positive inside the view
+        inside = (depth * half - np.abs(local[:, axis])) / math.sqrt(1 + half * half)
+        hidden |= inside < -radius
+    hidden |= depth < float(model.vis.map.znear * model.stat.extent) - radius  # before the near plane
+    return hidden & (model.geom_type == mujoco.mjtGeom.mjGEOM_MESH)
+
+
 def _no_renderer_hint() -> str:
     # MuJoCo picks its OpenGL backend once, from MUJOCO_GL at its first import.
     wanted = os.environ.get("MUJOCO_GL", "")
@@ -134,7 +162,7 @@ class SimEnv:
     """
 
     def __init__(self, task: str, seed: int, image_size: int, camera: str, fast_render: bool = True,
-                 render: bool = True):
+                 render: bool = True, cull: bool = True):
         if not 8 <= image_size <= MAX_IMAGE_SIZE:
             raise ValueError(f"image_size must be in [8, {MAX_IMAGE_SIZE}], got {image_size}")
         self.task = task
@@ -142,6 +170,8 @@ class SimEnv:
         self.camera = camera
         self.fast_render = fast_render
         self.renders = bool(render)
+        # Culling needs shadows and reflections off: an unseen geom could cast one into view.
+        self.culls = bool(cull) and fast_render
         self.max_episode_steps = HORIZON
         self._env: Any = _env_class(task)(render_mode=None, width=image_size, height=image_size)
         names = camera_names(self._env.model)
@@ -186,6 +216,10 @@ class SimEnv:
         if self.fast_render:
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        self._scene_option = mujoco.MjvOption()
+        self._scene_option.geomgroup[_CULL_GROUP] = 0
+        if np.any(self._env.model.geom_group == _CULL_GROUP):
+            self.culls = False  # the scene uses the group already: never hide by moving geoms there
         self._renderer = renderer
         close_at_exit(renderer)  # before MuJoCo's EGL display goes, at exit
 
@@ -224,7 +258,17 @@ class SimEnv:
         """The current frame from the env's camera: (S, S, 3) uint8 RGB, upright, never blank."""
         if self._renderer is None:
             raise RuntimeError("render() after close()" if self.renders else "this env was made with render=False")
-        self._renderer.update_scene(self._env.data, camera=self.camera_id)
+        model, data = self._env.model, self._env.data
+        hidden = outside_view(model, data, self.camera_id) if self.culls else None
+        if hidden is None or not hidden.any():
+            self._renderer.update_scene(data, camera=self.camera_id, scene_option=self._scene_option)
+        else:  # the meshes outside the view sit out this frame (the same pixels, drawn faster)
+            groups = model.geom_group[hidden].copy()
+            model.geom_group[hidden] = _CULL_GROUP
+            try:
+                self._renderer.update_scene(data, camera=self.camera_id, scene_option=self._scene_option)
+            finally:
+                model.geom_group[hidden] = groups
         frame = self._renderer.render()
         if self._rotate:
             frame = np.ascontiguousarray(frame[::-1, ::-1])
@@ -260,11 +304,13 @@ class SimEnv:
 
 def make_env(
     task: str, seed: int, image_size: int = 128, camera: str = "top_cap2", *, fast_render: bool = True,
-    render: bool = True,
+    render: bool = True, cull: bool = True,
 ) -> SimEnv:
     """One rendering env for ``task``. ``fast_render=False`` keeps MetaWorld's slow default visuals
-    (4x MSAA, shadows, reflections); it exists for benchmarks. ``render=False``: no images."""
-    return SimEnv(task, seed, image_size, camera, fast_render=fast_render, render=render)
+    (4x MSAA, shadows, reflections); it exists for benchmarks. ``render=False``: no images.
+    ``cull=False`` draws every mesh, also those outside the view (:func:`outside_view`): the same
+    frames, slower; for tests and benchmarks."""
+    return SimEnv(task, seed, image_size, camera, fast_render=fast_render, render=render, cull=cull)
 
 
 def write_camera_views(out_dir: str | Path, camera: str = "top_cap2", image_size: int = 256) -> list[Path]:

@@ -212,3 +212,62 @@ def test_write_camera_views(tmp_path):
         assert image.shape == (32, 32, 3)
         assert image.std() > 10
     assert not list((tmp_path / "views").glob(".*"))  # no temporary files left
+
+
+@pytest.mark.render
+@pytest.mark.parametrize("task", TASKS)
+def test_culling_meshes_outside_the_view_keeps_every_frame(task):
+    # Meshes whose bounding sphere is outside top_cap2's view (the robot's pedestal, head and upper
+    # arm, most of the time) sit out each frame: the frames must be the same, pixel for pixel, over
+    # an expert episode (the arm sweeps into and out of the view), and something must be culled.
+    from hrp_pipeline.sim.experts import expert_policy
+    from hrp_pipeline.sim.metaworld_env import outside_view
+
+    sim = make_env(task, seed=0, image_size=64)
+    policy = expert_policy(task)
+    try:
+        obs, culled, shown, hid = sim.reset(seed=3), [], set(), set()
+        model, data = sim.mw_env.model, sim.mw_env.data
+        for step in range(120):
+            obs = sim.step(np.clip(policy.get_action(obs["state"]), -1, 1))[0]
+            if step % 4:
+                continue
+            hidden = outside_view(model, data, sim.camera_id)
+            culled.append(int(hidden.sum()))
+            shown |= set(np.flatnonzero(~hidden & (model.geom_type == mujoco.mjtGeom.mjGEOM_MESH)).tolist())
+            hid |= set(np.flatnonzero(hidden).tolist())
+            sim.culls = False
+            full = sim.render()
+            sim.culls = True
+            np.testing.assert_array_equal(sim.render(), full, err_msg=f"{task}, step {step}")
+        assert min(culled) > 0, "nothing was culled: the test would compare a frame with itself"
+        assert shown & hid, "no mesh both culled in one frame and drawn in another: no decision tested"
+        assert not np.any(model.geom_group == 5), "geom groups restored after every frame"
+    finally:
+        sim.close()
+        del sim
+        gc.collect()
+
+
+def test_outside_view_of_points_around_a_camera():
+    # A bare scene: one camera at the origin looking along -z (fovy 45), mesh-free spheres do not
+    # count, so use small box meshes placed in front of, beside and behind the camera.
+    xml = """<mujoco><asset><mesh name="m" vertex="0 0 0 .01 0 0 0 .01 0 0 0 .01"/></asset><worldbody>
+      <camera name="c" pos="0 0 0" fovy="45"/>
+      <geom name="front" type="mesh" mesh="m" pos="0 0 -1"/>
+      <geom name="edge" type="mesh" mesh="m" pos="0.40 0 -1"/>
+      <geom name="beside" type="mesh" mesh="m" pos="0.5 0 -1"/>
+      <geom name="above" type="mesh" mesh="m" pos="0 0.5 -1"/>
+      <geom name="behind" type="mesh" mesh="m" pos="0 0 1"/>
+      <geom name="sphere" type="sphere" size=".01" pos="0 0 1"/></worldbody></mujoco>"""
+    from hrp_pipeline.sim.metaworld_env import outside_view
+
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    hidden = dict(zip([model.geom(g).name for g in range(model.ngeom)], outside_view(model, data, 0)))
+    # tan(22.5 deg) = 0.414: at depth 1 the view reaches x = 0.414 (edge: inside by the margin)
+    assert hidden == {"front": False, "edge": False, "beside": True, "above": True, "behind": True,
+                      "sphere": False}
+    wide = outside_view(model, data, 0, aspect=1.5)  # 0.62 wide at depth 1: "beside" comes in
+    assert not wide[model.geom("beside").id] and wide[model.geom("above").id]
