@@ -259,16 +259,14 @@ class SimEnv:
         if self._renderer is None:
             raise RuntimeError("render() after close()" if self.renders else "this env was made with render=False")
         model, data = self._env.model, self._env.data
-        hidden = outside_view(model, data, self.camera_id) if self.culls else None
-        if hidden is None or not hidden.any():
+        # The meshes outside the view sit out this frame (the same pixels, drawn faster).
+        hidden = outside_view(model, data, self.camera_id) if self.culls else np.zeros(model.ngeom, dtype=bool)
+        groups = model.geom_group[hidden].copy()
+        model.geom_group[hidden] = _CULL_GROUP
+        try:
             self._renderer.update_scene(data, camera=self.camera_id, scene_option=self._scene_option)
-        else:  # the meshes outside the view sit out this frame (the same pixels, drawn faster)
-            groups = model.geom_group[hidden].copy()
-            model.geom_group[hidden] = _CULL_GROUP
-            try:
-                self._renderer.update_scene(data, camera=self.camera_id, scene_option=self._scene_option)
-            finally:
-                model.geom_group[hidden] = groups
+        finally:
+            model.geom_group[hidden] = groups
         frame = self._renderer.render()
         if self._rotate:
             frame = np.ascontiguousarray(frame[::-1, ::-1])

@@ -228,6 +228,7 @@ def test_culling_meshes_outside_the_view_keeps_every_frame(task):
     try:
         obs, culled, shown, hid = sim.reset(seed=3), [], set(), set()
         model, data = sim.mw_env.model, sim.mw_env.data
+        groups = model.geom_group.copy()
         for step in range(120):
             obs = sim.step(np.clip(policy.get_action(obs["state"]), -1, 1))[0]
             if step % 4:
@@ -242,7 +243,7 @@ def test_culling_meshes_outside_the_view_keeps_every_frame(task):
             np.testing.assert_array_equal(sim.render(), full, err_msg=f"{task}, step {step}")
         assert min(culled) > 0, "nothing was culled: the test would compare a frame with itself"
         assert shown & hid, "no mesh both culled in one frame and drawn in another: no decision tested"
-        assert not np.any(model.geom_group == 5), "geom groups restored after every frame"
+        np.testing.assert_array_equal(model.geom_group, groups, err_msg="geom groups restored after every frame")
     finally:
         sim.close()
         del sim
@@ -250,8 +251,9 @@ def test_culling_meshes_outside_the_view_keeps_every_frame(task):
 
 
 def test_outside_view_of_points_around_a_camera():
-    # A bare scene: one camera at the origin looking along -z (fovy 45), mesh-free spheres do not
-    # count, so use small box meshes placed in front of, beside and behind the camera.
+    # A bare scene: one camera at the origin looking along -z (fovy 45). Only meshes are culled
+    # (the sphere behind the camera stays), so small 4-vertex meshes sit in front of, at the edge
+    # of, beside, above and behind the camera.
     xml = """<mujoco><asset><mesh name="m" vertex="0 0 0 .01 0 0 0 .01 0 0 0 .01"/></asset><worldbody>
       <camera name="c" pos="0 0 0" fovy="45"/>
       <geom name="front" type="mesh" mesh="m" pos="0 0 -1"/>
