@@ -229,7 +229,8 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   encoder_mode: frozen     # frozen (CPU default, CortexBench: embeddings cached) | finetune (the paper)
   steps: 2000
   batch_size: 64
-  lr: 0.0001               # Adam, weight decay 1e-4 (paper)
+  lr: 0.001                # Adam. The paper's 1e-4 is for its 50K steps: at these 2,000 it undertrains (true-pose
+                           #   ceiling 0.62 -> 0.75 on the image tasks with 1e-3; docs/experiments.md, "The BC schedule")
   weight_decay: 0.0001
   hidden:
   - 512
