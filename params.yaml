@@ -205,7 +205,7 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   steps: 2000
   batch_size: 64
   lr: 0.001                # Adam. The paper's 1e-4 is for its 50K steps: at these 2,000 it undertrains (true-pose
-                           #   ceiling 0.62 -> 0.75 on the image tasks with 1e-3; docs/experiments.md, "The BC schedule")
+                           #   ceiling 0.62 -> 0.67-0.75 on the image tasks with 1e-3; docs/experiments.md, "The BC learning rate")
   weight_decay: 0.0001
   hidden: [512, 512]
   dropout: 0.2
