@@ -70,9 +70,9 @@ def test_the_readme_screen_numbers_are_recomputed_from_the_kept_rollouts(sentenc
 
 
 PLANS = {  # a README sentence's planning figures -> (experiment, [(comparison, episodes per cluster, clusters)])
-    "about 53 (task, seed) clusters for HRP − base and 151 for base − random-init at 12 episodes each":
-        ("study", [("hrp-base", 12, 53), ("base-random", 12, 151)]),
-    "at 30 episodes, 35 and 121": ("study", [("hrp-base", 30, 35), ("base-random", 30, 121)]),
+    "about 77 (task, seed) clusters for HRP − base and 127 for base − random-init at 12 episodes each":
+        ("study", [("hrp-base", 12, 77), ("base-random", 12, 127)]),
+    "at 30 episodes, 53 and 98": ("study", [("hrp-base", 30, 53), ("base-random", 30, 98)]),
 }
 
 
