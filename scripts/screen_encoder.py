@@ -21,6 +21,11 @@ own default base encoder (``models/base``, from ``make run``, as ``base``), each
 trained with the screen's params: every comparison then stays within the screen. A policy-side
 change (e.g. ``policy.frozen_copies``) is screened paired against such a screen's kept rows
 instead, whose floor this machine reproduces.
+A change to the frames the base encoder pre-trains on (``ingest.*``) is screened with ``--ingest``:
+the screen ingests them into its own folder first (the checkout's ``data/clips`` stays as it is)::
+
+    python scripts/screen_encoder.py mix "ingest.sources=[{source: synthetic, share: 0.5}, {source: sim_play, share: 0.5}]" --ingest
+
 A kept screen takes more seeds with ``--extend`` and ``seeds=[...]``, one of them a kept seed: the
 check that this machine rolls out the same there (evaluate then runs ``--no-cache``, so the repeated
 seed is rolled out again, not read from the rollout cache)::
@@ -91,6 +96,10 @@ def main() -> None:
     parser.add_argument("--unpaired", action="store_true",
                         help="also roll out the checkout's models/base as base and keep the screen's rows alone "
                              "(on another CPU than the study's: its floor cannot match)")
+    parser.add_argument("--ingest", action="store_true",
+                        help="the change is to the frames the base encoder pre-trains on (ingest.* overrides, e.g. "
+                             "a mix with sim_play): ingest them with the screen's params into its own folder and "
+                             "pre-train there instead of on the checkout's data/clips")
     parser.add_argument("--extend", action="store_true",
                         help="add this run's seeds to the kept screen of this name (e.g. seeds=[4,5,6] after a screen "
                              "of seeds 0-4: a repeated seed must roll out the same)")
@@ -114,7 +123,12 @@ def main() -> None:
         if not ((encoder / "encoder.safetensors").exists() and built_from.exists()
                 and built_from.read_text() == path.read_text()):
             built_from.unlink(missing_ok=True)
-            run(*cli, "base-encoder", "--params", str(path), "--out", str(encoder), "--plots", str(work / "mae"))
+            clips = Path("data/clips")
+            if args.ingest:
+                clips = work / "clips"
+                run(*cli, "ingest", "--params", str(path), "--out", str(clips))
+            run(*cli, "base-encoder", "--params", str(path), "--clips", str(clips), "--out", str(encoder),
+                "--plots", str(work / "mae"))
             built_from.write_text(path.read_text())
         # paired: the screened encoder's rows are its base rows (keep_screen renames them NAME)
         encoders = {args.name: encoder, "base": default} if args.unpaired else {"base": encoder}

@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from hrp_pipeline.config import Params
+from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.sim.config import SimConfig
 from stages.cli import app
 from tests.conftest import REPO
@@ -158,6 +159,9 @@ def test_a_screen_takes_the_study_seeds_and_episodes_the_image_tasks_and_its_ove
     with_random = screen_encoder.screen_params(params, study, ["encoder.pool=grid2kp"], with_random=True)
     assert with_random["sim"]["references"] == ["proprio", "random"] and with_random["encoder"]["pool"] == "grid2kp"
     assert SimConfig.from_params(Params.of(with_random)).references == ("proprio", "random")
+    mix = screen_encoder.screen_params(  # a change to the base encoder's frames (--ingest): a list of mappings
+        params, study, ["ingest.sources=[{source: synthetic, share: 0.5}, {source: sim_play, share: 0.5}]"])
+    assert IngestConfig.from_params(Params.of(mix)).source_names == ("synthetic", "sim_play")
     for bad, message in (("encoder.mae.stepz=1", "no such key"), ("encoder.mae", "expected KEY=VALUE"),
                          ("encoderx.mae.steps=1", "no section 'encoderx'")):
         with pytest.raises(SystemExit, match=message):
