@@ -106,6 +106,9 @@ def main() -> None:
     args = parser.parse_args()
     if "-" in args.name:
         raise SystemExit(f"error: {args.name!r}: a row name may not contain '-'")
+    if not args.ingest and any(text.startswith("ingest.") for text in args.overrides):
+        raise SystemExit("error: ingest.* overrides change the frames the base encoder pre-trains on, which a screen "
+                         "reads from data/clips unless --ingest makes them: add --ingest")
     study = yaml.safe_load((args.study / "params.yaml").read_text())
     params = screen_params(yaml.safe_load(Path("params.yaml").read_text()), study, args.overrides, args.with_random)
     work = Path(".cache/screens") / args.name
