@@ -166,3 +166,9 @@ def test_a_screen_takes_the_study_seeds_and_episodes_the_image_tasks_and_its_ove
                          ("encoderx.mae.steps=1", "no section 'encoderx'")):
         with pytest.raises(SystemExit, match=message):
             screen_encoder.screen_params(params, study, [bad])
+
+
+def test_a_screen_refuses_ingest_overrides_it_would_ignore(monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["screen_encoder.py", "mix", "ingest.mix_clips=8"])
+    with pytest.raises(SystemExit, match="add --ingest"):
+        screen_encoder.main()
