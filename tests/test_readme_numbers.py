@@ -50,6 +50,8 @@ SCREENS = {  # a README sentence on a kept screen (however the README wraps it) 
     "only +0.03 over `grid2` base (p = 0.31)": ("kp", "kp", "base"),
     "+0.07 over no image (p = 0.088)": ("kp", "kp", "proprio"),
     "did not help base (-0.03, p = 0.73": ("copies4", "copies4", "base"),
+    "0.13 against base's 0.24, -0.11 (-0.26 to +0.03, p = 0.20)": ("mix", "mix", "base"),
+    "0.13 against 0.15 for random-init, -0.02 (-0.11 to +0.07, p = 0.82": ("mix", "mix", "random"),
 }
 
 
