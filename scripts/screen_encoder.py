@@ -45,6 +45,7 @@ from pathlib import Path
 
 import yaml
 
+from hrp_pipeline.contract import CLIPS_DIR  # the ingest output the stages read by default
 from hrp_pipeline.evaluation import IMAGE_TASKS  # the tasks a blind policy cannot solve: where an encoder can show
 PRECISION_KEYS = (("encoder", "bf16"), ("pretrain", "bf16"), ("policy", "bf16"), ("policy", "embed_bf16"))
 
@@ -126,9 +127,8 @@ def main() -> None:
         if not ((encoder / "encoder.safetensors").exists() and built_from.exists()
                 and built_from.read_text() == path.read_text()):
             built_from.unlink(missing_ok=True)
-            clips = Path("data/clips")
+            clips = work / "clips" if args.ingest else CLIPS_DIR
             if args.ingest:
-                clips = work / "clips"
                 run(*cli, "ingest", "--params", str(path), "--out", str(clips))
             run(*cli, "base-encoder", "--params", str(path), "--clips", str(clips), "--out", str(encoder),
                 "--plots", str(work / "mae"))
