@@ -8,6 +8,7 @@ section hrp_pipeline/sim/metaworld_env.py.
 
 from __future__ import annotations
 
+import copy
 import gc
 import math
 import os
@@ -239,8 +240,19 @@ class SimEnv:
             self._env.seed(int(seed))
         state, _ = self._env.reset()
         self._steps = 0
-        self._rotate = needs_rotation(self._env.data, self.camera_id)
-        return self._observation(state)
+        # MetaWorld's reset moves some bodies by editing the model after its last forward pass
+        # (assembly's peg and drawer-open's drawer: `model.body_pos`), so until the first step
+        # the env's data still puts them where they were: the first frame is drawn from a
+        # forwarded copy (docs/design.md). The env's own data stays as MetaWorld left it, so
+        # the physics, the state and every later frame are the same, bit for bit.
+        view = self._forwarded_copy() if self.renders else self._env.data
+        self._rotate = needs_rotation(view, self.camera_id)
+        return self._observation(state, view)
+
+    def _forwarded_copy(self) -> mujoco.MjData:
+        view = copy.copy(self._env.data)  # MjData's copy duplicates its buffers
+        mujoco.mj_forward(self._env.model, view)
+        return view
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         """Apply ``action`` (4 values in [-1, 1]); returns ``(obs, reward, success, truncated, info)``."""
@@ -256,9 +268,12 @@ class SimEnv:
 
     def render(self) -> np.ndarray:
         """The current frame from the env's camera: (S, S, 3) uint8 RGB, upright, never blank."""
+        return self._render(self._env.data)
+
+    def _render(self, data: mujoco.MjData) -> np.ndarray:
         if self._renderer is None:
             raise RuntimeError("render() after close()" if self.renders else "this env was made with render=False")
-        model, data = self._env.model, self._env.data
+        model = self._env.model
         # The meshes outside the view sit out this frame (the same pixels, drawn faster).
         hidden = outside_view(model, data, self.camera_id) if self.culls else np.zeros(model.ngeom, dtype=bool)
         groups = model.geom_group[hidden].copy()
@@ -272,9 +287,9 @@ class SimEnv:
             frame = np.ascontiguousarray(frame[::-1, ::-1])
         return assert_not_blank(frame, f"{self.task} frame from camera {self.camera!r}")
 
-    def _observation(self, state: np.ndarray) -> dict[str, np.ndarray]:
+    def _observation(self, state: np.ndarray, view: mujoco.MjData | None = None) -> dict[str, np.ndarray]:
         state = np.array(state, dtype=np.float64)
-        obs = {"image": self.render()} if self.renders else {}
+        obs = {"image": self._render(self._env.data if view is None else view)} if self.renders else {}
         return {**obs, "proprio": state[:PROPRIO_DIM].astype(np.float32), "state": state}
 
     # -- clean-up ----------------------------------------------------------------------------

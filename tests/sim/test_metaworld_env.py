@@ -93,6 +93,29 @@ def test_reset_seed_fixes_the_task(env):
     assert not np.allclose(first[-3:], other[-3:])  # another goal position
 
 
+
+@pytest.mark.render
+@pytest.mark.parametrize("task", ["assembly-v3", "drawer-open-v3"])
+def test_the_first_frame_shows_the_episode_as_it_starts(task):
+    """MetaWorld's reset moves the peg / the drawer by editing the model after its last forward
+    pass. The reset frame must show the scene a forward pass gives for the model and state as
+    they are (not where the data still puts those bodies), and drawing it that way must leave the
+    physics alone: the same states as an env that renders nothing."""
+    with make_env(task, seed=0, image_size=64) as sim:
+        first = sim.reset(seed=5)
+        stepped = [sim.step(np.full(4, 0.3, np.float32))[0]["state"] for _ in range(20)]
+        sim.reset(seed=5)
+        model, data = sim.mw_env.model, sim.mw_env.data
+        mujoco.mj_forward(model, data)
+        forwarded = sim.render()
+    with make_env(task, seed=0, render=False) as blind:
+        blind_first = blind.reset(seed=5)
+        blind_stepped = [blind.step(np.full(4, 0.3, np.float32))[0]["state"] for _ in range(20)]
+    np.testing.assert_array_equal(first["image"], forwarded)
+    np.testing.assert_array_equal(first["state"], blind_first["state"])
+    np.testing.assert_array_equal(np.array(stepped), np.array(blind_stepped))
+    gc.collect()
+
 def _magenta_centroid(sim, size: int, world_pos) -> tuple[np.ndarray, np.ndarray]:
     """Move assembly's peg to ``world_pos``, paint it magenta, render; return the rendered
     centroid (row, col) and the pinhole projection of the peg's position, both in pixels.
