@@ -79,3 +79,38 @@ def test_probe_stage_on_real_demos(write_params, tmp_path):
         # The hand moves in every demo: a score exists, at most 1 (held-out episodes can score below 0).
         assert row[task]["hand"] is not None and row[task]["hand"] <= 1
     assert "probe R^2" in result.output and "hand" in result.output
+
+
+@pytest.mark.render
+@pytest.mark.slow
+def test_probe_on_many_starts_script(write_params, tmp_path):
+    """scripts/probe_starts.py: the probe's fit on start frames of many starts, for each number of
+    starts, for the given encoders and the random-init control; too few starts are refused."""
+    import subprocess
+    import sys
+
+    import yaml
+
+    from hrp_pipeline.encoders.checkpoints import save_native
+    from hrp_pipeline.encoders.vit import VisionTransformer
+
+    from .helpers import REPO
+
+    task = "button-press-topdown-v3"  # the button (object and goal) moves from start to start
+    torch.manual_seed(0)
+    save_native(VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32), tmp_path / "tiny")
+    sim = {**yaml.safe_load((REPO / "params.yaml").read_text())["sim"], "tasks": [task], "image_size": 32}
+    params = write_params(sim=sim, probe={"folds": 3, "alphas": [1.0, 100.0]})
+    script = [sys.executable, str(REPO / "scripts" / "probe_starts.py"), "--params", str(params),
+              "--encoder", f"tiny={tmp_path / 'tiny'}", "--out", str(tmp_path / "starts.json")]
+    done = subprocess.run([*script, "--starts", "6,12"], capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    table = json.loads((tmp_path / "starts.json").read_text())
+    assert set(table["by_starts"]) == {"6", "12"} and table["tasks"] == [task]
+    for rows in table["by_starts"].values():
+        assert set(rows) == {"tiny", "random"}
+        scores = rows["tiny"][task]
+        assert scores["goal"] is not None and scores["goal"] <= 1
+    assert "start frames of 12 starts per task" in done.stdout
+    refused = subprocess.run([*script, "--starts", "2"], capture_output=True, text=True, cwd=tmp_path)
+    assert refused.returncode != 0 and "at least 3 starts" in refused.stderr
