@@ -101,17 +101,24 @@ def test_the_first_frame_shows_the_episode_as_it_starts(task):
     pass. The reset frame must show the scene a forward pass gives for the model and state as
     they are (not where the data still puts those bodies), and drawing it that way must leave the
     physics alone: the same states as an env that renders nothing."""
-    with make_env(task, seed=0, image_size=64) as sim:
+    with make_env(task, seed=0, image_size=64, cull=False) as sim:
         first = sim.reset(seed=5)
+        again = sim.render()
         stepped = [sim.step(np.full(4, 0.3, np.float32))[0]["state"] for _ in range(20)]
         sim.reset(seed=5)
         model, data = sim.mw_env.model, sim.mw_env.data
-        mujoco.mj_forward(model, data)
-        forwarded = sim.render()
+        mujoco.mj_forward(model, data)  # what the env's data shows once forwarded, drawn by a renderer of our own
+        renderer = mujoco.Renderer(model, 64, 64)
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        renderer.update_scene(data, camera=sim.camera_id)
+        forwarded = renderer.render()
+        renderer.close()
     with make_env(task, seed=0, render=False) as blind:
         blind_first = blind.reset(seed=5)
         blind_stepped = [blind.step(np.full(4, 0.3, np.float32))[0]["state"] for _ in range(20)]
     np.testing.assert_array_equal(first["image"], forwarded)
+    np.testing.assert_array_equal(again, forwarded)  # render() before the first step draws the same
     np.testing.assert_array_equal(first["state"], blind_first["state"])
     np.testing.assert_array_equal(np.array(stepped), np.array(blind_stepped))
     gc.collect()
