@@ -183,7 +183,6 @@ class SimEnv:
         self._renderer: mujoco.Renderer | None = None
         self._rotate = False
         self._steps = 0
-        self._reset_view: mujoco.MjData | None = None  # what frames show between reset and the first step
         try:
             self._make_goal_observable(seed)
             if self.renders:
@@ -243,15 +242,12 @@ class SimEnv:
         self._steps = 0
         # MetaWorld's reset moves some bodies by editing the model after its last forward pass
         # (assembly's peg and drawer-open's drawer: `model.body_pos`), so until the first step
-        # the env's data still puts them where they were: frames before it are drawn from a
+        # the env's data still puts them where they were: the first frame is drawn from a
         # forwarded copy (docs/design.md). The env's own data stays as MetaWorld left it, so
         # the physics, the state and every later frame are the same, bit for bit.
-        self._reset_view = self._forwarded_copy() if self.renders else None
-        self._rotate = needs_rotation(self._frame_data(), self.camera_id)
-        return self._observation(state)
-
-    def _frame_data(self) -> mujoco.MjData:
-        return self._env.data if self._reset_view is None else self._reset_view
+        view = self._forwarded_copy() if self.renders else self._env.data
+        self._rotate = needs_rotation(view, self.camera_id)
+        return self._observation(state, view)
 
     def _forwarded_copy(self) -> mujoco.MjData:
         view = copy.copy(self._env.data)  # MjData's copy duplicates its buffers
@@ -266,16 +262,18 @@ class SimEnv:
         if action.shape != (self.action_dim,):
             raise ValueError(f"action must have shape ({self.action_dim},), got {action.shape}")
         state, reward, _, _, info = self._env.step(action)
-        self._reset_view = None
         self._steps += 1
         truncated = self._steps >= self.max_episode_steps
         return self._observation(state), float(reward), bool(info["success"]), truncated, info
 
     def render(self) -> np.ndarray:
         """The current frame from the env's camera: (S, S, 3) uint8 RGB, upright, never blank."""
+        return self._render(self._env.data)
+
+    def _render(self, data: mujoco.MjData) -> np.ndarray:
         if self._renderer is None:
             raise RuntimeError("render() after close()" if self.renders else "this env was made with render=False")
-        model, data = self._env.model, self._frame_data()
+        model = self._env.model
         # The meshes outside the view sit out this frame (the same pixels, drawn faster).
         hidden = outside_view(model, data, self.camera_id) if self.culls else np.zeros(model.ngeom, dtype=bool)
         groups = model.geom_group[hidden].copy()
@@ -289,9 +287,9 @@ class SimEnv:
             frame = np.ascontiguousarray(frame[::-1, ::-1])
         return assert_not_blank(frame, f"{self.task} frame from camera {self.camera!r}")
 
-    def _observation(self, state: np.ndarray) -> dict[str, np.ndarray]:
+    def _observation(self, state: np.ndarray, view: mujoco.MjData | None = None) -> dict[str, np.ndarray]:
         state = np.array(state, dtype=np.float64)
-        obs = {"image": self.render()} if self.renders else {}
+        obs = {"image": self._render(self._env.data if view is None else view)} if self.renders else {}
         return {**obs, "proprio": state[:PROPRIO_DIM].astype(np.float32), "state": state}
 
     # -- clean-up ----------------------------------------------------------------------------
@@ -299,7 +297,6 @@ class SimEnv:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-        self._reset_view = None
 
     def close(self) -> None:
         """Free the renderer and the env. Drop your references and ``gc.collect()`` afterwards."""

@@ -103,7 +103,6 @@ def test_the_first_frame_shows_the_episode_as_it_starts(task):
     physics alone: the same states as an env that renders nothing."""
     with make_env(task, seed=0, image_size=64, cull=False) as sim:
         first = sim.reset(seed=5)
-        again = sim.render()
         stepped = [sim.step(np.full(4, 0.3, np.float32))[0]["state"] for _ in range(20)]
         sim.reset(seed=5)
         model, data = sim.mw_env.model, sim.mw_env.data
@@ -118,7 +117,6 @@ def test_the_first_frame_shows_the_episode_as_it_starts(task):
         blind_first = blind.reset(seed=5)
         blind_stepped = [blind.step(np.full(4, 0.3, np.float32))[0]["state"] for _ in range(20)]
     np.testing.assert_array_equal(first["image"], forwarded)
-    np.testing.assert_array_equal(again, forwarded)  # render() before the first step draws the same
     np.testing.assert_array_equal(first["state"], blind_first["state"])
     np.testing.assert_array_equal(np.array(stepped), np.array(blind_stepped))
     gc.collect()
