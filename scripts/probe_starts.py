@@ -40,7 +40,7 @@ from hrp_pipeline.sim.state import probe_targets
 START_STREAM = 7  # the starts' seeds: np.random.default_rng(START_STREAM), apart from demos' and evaluation's
 
 
-def first_frames(task: str, n: int, image_size: int, camera: str) -> tuple[np.ndarray, np.ndarray]:
+def start_frames(task: str, n: int, image_size: int, camera: str) -> tuple[np.ndarray, np.ndarray]:
     """``(n, S, S, 3)`` frames and ``(n, 39)`` states of ``n`` starts of ``task``, each after one
     step of zero action."""
     seeds = np.random.default_rng(START_STREAM).integers(0, 2**31 - 1, size=n)
@@ -75,12 +75,14 @@ def main() -> None:
         name, eq, path = pair.partition("=")
         if not eq or not (Path(path) / "encoder.safetensors").exists():
             raise SystemExit(f"error: --encoder {pair!r}: expected NAME=DIR of a native encoder (run `make run`)")
+        if name == "random":
+            raise SystemExit("error: --encoder random=...: the name 'random' is the random-init control's")
         encoders[name] = load_encoder(Path(path), "native")
     encoders["random"] = random_encoder_like(next(iter(encoders.values())),
                                              RANDOM_PROBE_SEED + RANDOM_ENCODER_SEED_OFFSET)
     bf16 = resolve_bf16(params["policy"]["embed_bf16"])
     sim, tasks = params["sim"], list(params["sim"]["tasks"])
-    frames = {task: first_frames(task, counts[-1], sim["image_size"], sim["camera"]) for task in tasks}
+    frames = {task: start_frames(task, counts[-1], sim["image_size"], sim["camera"]) for task in tasks}
     print(f"probe_starts: {counts[-1]} start frames per task rendered", flush=True)
     tables = {str(n): {} for n in counts}
     for name, encoder in encoders.items():
