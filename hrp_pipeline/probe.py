@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, ClassVar
+from typing import Annotated, Callable, ClassVar
 
 import numpy as np
 
@@ -125,6 +125,28 @@ def _mean_row(rows: list[dict[str, float | None]]) -> dict[str, float | None]:
     return out
 
 
+def embedders(encoders: dict[str, Path], embed_bf16: bool) -> dict[str, Callable[[np.ndarray], np.ndarray]]:
+    """``name -> embed`` for every native encoder dir of ``encoders`` and the ``random`` control of
+    the first one's architecture: ``embed`` maps ``(N, S, S, 3)`` uint8 frames to ``(N, D)`` as the
+    frozen-mode policy embeds them (``embed_bf16``: bfloat16 weights, as resolved)."""
+    from hrp_pipeline.encoders.checkpoints import load_encoder
+    from hrp_pipeline.policy.policy import BCPolicy
+    from hrp_pipeline.policy.train import RANDOM_ENCODER_SEED_OFFSET, embed_demos, random_encoder_like
+
+    loaded = {name: load_encoder(Path(path), "native") for name, path in encoders.items()}
+    first = next(iter(loaded.values()))
+    loaded["random"] = random_encoder_like(first, RANDOM_PROBE_SEED + RANDOM_ENCODER_SEED_OFFSET)
+    out = {}
+    for name, encoder in loaded.items():
+        policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=embed_bf16)
+
+        def embed(images: np.ndarray, policy=policy) -> np.ndarray:
+            return embed_demos(policy, images).numpy()
+
+        out[name] = embed
+    return out
+
+
 def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, tasks: list[str], out_path: Path,
               embed_bf16: bool | str = "auto") -> dict:
     """Probe every encoder (``name -> native encoder dir``; plus the ``random`` control of the
@@ -133,26 +155,16 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
     from tqdm import tqdm
 
     from hrp_pipeline import atomic, zarr_stores
-    from hrp_pipeline.encoders.checkpoints import load_encoder
-    from hrp_pipeline.policy.policy import BCPolicy
-    from hrp_pipeline.policy.train import RANDOM_ENCODER_SEED_OFFSET, embed_demos, random_encoder_like
     from hrp_pipeline.precision import announce, resolve_bf16
 
     bf16 = resolve_bf16(embed_bf16)
     announce("probe: embedding", bf16)
-    loaded = {name: load_encoder(Path(path), "native") for name, path in encoders.items()}
+    embeds = embedders(encoders, bf16)
     for task in tasks:  # every task's demos are there and readable, before the first embedding
         zarr_stores.open_demos(zarr_stores.demos_path(demos_dir, task))
-    first = next(iter(loaded.values()))
-    loaded["random"] = random_encoder_like(first, RANDOM_PROBE_SEED + RANDOM_ENCODER_SEED_OFFSET)
     table: dict[str, dict] = {}
-    with tqdm(total=len(loaded) * len(tasks), desc="probe: ridge read-outs", unit="task") as bar:
-        for name, encoder in loaded.items():
-            policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
-
-            def embed(images: np.ndarray, policy=policy) -> np.ndarray:
-                return embed_demos(policy, images).numpy()
-
+    with tqdm(total=len(embeds) * len(tasks), desc="probe: ridge read-outs", unit="task") as bar:
+        for name, embed in embeds.items():
             table[name] = {}
             for task in tasks:
                 table[name][task] = probe_task(embed, zarr_stores.demos_path(demos_dir, task), config)

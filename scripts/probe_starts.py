@@ -25,17 +25,17 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 import hrp_pipeline  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from hrp_pipeline import atomic
-from hrp_pipeline.encoders.checkpoints import load_encoder
-from hrp_pipeline.policy.policy import BCPolicy
-from hrp_pipeline.policy.train import RANDOM_ENCODER_SEED_OFFSET, embed_demos, random_encoder_like
+from hrp_pipeline.config import ConfigError
+from hrp_pipeline.policy.train import PolicyConfig
 from hrp_pipeline.precision import resolve_bf16
-from hrp_pipeline.probe import RANDOM_PROBE_SEED, ProbeConfig, _mean_row, cross_validated_r2, format_probe
+from hrp_pipeline.probe import ProbeConfig, _mean_row, cross_validated_r2, embedders, format_probe
+from hrp_pipeline.sim.config import SimConfig
 from hrp_pipeline.sim.metaworld_env import make_env
 from hrp_pipeline.sim.state import probe_targets
+from stages.common import encoder_options, stage_params
 
 START_STREAM = 7  # the starts' seeds: np.random.default_rng(START_STREAM), apart from demos' and evaluation's
 
@@ -64,40 +64,38 @@ def main() -> None:
     parser.add_argument("--starts", default="10,200", help="numbers of starts per task, comma-separated")
     parser.add_argument("--out", type=Path, required=True, help="the JSON table")
     args = parser.parse_args()
-    params = yaml.safe_load(args.params.read_text())
-    config = ProbeConfig(folds=params["probe"]["folds"], alphas=tuple(params["probe"]["alphas"]))
+    try:  # params read and checked as the probe stage reads them
+        values = stage_params(args.params)
+        config, sim = ProbeConfig.from_params(values), SimConfig.from_params(values)
+        encoders = encoder_options(args.encoder or ["base=models/base", "hrp=models/hrp"])
+    except ConfigError as err:
+        raise SystemExit(f"error: {err}") from err
     counts = sorted({int(n) for n in args.starts.split(",")})
     if counts[0] < config.folds:
         raise SystemExit(f"error: --starts: at least {config.folds} starts (probe.folds) per task, got {counts[0]}")
-    pairs = args.encoder or ["base=models/base", "hrp=models/hrp"]
-    encoders = {}
-    for pair in pairs:
-        name, eq, path = pair.partition("=")
-        if not eq or not (Path(path) / "encoder.safetensors").exists():
-            raise SystemExit(f"error: --encoder {pair!r}: expected NAME=DIR of a native encoder (run `make run`)")
+    for name, path in encoders.items():
+        if not (path / "encoder.safetensors").exists():
+            raise SystemExit(f"error: --encoder {name}={path}: expected NAME=DIR of a native encoder (run `make run`)")
         if name == "random":
             raise SystemExit("error: --encoder random=...: the name 'random' is the random-init control's")
-        encoders[name] = load_encoder(Path(path), "native")
-    encoders["random"] = random_encoder_like(next(iter(encoders.values())),
-                                             RANDOM_PROBE_SEED + RANDOM_ENCODER_SEED_OFFSET)
-    bf16 = resolve_bf16(params["policy"]["embed_bf16"])
-    sim, tasks = params["sim"], list(params["sim"]["tasks"])
-    frames = {task: start_frames(task, counts[-1], sim["image_size"], sim["camera"]) for task in tasks}
+    bf16 = resolve_bf16(PolicyConfig.from_params(values).embed_bf16)
+    tasks = list(sim.tasks)
+    frames = {task: start_frames(task, counts[-1], sim.image_size, sim.camera) for task in tasks}
     print(f"probe_starts: {counts[-1]} start frames per task rendered", flush=True)
     tables = {str(n): {} for n in counts}
-    for name, encoder in encoders.items():
-        policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
+    for name, embed in embedders(encoders, bf16).items():
         for task in tasks:
             images, states = frames[task]
-            features = embed_demos(policy, images).numpy()
+            features = embed(images)
             for n in counts:
                 scores = cross_validated_r2(features[:n], probe_targets(states[:n]), np.arange(n), config)
                 tables[str(n)].setdefault(name, {})[task] = scores
         for n in counts:
             tables[str(n)][name]["average"] = _mean_row([tables[str(n)][name][t] for t in tasks])
         print(f"probe_starts: {name} done", flush=True)
+    named = [f"{name}={path}" for name, path in encoders.items()]
     atomic.write_json(args.out, {"by_starts": tables, "start_stream": START_STREAM, "tasks": tasks,
-                                 "encoders": pairs, "embed_bf16": bool(bf16)})
+                                 "encoders": named, "embed_bf16": bool(bf16)})
     for n in counts:
         print(f"\nstart frames of {n} starts per task (after one still step):")
         print(format_probe(tables[str(n)], tasks))

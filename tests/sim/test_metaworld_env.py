@@ -93,7 +93,6 @@ def test_reset_seed_fixes_the_task(env):
     assert not np.allclose(first[-3:], other[-3:])  # another goal position
 
 
-
 @pytest.mark.render
 @pytest.mark.parametrize("task", ["assembly-v3", "drawer-open-v3"])
 def test_the_first_frame_shows_the_episode_as_it_starts(task):
@@ -120,6 +119,7 @@ def test_the_first_frame_shows_the_episode_as_it_starts(task):
     np.testing.assert_array_equal(first["state"], blind_first["state"])
     np.testing.assert_array_equal(np.array(stepped), np.array(blind_stepped))
     gc.collect()
+
 
 def _magenta_centroid(sim, size: int, world_pos) -> tuple[np.ndarray, np.ndarray]:
     """Move assembly's peg to ``world_pos``, paint it magenta, render; return the rendered
