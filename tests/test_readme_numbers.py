@@ -52,6 +52,7 @@ SCREENS = {  # a README sentence on a kept screen (however the README wraps it) 
     "did not help base (-0.03, p = 0.73": ("copies4", "copies4", "base"),
     "0.13 against base's 0.24, -0.11 (-0.26 to +0.03, p = 0.20)": ("mix", "mix", "base"),
     "0.13 against 0.15 for random-init, -0.02 (-0.11 to +0.07, p = 0.82": ("mix", "mix", "random"),
+    "base read 0.33 against 0.28 for random-init, +0.05 (-0.06 to +0.15, p = 0.45": ("steps5k", "base", "random"),
 }
 
 
