@@ -76,6 +76,8 @@ def main() -> None:
     for name, path in encoders.items():
         if not (path / "encoder.safetensors").exists():
             raise SystemExit(f"error: --encoder {name}={path}: expected NAME=DIR of a native encoder (run `make run`)")
+        if name == "random":
+            raise SystemExit("error: --encoder random=...: the name 'random' is the random-init control's")
     bf16 = resolve_bf16(PolicyConfig.from_params(values).embed_bf16)
     tasks = list(sim.tasks)
     frames = {task: start_frames(task, counts[-1], sim.image_size, sim.camera) for task in tasks}

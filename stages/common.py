@@ -68,11 +68,7 @@ def one_line_errors(command: Callable) -> Callable:
 
 
 def encoder_options(items: list[str]) -> dict[str, Path]:
-    """``--encoder name=path`` options as {name: path}; a malformed or repeated name, or the name of a
-    reference row (``proprio``, ``random``, ``pose``: evaluate's references and the probe's control,
-    which would otherwise replace the user's encoder in the tables), is a ConfigError."""
-    from hrp_pipeline.policy.train import REFERENCES
-
+    """``--encoder name=path`` options as {name: path}; a malformed or repeated name is a ConfigError."""
     out: dict[str, Path] = {}
     for item in items:
         name, sep, path = item.partition("=")
@@ -80,9 +76,6 @@ def encoder_options(items: list[str]) -> dict[str, Path]:
             raise ConfigError(f"--encoder {item!r}: expected name=path, e.g. base=models/base")
         if name in out:
             raise ConfigError(f"--encoder {name!r} is given twice")
-        if name in REFERENCES:
-            raise ConfigError(f"--encoder {item!r}: {name!r} names a reference row ({', '.join(REFERENCES)}); "
-                              "give the encoder another name")
         out[name] = Path(path)
     return out
 
