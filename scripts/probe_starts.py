@@ -32,7 +32,7 @@ from hrp_pipeline.config import ConfigError
 from hrp_pipeline.policy.train import PolicyConfig
 from hrp_pipeline.precision import resolve_bf16
 from hrp_pipeline.probe import ProbeConfig, _mean_row, cross_validated_r2, embedders, format_probe
-from hrp_pipeline.sim.config import SimConfig
+from hrp_pipeline.sim.config import REFERENCES, SimConfig
 from hrp_pipeline.sim.metaworld_env import make_env
 from hrp_pipeline.sim.state import probe_targets
 from stages.common import encoder_options, stage_params
@@ -67,7 +67,7 @@ def main() -> None:
     try:  # params read and checked as the probe stage reads them
         values = stage_params(args.params)
         config, sim = ProbeConfig.from_params(values), SimConfig.from_params(values)
-        encoders = encoder_options(args.encoder or ["base=models/base", "hrp=models/hrp"])
+        encoders = encoder_options(args.encoder or ["base=models/base", "hrp=models/hrp"], reserved=REFERENCES)
     except ConfigError as err:
         raise SystemExit(f"error: {err}") from err
     counts = sorted({int(n) for n in args.starts.split(",")})
@@ -76,8 +76,6 @@ def main() -> None:
     for name, path in encoders.items():
         if not (path / "encoder.safetensors").exists():
             raise SystemExit(f"error: --encoder {name}={path}: expected NAME=DIR of a native encoder (run `make run`)")
-        if name == "random":
-            raise SystemExit("error: --encoder random=...: the name 'random' is the random-init control's")
     bf16 = resolve_bf16(PolicyConfig.from_params(values).embed_bf16)
     tasks = list(sim.tasks)
     frames = {task: start_frames(task, counts[-1], sim.image_size, sim.camera) for task in tasks}

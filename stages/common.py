@@ -67,8 +67,10 @@ def one_line_errors(command: Callable) -> Callable:
     return wrapper
 
 
-def encoder_options(items: list[str]) -> dict[str, Path]:
-    """``--encoder name=path`` options as {name: path}; a malformed or repeated name is a ConfigError."""
+def encoder_options(items: list[str], reserved: tuple[str, ...] = ()) -> dict[str, Path]:
+    """``--encoder name=path`` options as {name: path}; a malformed or repeated name, or one of
+    ``reserved`` (the rows the command adds itself, e.g. evaluate's references, which would
+    otherwise replace the user's encoder in its tables), is a ConfigError."""
     out: dict[str, Path] = {}
     for item in items:
         name, sep, path = item.partition("=")
@@ -76,6 +78,9 @@ def encoder_options(items: list[str]) -> dict[str, Path]:
             raise ConfigError(f"--encoder {item!r}: expected name=path, e.g. base=models/base")
         if name in out:
             raise ConfigError(f"--encoder {name!r} is given twice")
+        if name in reserved:
+            raise ConfigError(f"--encoder {item!r}: {name!r} names a reference row ({', '.join(reserved)}); "
+                              "give the encoder another name")
         out[name] = Path(path)
     return out
 

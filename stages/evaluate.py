@@ -31,14 +31,14 @@ def main(
     sim.eval_episodes times at fixed starts; print the table and the paired HRP-minus-base test."""
     from hrp_pipeline.evaluation import format_paired, format_table, run_evaluate
     from hrp_pipeline.rollouts import RolloutCache
-    from hrp_pipeline.sim.config import SimConfig
+    from hrp_pipeline.sim.config import REFERENCES, SimConfig
 
     from hrp_pipeline.checkpoint_files import CheckpointError
 
     with user_errors(CheckpointError):
         values = stage_params(params)
         config, seeds = SimConfig.from_params(values), values.top.seeds
-        encoders = encoder_options(encoder)
+        encoders = encoder_options(encoder, reserved=REFERENCES)
         kept = None if no_cache else RolloutCache(cache)
         table, pairs = run_evaluate(config, seeds, encoders, policies, metrics,
                                     plot_rows, chart, gifs, paired, cache=kept)

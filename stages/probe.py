@@ -24,12 +24,12 @@ def main(
     from hrp_pipeline.checkpoint_files import CheckpointError
     from hrp_pipeline.policy.train import PolicyConfig
     from hrp_pipeline.probe import ProbeConfig, format_probe, run_probe
-    from hrp_pipeline.sim.config import SimConfig
+    from hrp_pipeline.sim.config import REFERENCES, SimConfig
 
     with user_errors(CheckpointError):
         values = stage_params(params)
         config, tasks = ProbeConfig.from_params(values), list(SimConfig.from_params(values).tasks)
-        encoders = encoder_options(encoder)
+        encoders = encoder_options(encoder, reserved=REFERENCES)  # as evaluate: one list serves both
         table = run_probe(config, encoders, demos, tasks, metrics, PolicyConfig.from_params(values).embed_bf16)
     typer.echo("How well a linear read-out of the embedding finds each position (R^2 on held-out episodes):")
     typer.echo(format_probe(table, tasks))

@@ -136,6 +136,10 @@ def test_bad_command_options_are_one_line_before_work(tmp_path):
     params = REPO / "params.yaml"
     line = one_line(_invoke("evaluate", "--params", params, "--encoder", "base", "--metrics", tmp_path / "m.json"))
     assert "--encoder 'base': expected name=path" in line
+    for stage in ("evaluate", "probe"):  # a reference row's name would replace the user's encoder in the tables
+        line = one_line(_invoke(stage, "--params", params, "--encoder", f"random={tmp_path}",
+                                "--metrics", tmp_path / "m.json"))
+        assert "--encoder 'random=" in line and "'random' names a reference row (proprio, random, pose)" in line
     line = one_line(_invoke("train-policy", "--params", params, "--encoder", tmp_path, "--out", tmp_path / "out",
                             "--reference", "bogus"))
     assert "--reference must be one of proprio, random, pose, got 'bogus'" in line
