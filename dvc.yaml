@@ -25,6 +25,7 @@ stages:
       - hrp_pipeline/atomic.py
       - hrp_pipeline/zarr_stores.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/imports.py
     params:
       - threads
       - future_offset
@@ -43,6 +44,7 @@ stages:
       - hrp_pipeline/data.py
       - hrp_pipeline/parallel.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/imports.py
       - hrp_pipeline/__init__.py
       - hrp_pipeline/rendering.py
       - hrp_pipeline/shards.py
@@ -82,6 +84,7 @@ stages:
       - hrp_pipeline/detect/metrics.py
       - hrp_pipeline/detect/types.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/imports.py
       - hrp_pipeline/rendering.py
       - hrp_pipeline/shards.py
       - hrp_pipeline/per_clip.py
@@ -112,6 +115,7 @@ stages:
       - hrp_pipeline/precision.py
       - hrp_pipeline/images.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/imports.py
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/data.py
@@ -146,6 +150,7 @@ stages:
       - hrp_pipeline/images.py
       - hrp_pipeline/pretrain/dataset.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/imports.py
       - hrp_pipeline/contract.py
       - hrp_pipeline/config.py
       - hrp_pipeline/data.py
@@ -232,6 +237,7 @@ stages:
       - hrp_pipeline/zarr_stores.py
       - hrp_pipeline/checkpoint_files.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/imports.py
     params:
       - threads
       - policy
@@ -270,6 +276,7 @@ stages:
       - hrp_pipeline/zarr_stores.py
       - hrp_pipeline/checkpoint_files.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/imports.py
     params:
       - threads
       - policy
@@ -286,6 +293,7 @@ stages:
       - hrp_pipeline/evaluation.py
       - hrp_pipeline/rollouts.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/imports.py
       - hrp_pipeline/sim
       - hrp_pipeline/policy
       - hrp_pipeline/precision.py
@@ -362,6 +370,7 @@ stages:
       - hrp_pipeline/zarr_stores.py
       - hrp_pipeline/checkpoint_files.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/imports.py
     params:
       - threads
       - probe
@@ -387,6 +396,7 @@ stages:
       - hrp_pipeline/evaluation.py
       - hrp_pipeline/rollouts.py
       - hrp_pipeline/hashing.py
+      - hrp_pipeline/imports.py
       - hrp_pipeline/sim/paired.py
       - hrp_pipeline/sim/state.py
       - hrp_pipeline/viz.py

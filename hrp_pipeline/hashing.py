@@ -8,6 +8,8 @@ import hashlib
 import json
 from pathlib import Path
 
+from hrp_pipeline.imports import ROOT, import_closure, module_files
+
 
 @functools.lru_cache(maxsize=1024)
 def _sha256(path: str, size: int, mtime_ns: int) -> str:
@@ -45,16 +47,23 @@ def _files_digest(paths: list[Path], root: Path) -> str:
 
 
 @functools.lru_cache(maxsize=None)
-def code_fingerprint() -> str:
-    """What an outcome depends on besides its inputs: every source file of this package, the
-    versions of :data:`_LIBRARIES` and the CPU path torch takes (kernels differ in rounding)."""
+def code_fingerprint(module: str, root: Path = ROOT) -> str:
+    """What an outcome computed by ``module`` (a dotted name, e.g. ``__name__``) depends on
+    besides its inputs: the source of every project file importing it runs
+    (:func:`hrp_pipeline.imports.import_closure`, the measure dvc.yaml's deps are checked by, so
+    an edit elsewhere, e.g. to the labels or the report, keeps the entries), the versions of
+    :data:`_LIBRARIES` and the CPU path torch takes (kernels differ in rounding). Computed once
+    per process and ``module`` (the code a process has imported does not change)."""
     from importlib.metadata import version
 
     import torch
 
-    package = Path(__file__).resolve().parent
+    path = module.replace(".", "/") + ".py"
+    if path not in module_files(module, root):
+        raise ValueError(f"code_fingerprint: {module!r} is not a module file of the project")
+    sources = [root / f for f in import_closure(path, root)]
     libraries = {name: version(name) for name in _LIBRARIES}
-    return json_sha256({"source": _files_digest(list(package.rglob("*.py")), package), "libraries": libraries,
+    return json_sha256({"source": _files_digest(sources, root), "libraries": libraries,
                         "cpu": torch.backends.cpu.get_cpu_capability()})
 
 

@@ -7,8 +7,8 @@ reference rows, from the same starts), ``sim.eval_batch`` envs stepping together
 job of one policy overlaps short ones of another.
 
 :class:`RolloutCache` keeps each rollout's outcome under a key of everything it depends on (the
-policy's and its encoder's files, its start and the rollout params, the package's source and
-the libraries that step, render and compute), outside every DVC output (``.cache/rollouts``): an
+policy's and its encoder's files, its start and the rollout params, the source of the project
+files a rollout imports and the libraries that step, render and compute), outside every DVC output (``.cache/rollouts``): an
 experiment that changes only HRP (an ablation, the labels) re-runs ``evaluate``, but rolls out
 only HRP again, and one with more episodes or seeds rolls out only the starts no run had (the
 starts of a seed are a prefix of its longer lists). Outcomes do not depend on the batch or the
@@ -202,7 +202,7 @@ class RolloutCache:
     def keys(self, job: EvalJob, config: SimConfig) -> dict[int, str]:
         """The key of each of the job's rollouts, by its start (the job has one policy)."""
         ((name, policy, encoder),) = job.policies
-        payload = {"code": code_fingerprint(), "task": job.task, "seed": job.seed, "horizon": config.horizon,
+        payload = {"code": code_fingerprint(__name__), "task": job.task, "seed": job.seed, "horizon": config.horizon,
                    "image_size": config.image_size, "camera": config.camera, "policy": name,
                    "files": (folder_fingerprint(policy), folder_fingerprint(encoder) if encoder else "")}
         return {start: json_sha256({**payload, "start": int(start)}) for start in job.starts}

@@ -6,6 +6,8 @@ import ast
 import pytest
 import yaml
 
+from hrp_pipeline import imports
+from hrp_pipeline.hashing import code_fingerprint
 from tests.helpers import REPO as ROOT
 from tests.helpers import load_script
 
@@ -30,7 +32,7 @@ def test_a_removed_dep_is_named(stage, tmp_path):
     """Drop one code dep the stage's imports need: the check names the stage and the file."""
     config = yaml.safe_load((ROOT / "dvc.yaml").read_text())
     deps = config["stages"][stage]["deps"]
-    closure = stage_deps.import_closure(stage_deps.stage_module(config["stages"][stage]["cmd"]))
+    closure = imports.import_closure(stage_deps.stage_module(config["stages"][stage]["cmd"]))
     # the stage's own command module is always imported, and always a file dep
     own = stage_deps.stage_module(config["stages"][stage]["cmd"])
     assert own in deps and own in closure
@@ -51,7 +53,7 @@ def test_follows_imports_inside_functions_relative_imports_and_package_inits(tmp
     (pkg / "b.py").write_text("from hrp_pipeline import c\nthing = 1\n")
     (tmp_path / "hrp_pipeline" / "c.py").write_text("")
     (tmp_path / "hrp_pipeline" / "unused.py").write_text("")
-    assert stage_deps.import_closure("stages/go.py", tmp_path) == {
+    assert imports.import_closure("stages/go.py", tmp_path) == {
         "stages/go.py", "hrp_pipeline/__init__.py", "hrp_pipeline/sub/__init__.py", "hrp_pipeline/sub/a.py",
         "hrp_pipeline/sub/b.py", "hrp_pipeline/c.py",
     }
@@ -60,9 +62,36 @@ def test_follows_imports_inside_functions_relative_imports_and_package_inits(tmp
     assert stage_deps.missing_deps(tmp_path / "dvc.yaml", tmp_path) == {"go": ["hrp_pipeline/c.py"]}
 
 
+def test_code_fingerprint_changes_with_the_modules_imported_and_only_those(tmp_path):
+    """The caches' code key (rollouts, embeddings) follows the import closure: an edit to a module
+    the computation imports, lazily too, is a new key; one elsewhere in the package keeps it."""
+    pkg = tmp_path / "hrp_pipeline"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "run.py").write_text("def go():\n    from hrp_pipeline.used import f\n")
+    (pkg / "used.py").write_text("f = 1\n")
+    (pkg / "elsewhere.py").write_text("g = 1\n")
+    before = code_fingerprint("hrp_pipeline.run", tmp_path)
+    (pkg / "elsewhere.py").write_text("g = 2  # an edit the rollouts never run\n")
+    code_fingerprint.cache_clear()  # once per process (whose imported code cannot change)
+    assert code_fingerprint("hrp_pipeline.run", tmp_path) == before
+    (pkg / "used.py").write_text("f = 2  # an edit they do\n")
+    code_fingerprint.cache_clear()
+    assert code_fingerprint("hrp_pipeline.run", tmp_path) != before
+    with pytest.raises(ValueError, match="not a module file"):
+        code_fingerprint("hrp_pipeline", tmp_path)
+
+
+def test_no_module_is_imported_by_a_string():
+    """The closure sees import statements only; the project imports nothing by name at run time."""
+    hits = [p.relative_to(ROOT).as_posix() for d in ("hrp_pipeline", "stages") for p in (ROOT / d).rglob("*.py")
+            if any(word in p.read_text() for word in ("import_module(", "__import__("))]
+    assert hits == []
+
+
 def _import_graph():
     files = [p.relative_to(ROOT).as_posix() for d in ("hrp_pipeline", "stages") for p in (ROOT / d).rglob("*.py")]
-    return {f: {t for m in stage_deps.imported_modules(ROOT / f) for t in stage_deps.module_files(m)[-1:]
+    return {f: {t for m in imports.imported_modules(ROOT / f) for t in imports.module_files(m)[-1:]
                 if t != f and not t.endswith("__init__.py")} for f in files}
 
 

@@ -135,8 +135,8 @@ class EmbeddingCache:
     policy seed of an encoder embeds the same demos the same way, so seeds after the first read
     them (a study's 5 seeds embed each task's demos once per encoder, not 5 times). Keyed like the
     rollout cache (:mod:`hrp_pipeline.rollouts`): the encoder's and the demos' file contents, the
-    embedding's precision, and :func:`~hrp_pipeline.hashing.code_fingerprint` (the package's
-    sources, library versions and torch's CPU path). Written by rename; a damaged entry counts as
+    embedding's precision, and :func:`~hrp_pipeline.hashing.code_fingerprint` (the sources this
+    module imports, library versions and torch's CPU path). Written by rename; a damaged entry counts as
     none. A random-init encoder is never cached (it exists nowhere on disk, and each seed draws
     its own). ``hits`` counts the embeddings found (:func:`train_policies` adds its workers')."""
 
@@ -145,7 +145,7 @@ class EmbeddingCache:
         self.hits = 0
 
     def key(self, encoder_dir: Path, demos_task: Path, embed_bf16: bool, copies: int = 0) -> str:
-        payload = {"code": code_fingerprint(), "encoder": folder_fingerprint(str(encoder_dir)),
+        payload = {"code": code_fingerprint(__name__), "encoder": folder_fingerprint(str(encoder_dir)),
                    "demos": folder_fingerprint(str(demos_task)), "embed_bf16": bool(embed_bf16)}
         return json_sha256({**payload, "copies": copies} if copies else payload)  # 0: the keys of before
 
