@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from hrp_pipeline.data import ClipStore
-from hrp_pipeline.hashing import file_sha256
+from hrp_pipeline.hashing import code_fingerprint, file_sha256
 from hrp_pipeline.detect.types import ClipDetections, HandDetection
 
 
@@ -43,17 +43,21 @@ class ClipInfo:
 
 
 class Detector(ABC):
-    """A per-clip hand-object detector or importer.
-
-    ``version`` is the detector's code version: bump it whenever a change to the code changes
-    its output, so that cached results of the old code are not reused.
-    """
+    """A per-clip hand-object detector or importer. Its cached results are keyed by
+    :attr:`code_version`, measured from the source, so no edit needs a version bumped by hand."""
 
     name: ClassVar[str]
-    version: ClassVar[str]
 
     def __init__(self, config: Any) -> None:
         self.config = config
+
+    @property
+    def code_version(self) -> str:
+        """The detector's code: the source of its class's module and of every project file that
+        module imports, helpers included, with the library versions
+        (:func:`hrp_pipeline.hashing.code_fingerprint`): an edit that may change its output is a
+        new key, an edit to another detector or stage is not."""
+        return code_fingerprint(type(self).__module__)
 
     def cache_config(self) -> dict:
         """The params that change this detector's output (they enter the cache key)."""

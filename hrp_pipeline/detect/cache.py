@@ -1,7 +1,8 @@
 """Per-clip detection cache: detection is the expensive step at paper scale (150K clips).
 
 An entry holds one clip's detections and is keyed by
-``sha256(frame-content hash, detector name, detector code version, detector config, inputs)``,
+``sha256(frame-content hash, detector name, detector code version, detector config, inputs)``
+(the code version measured from the source: :attr:`~hrp_pipeline.detect.base.Detector.code_version`),
 so re-running after adding clips detects only the new ones, and changing a detector param
 re-detects only under that detector. Entries are Parquet files written atomically (temp file +
 rename), so concurrent workers and killed runs never leave a half-written entry. The cache lives
@@ -26,7 +27,7 @@ def cache_key(detector: Detector, clip: ClipInfo) -> str:
     payload = {
         "content_hash": clip.content_hash,
         "detector": detector.name,
-        "version": detector.version,
+        "code": detector.code_version,
         "config": detector.cache_config(),
         "inputs": detector.input_fingerprint(clip),
     }

@@ -23,7 +23,6 @@ class DohArraysDetector(Detector):
     """Imports the public 100DOH detector's per-frame arrays (see docs/detections.md)."""
 
     name = "doh_arrays"
-    version = "1"
 
     def __init__(self, config: DohArraysConfig, folder: Path) -> None:
         super().__init__(config)
@@ -59,7 +58,6 @@ class EpicHoaDetector(Detector):
     """Imports EPIC-KITCHENS-100 hand-object detections, one pickle per video."""
 
     name = "epic_hoa"
-    version = "1"
 
     def __init__(self, config: EpicHoaConfig, folder: Path) -> None:
         super().__init__(config)

@@ -68,7 +68,6 @@ class DohDetector(Detector):
     """Runs the public 100DOH model on every frame (see the module docstring)."""
 
     name = "doh"
-    version = "1"
 
     def __init__(self, config: DohConfig, base_dir: Path = Path(".")) -> None:
         super().__init__(config)

@@ -136,7 +136,7 @@ class _DetectStage(per_clip.PerClipStage[ClipInfo, _ClipResult]):
 
     def fingerprint(self) -> tuple:
         detector = self.detector
-        return (detector.name, detector.version, detector.cache_config(),
+        return (detector.name, detector.code_version, detector.cache_config(),
                 [(c.clip_id, c.content_hash) for c in self.clips], self.max_hand_box_share, self.max_implausible_share)
 
     def context(self) -> _Worker:

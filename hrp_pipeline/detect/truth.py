@@ -30,7 +30,6 @@ class TruthConfig:
 
 class TruthDetector(Detector):
     name = "truth"
-    version = "1"
 
     def check_inputs(self, clips: list[ClipInfo]) -> list[str]:
         other = sorted({c.source for c in clips} - set(GENERATED_SOURCES))

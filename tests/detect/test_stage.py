@@ -224,3 +224,24 @@ def test_truth_detector_refuses_a_video_source_in_one_line(project, write_video,
     line = result.output.strip().splitlines()[-1]
     assert line.startswith("error: ") and "detector 'truth'" in line and "video_dir" in line
     assert not (root / "dets").exists()
+
+
+def test_the_cache_key_follows_the_code_each_detector_runs():
+    """No version is bumped by hand: a detector's code version is the source of what its module
+    imports (the rule tests/test_stage_deps.py checks on a small package), so an edit to a helper
+    it runs (classical's skin model) is a new key, and an edit to another detector is not."""
+    from hrp_pipeline.detect.classical import ClassicalDetector
+    from hrp_pipeline.detect.doh_detector import DohDetector
+    from hrp_pipeline.detect.truth import TruthDetector
+    from hrp_pipeline.hashing import code_fingerprint
+    from hrp_pipeline.imports import import_closure
+
+    def runs(detector):
+        return import_closure(detector.__module__.replace(".", "/") + ".py")
+
+    assert {"hrp_pipeline/vision/skin.py", "hrp_pipeline/vision/skin_model.py", "hrp_pipeline/detect/seeds.py"} <= runs(
+        ClassicalDetector)
+    assert "hrp_pipeline/detect/doh_net/model.py" in runs(DohDetector)
+    assert "hrp_pipeline/detect/classical.py" not in runs(TruthDetector) | runs(DohDetector)
+    versions = {code_fingerprint(d.__module__) for d in (ClassicalDetector, DohDetector, TruthDetector)}
+    assert len(versions) == 3
