@@ -8,11 +8,13 @@ job of one policy overlaps short ones of another.
 
 :class:`RolloutCache` keeps each rollout's outcome under a key of everything it depends on (the
 policy's and its encoder's files, its start and the rollout params, the source of the project
-files a rollout imports and the libraries that step, render and compute), outside every DVC output (``.cache/rollouts``): an
-experiment that changes only HRP (an ablation, the labels) re-runs ``evaluate``, but rolls out
-only HRP again, and one with more episodes or seeds rolls out only the starts no run had (the
-starts of a seed are a prefix of its longer lists). Outcomes do not depend on the batch or the
-workers (docs/design.md), so a cached rollout is the rollout run again."""
+files a rollout imports and the libraries that step, render and compute), outside every DVC
+output (``.cache/rollouts``): an experiment that changes only HRP (an ablation, the labels)
+re-runs ``evaluate``, but rolls out only HRP again, one with more episodes or seeds rolls out
+only the starts no run had (the starts of a seed are a prefix of its longer lists), and an edit
+to code no rollout imports (the report, the paired test) rolls out nothing but the first start
+of each recorded job. Outcomes do not depend on the batch or the workers (docs/design.md), so a
+cached rollout is the rollout run again."""
 
 from __future__ import annotations
 
