@@ -8,11 +8,13 @@ job of one policy overlaps short ones of another.
 
 :class:`RolloutCache` keeps each rollout's outcome under a key of everything it depends on (the
 policy's and its encoder's files, its start and the rollout params, the source of the project
-files a rollout imports and the libraries that step, render and compute), outside every DVC output (``.cache/rollouts``): an
-experiment that changes only HRP (an ablation, the labels) re-runs ``evaluate``, but rolls out
-only HRP again, and one with more episodes or seeds rolls out only the starts no run had (the
-starts of a seed are a prefix of its longer lists). Outcomes do not depend on the batch or the
-workers (docs/design.md), so a cached rollout is the rollout run again."""
+files a rollout imports and the libraries that step, render and compute), outside every DVC
+output (``.cache/rollouts``): an experiment that changes only HRP (an ablation, the labels)
+re-runs ``evaluate``, but rolls out only HRP again, one with more episodes or seeds rolls out
+only the starts no run had (the starts of a seed are a prefix of its longer lists), and an edit
+to code no rollout imports (the report, the paired test) rolls out nothing but the first start
+of each recorded job. Outcomes do not depend on the batch or the workers (docs/design.md), so a
+cached rollout is the rollout run again."""
 
 from __future__ import annotations
 
@@ -124,8 +126,9 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
     encoder directory, or to ``None`` for a reference policy that carries its own (or none).
     One job per (task, seed, policy) in worker processes (jobs of one task follow each other, so
     a worker mostly keeps its envs); every policy of a (task, seed) runs from the same starts.
-    With ``cache``, a rollout whose key it holds is not rolled out again (a recorded job, whose
-    first frames make the GIF, rolls out all its starts); ``cache.hits`` counts them."""
+    With ``cache``, a rollout whose key it holds is not rolled out again (a recorded job rolls out
+    its first start, whose frames make the GIF, and takes the others from the cache like any
+    job); ``cache.hits`` counts them."""
     from hrp_pipeline.sim.evaluate import eval_starts
 
     tasks = list(config.tasks)
@@ -140,9 +143,10 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
                     record if seed == seeds[0] else "", tuple(eval_starts(config.seed, config.eval_episodes, seed)))
             for task in tasks for seed in seeds for n in names]
     use_cache = cache is not None
-    keys = [cache.keys(job, config) if use_cache and not job.records() else {} for job in jobs]
-    found = [{start: outcome for start, key in job_keys.items() if (outcome := cache.get(key)) is not None}
-             for job_keys in keys]
+    keys = [cache.keys(job, config) if use_cache else {} for job in jobs]
+    found = [{start: outcome for start, key in job_keys.items()
+              if not (job.records() and start == job.starts[0]) and (outcome := cache.get(key)) is not None}
+             for job, job_keys in zip(jobs, keys)]
     todo = [replace(job, starts=tuple(s for s in job.starts if s not in job_found))
             for job, job_found in zip(jobs, found)]
     worker = _Worker(config)
@@ -155,7 +159,7 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
             new = next(ran)[0] if part.starts else {"seeds": [], "successes": [], "steps": [], "frames": []}
             outcomes = {**job_found, **{start: {"success": bool(success), "steps": int(steps)} for start, success, steps
                                         in zip(new["seeds"], new["successes"], new["steps"], strict=True)}}
-            for start in part.starts if job_keys else ():  # job_keys: the cache is on and the job not recorded
+            for start in part.starts if job_keys else ():  # job_keys: the cache is on
                 cache.put(job_keys[start], outcomes[start])
             ((name, _, _),) = job.policies
             rows.append({"encoder": name, "task": job.task, "seed": job.seed,

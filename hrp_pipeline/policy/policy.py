@@ -222,8 +222,9 @@ class BCPolicy(nn.Module):
     @torch.no_grad()
     def embed_frozen(self, images: torch.Tensor) -> torch.Tensor:
         """``(B, 3, H, W)`` uint8 / [0, 1] images -> ``(B, D)`` float32 embeddings for acting, no
-        augmentation; the encoder runs on chunks of :data:`EMBED_CHUNK`, so a row's embedding does
-        not depend on ``B`` or on the other rows (bfloat16 weights with ``embed_bf16``)."""
+        augmentation; the encoder runs on chunks of :data:`EMBED_CHUNK` in one memory layout, so a
+        row's embedding does not depend on ``B`` or on the other rows (bfloat16 weights with
+        ``embed_bf16``)."""
         if self.encoder is None:
             raise RuntimeError("this policy has no encoder: pass embeddings, not images")
         if images.ndim != 4 or images.shape[1] != 3:
@@ -251,7 +252,10 @@ class BCPolicy(nn.Module):
                 n = x.shape[0]
                 if n < EMBED_CHUNK:
                     x = torch.cat([x, x[-1:].expand(EMBED_CHUNK - n, -1, -1, -1)])
-                x = self.encoder.normalise(x)  # float32, the encoder's mean/std buffers
+                # One memory layout for every chunk: frames come channels-last, and a padded chunk
+                # (cat with an expanded row) comes out contiguous; the patch convolution rounds a
+                # row differently in the two layouts (docs/design.md, "Acting on many observations").
+                x = self.encoder.normalise(x.contiguous())  # float32, the encoder's mean/std buffers
                 if self.embed_bf16:
                     x = x.to(torch.bfloat16)
                 out.append(encoder(x)[:n].float())

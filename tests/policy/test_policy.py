@@ -16,7 +16,7 @@ from hrp_pipeline.policy.augment import (
     random_crop_boxes,
     resized_crop,
 )
-from hrp_pipeline.policy.policy import BCPolicy, augment_seeds, bc_loss
+from hrp_pipeline.policy.policy import EMBED_CHUNK, BCPolicy, augment_seeds, bc_loss
 from hrp_pipeline.training import LoopConfig, train_loop
 
 D, P, A = 16, 4, 4
@@ -179,6 +179,27 @@ def test_uint8_and_float_images_give_the_same_action():
     a = policy.act({**obs, "image": image}, generator=torch.Generator().manual_seed(0))
     b = policy.act({**obs, "image": image.astype(np.float32) / 255}, generator=torch.Generator().manual_seed(0))
     np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_a_rows_embedding_and_action_do_not_depend_on_the_other_rows(one_thread):
+    # Frames come channels-last from the env (an (S, S, 3) stack permuted): a full chunk of
+    # EMBED_CHUNK distinct frames and a padded chunk must reach the encoder in one memory layout,
+    # or the patch convolution rounds a row differently (found on the AMD EPYC: 5e-7 at the
+    # embedding, a GIF that differed when its episode ran beside 7 others).
+    torch.manual_seed(0)
+    encoder = VisionTransformer(embed_dim=192, depth=1, num_heads=3, patch_size=16, image_size=112)
+    policy = BCPolicy(encoder.embed_dim, P, A, hidden=(16,), encoder=encoder)
+    rng = np.random.default_rng(0)
+    policy.fit_normaliser(rng.normal(size=(16, P)), rng.uniform(-1, 1, (16, A)))
+    frames = rng.integers(0, 256, (EMBED_CHUNK, 128, 128, 3), dtype=np.uint8)
+    x = torch.from_numpy(frames).permute(0, 3, 1, 2)
+    full = policy.embed_frozen(x)
+    for n in (1, 3):
+        assert torch.equal(policy.embed_frozen(x[:n]), full[:n])
+    obs = [{"image": f, "proprio": np.zeros(P, np.float32)} for f in frames]
+    together = policy.act_batch(obs, [torch.Generator().manual_seed(i) for i in range(EMBED_CHUNK)])
+    alone = policy.act_batch(obs[:1], [torch.Generator().manual_seed(0)])
+    assert np.array_equal(together[:1], alone)
 
 
 # -- normaliser and acting ------------------------------------------------------------------------

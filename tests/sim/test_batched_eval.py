@@ -130,3 +130,11 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
     assert extended.hits == 4 and len(list((tmp_path / "cache").rglob("*.json"))) == 9
     assert rows == evaluate_rows(longer, seeds, encoders, tmp_path / "policies")
     assert [r["seeds"] for r in rows] == [eval_starts(0, 2, 0)] * 2 + [eval_starts(0, 2, 1)] * 2
+    # A recorded job (base at the first seed: its first episode's frames make the GIF) rolls out
+    # that first start only; its second comes from the cache, and frames and rows are a cold run's.
+    recorded = RolloutCache(tmp_path / "cache")
+    warm = evaluate_rows(longer, seeds, encoders, tmp_path / "policies", record="base", cache=recorded)
+    cold = evaluate_rows(longer, seeds, encoders, tmp_path / "policies", record="base")
+    assert recorded.hits == 7 and len(warm[0]["frames"]) > 1 and [len(r["frames"]) for r in warm[1:]] == [0, 0, 0]
+    assert all(np.array_equal(a, b) for a, b in zip(warm[0]["frames"], cold[0]["frames"], strict=True))
+    assert [{**r, "frames": []} for r in warm] == [{**r, "frames": []} for r in cold] == rows
