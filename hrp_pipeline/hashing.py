@@ -33,8 +33,9 @@ def file_sha256(path: str | Path) -> str:
     return _sha256(str(path), stat.st_size, stat.st_mtime_ns)
 
 
-#: The libraries whose versions can change an outcome: stepping, rendering, the networks.
-_LIBRARIES = ("mujoco", "metaworld", "gymnasium", "torch", "numpy")
+#: The libraries whose versions can change a rollout or an embedding: stepping, rendering, the
+#: networks (:func:`code_fingerprint`'s default; a detector names its own).
+LIBRARIES = ("mujoco", "metaworld", "gymnasium", "torch", "numpy")
 
 
 def _files_digest(paths: list[Path], root: Path) -> str:
@@ -47,24 +48,26 @@ def _files_digest(paths: list[Path], root: Path) -> str:
 
 
 @functools.lru_cache(maxsize=None)
-def code_fingerprint(module: str, root: Path = ROOT) -> str:
+def code_fingerprint(module: str, libraries: tuple[str, ...] = LIBRARIES, *, root: Path = ROOT) -> str:
     """What an outcome computed by ``module`` (a dotted name, e.g. ``__name__``) depends on
     besides its inputs: the source of every project file importing it runs
     (:func:`hrp_pipeline.imports.import_closure`, the measure dvc.yaml's deps are checked by, so
     an edit elsewhere, e.g. to the labels or the report, keeps the entries), the versions of
-    :data:`_LIBRARIES` and the CPU path torch takes (kernels differ in rounding). Computed once
-    per process and ``module`` (the code a process has imported does not change)."""
+    ``libraries`` (distribution names) and, when torch is one of them, the CPU path torch takes
+    (kernels differ in rounding; torch is imported only then). Computed once per process and
+    arguments (the code a process has imported does not change)."""
     from importlib.metadata import version
-
-    import torch
 
     path = module.replace(".", "/") + ".py"
     if path not in module_files(module, root):
         raise ValueError(f"code_fingerprint: {module!r} is not a module file of the project")
     sources = [root / f for f in import_closure(path, root)]
-    libraries = {name: version(name) for name in _LIBRARIES}
-    return json_sha256({"source": _files_digest(sources, root), "libraries": libraries,
-                        "cpu": torch.backends.cpu.get_cpu_capability()})
+    payload = {"source": _files_digest(sources, root), "libraries": {name: version(name) for name in libraries}}
+    if "torch" in libraries:
+        import torch
+
+        payload["cpu"] = torch.backends.cpu.get_cpu_capability()
+    return json_sha256(payload)
 
 
 def folder_fingerprint(folder: str) -> str:

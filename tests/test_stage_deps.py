@@ -71,15 +71,18 @@ def test_code_fingerprint_changes_with_the_modules_imported_and_only_those(tmp_p
     (pkg / "run.py").write_text("def go():\n    from hrp_pipeline.used import f\n")
     (pkg / "used.py").write_text("f = 1\n")
     (pkg / "elsewhere.py").write_text("g = 1\n")
-    before = code_fingerprint("hrp_pipeline.run", tmp_path)
+    before = code_fingerprint("hrp_pipeline.run", root=tmp_path)
     (pkg / "elsewhere.py").write_text("g = 2  # an edit the rollouts never run\n")
     code_fingerprint.cache_clear()  # once per process (whose imported code cannot change)
-    assert code_fingerprint("hrp_pipeline.run", tmp_path) == before
+    assert code_fingerprint("hrp_pipeline.run", root=tmp_path) == before
     (pkg / "used.py").write_text("f = 2  # an edit they do\n")
     code_fingerprint.cache_clear()
-    assert code_fingerprint("hrp_pipeline.run", tmp_path) != before
+    after = code_fingerprint("hrp_pipeline.run", root=tmp_path)
+    assert after != before
+    # The libraries named are in the key too (a detector names its own: tests/detect/test_stage.py).
+    assert code_fingerprint("hrp_pipeline.run", ("numpy",), root=tmp_path) not in (after, before)
     with pytest.raises(ValueError, match="not a module file"):
-        code_fingerprint("hrp_pipeline", tmp_path)
+        code_fingerprint("hrp_pipeline", root=tmp_path)
 
 
 def test_no_module_is_imported_by_a_string():

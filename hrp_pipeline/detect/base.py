@@ -47,6 +47,9 @@ class Detector(ABC):
     :attr:`code_version`, measured from the source, so no edit needs a version bumped by hand."""
 
     name: ClassVar[str]
+    #: The libraries whose versions can change this detector's output (they enter
+    #: :attr:`code_version`; tests/detect/test_stage.py checks them against its imports).
+    libraries: ClassVar[tuple[str, ...]] = ("numpy",)
 
     def __init__(self, config: Any) -> None:
         self.config = config
@@ -54,10 +57,10 @@ class Detector(ABC):
     @property
     def code_version(self) -> str:
         """The detector's code: the source of its class's module and of every project file that
-        module imports, helpers included, with the library versions
-        (:func:`hrp_pipeline.hashing.code_fingerprint`): an edit that may change its output is a
-        new key, an edit to another detector or stage is not."""
-        return code_fingerprint(type(self).__module__)
+        module imports, helpers included, with the versions of :attr:`libraries`
+        (:func:`hrp_pipeline.hashing.code_fingerprint`): an edit or an upgrade that may change its
+        output is a new key, an edit to another detector or stage is not."""
+        return code_fingerprint(type(self).__module__, self.libraries)
 
     def cache_config(self) -> dict:
         """The params that change this detector's output (they enter the cache key)."""

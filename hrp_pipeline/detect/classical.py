@@ -385,6 +385,7 @@ def _consistent_size(hands: list[HandDetection], max_change: float, skipped: Cou
 
 class ClassicalDetector(Detector):
     name = "classical"
+    libraries = ("numpy", "opencv-python-headless")  # colour conversion, morphology, contours
 
     def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
         return detect_clip(clip.clip_id, store.frames(clip.clip_id), self.config)

@@ -28,6 +28,8 @@ from typing import Annotated
 import numpy as np
 
 from hrp_pipeline.config import SHARE, section
+from hrp_pipeline.data import ClipStore
+from hrp_pipeline.detect.base import ClipInfo, Detector, file_fingerprint
 
 from hrp_pipeline.detect.doh import DetectionInputError, frame_hands, scale_points
 from hrp_pipeline.detect.types import LEFT, RIGHT, ClipDetections, HandDetection
@@ -266,3 +268,38 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     with open(tmp, "wb") as handle:
         np.savez_compressed(handle, **arrays)
     os.replace(tmp, path)
+
+
+class DohArraysDetector(Detector):
+    """Imports the public 100DOH detector's per-frame arrays (see docs/detections.md)."""
+
+    name = "doh_arrays"
+
+    def __init__(self, config: DohArraysConfig, folder: Path) -> None:
+        super().__init__(config)
+        self.folder = folder
+
+    def cache_config(self) -> dict:
+        return {"hand_threshold": self.config.hand_threshold, "object_threshold": self.config.object_threshold}
+
+    def input_fingerprint(self, clip: ClipInfo) -> dict:
+        return file_fingerprint(clip_files(self.folder, clip.clip_id))
+
+    def check_inputs(self, clips: list[ClipInfo]) -> list[str]:
+        if not self.folder.is_dir():
+            raise DetectionInputError(f"detect.path {self.folder} is not a folder (of <clip_id>.npz files)")
+        without = [c.clip_id for c in clips if not detection_file(self.folder, c.clip_id).is_file()]
+        if clips and len(without) == len(clips):
+            example = detection_file(self.folder, clips[0].clip_id)
+            raise DetectionInputError(f"no ingested clip has a detection file in {self.folder} (clip {clips[0].clip_id} "
+                                      f"would be {example}): wrong folder, or detections of other clips?")
+        warnings = [f"{len(without)} of {len(clips)} clips have no detection file in {self.folder} (no detections "
+                    f"for them), e.g. {without[0]}"] if without else []
+        orphans = orphan_files(self.folder, [c.clip_id for c in clips])
+        if orphans:
+            names = ", ".join(str(p.relative_to(self.folder)) for p in orphans[:5])
+            warnings.append(f"{len(orphans)} detection file(s) in {self.folder} match no ingested clip (ignored): {names}")
+        return warnings
+
+    def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
+        return import_clip(self.folder, clip.clip_id, clip.n_frames, clip.frame_hw, self.config)

@@ -68,6 +68,7 @@ class DohDetector(Detector):
     """Runs the public 100DOH model on every frame (see the module docstring)."""
 
     name = "doh"
+    libraries = ("numpy", "opencv-python-headless", "torch")  # resizing, the network
 
     def __init__(self, config: DohConfig, base_dir: Path = Path(".")) -> None:
         super().__init__(config)

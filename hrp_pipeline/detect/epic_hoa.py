@@ -23,6 +23,8 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.message import DecodeError
 
 from hrp_pipeline.config import FINITE_POSITIVE, SHARE, section
+from hrp_pipeline.data import ClipStore
+from hrp_pipeline.detect.base import ClipInfo, Detector, file_fingerprint
 from hrp_pipeline.detect.doh import N_COLUMNS, DetectionInputError, frame_hands
 from hrp_pipeline.detect.types import ClipDetections
 
@@ -364,3 +366,30 @@ def _pick(video: _VideoDetections, number: int, path: Path, where: str, skipped:
         log.warning("%s, frame %s: skipping a message that does not decode (%s)", path, where, err)
         skipped["corrupt_message"] += 1
         return None
+
+
+class EpicHoaDetector(Detector):
+    """Imports EPIC-KITCHENS-100 hand-object detections, one pickle per video."""
+
+    name = "epic_hoa"
+
+    def __init__(self, config: EpicHoaConfig, folder: Path) -> None:
+        super().__init__(config)
+        self.folder = folder
+
+    @staticmethod
+    def video_id(clip: ClipInfo) -> str:
+        if clip.video_path is None:
+            raise DetectionInputError(
+                f"clip {clip.clip_id} has no video: epic_hoa needs clips ingested from EPIC-KITCHENS videos")
+        return Path(clip.video_path).stem
+
+    def cache_config(self) -> dict:
+        return {k: getattr(self.config, k) for k in ("video_fps", "hand_threshold", "object_threshold")}
+
+    def input_fingerprint(self, clip: ClipInfo) -> dict:
+        return file_fingerprint(clip_files(self.folder, self.video_id(clip)))
+
+    def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
+        return import_clip(self.folder, self.video_id(clip), clip.start_sec, clip.fps, clip.n_frames,
+                                    clip.frame_hw, self.config, clip_id=clip.clip_id)

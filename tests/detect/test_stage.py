@@ -243,5 +243,38 @@ def test_the_cache_key_follows_the_code_each_detector_runs():
         ClassicalDetector)
     assert "hrp_pipeline/detect/doh_net/model.py" in runs(DohDetector)
     assert "hrp_pipeline/detect/classical.py" not in runs(TruthDetector) | runs(DohDetector)
-    versions = {code_fingerprint(d.__module__) for d in (ClassicalDetector, DohDetector, TruthDetector)}
+    versions = {code_fingerprint(d.__module__, d.libraries) for d in (ClassicalDetector, DohDetector, TruthDetector)}
     assert len(versions) == 3
+
+
+def test_a_detectors_key_names_the_libraries_its_code_computes_with():
+    """OpenCV's and torch's versions can move pixels and scores: a detector whose code imports
+    one of them names it in ``libraries`` (its key), and one that does not leaves it out (so a
+    torch upgrade keeps classical's cached detections); working out classical's key imports no
+    torch (about 2.4 s on a 2-core CPU)."""
+    import subprocess
+    import sys
+
+    from hrp_pipeline.detect.base import Detector
+    from hrp_pipeline.detect.classical import ClassicalDetector
+    from hrp_pipeline.detect.doh_arrays import DohArraysDetector
+    from hrp_pipeline.detect.epic_hoa import EpicHoaDetector
+    from hrp_pipeline.detect.doh_detector import DohDetector
+    from hrp_pipeline.detect.truth import TruthDetector
+    from hrp_pipeline.imports import ROOT, import_closure, imported_modules
+
+    def computes_with(detector):
+        # hashing.py imports torch for the key itself (the CPU path), not for detections.
+        files = import_closure(detector.__module__.replace(".", "/") + ".py") - {"hrp_pipeline/hashing.py"}
+        tops = {name.split(".")[0] for f in files for name in imported_modules(ROOT / f)}
+        return {dist for top, dist in (("cv2", "opencv-python-headless"), ("torch", "torch")) if top in tops}
+
+    detectors = (ClassicalDetector, DohDetector, TruthDetector, DohArraysDetector, EpicHoaDetector)
+    assert set(Detector.__subclasses__()) == set(detectors)
+    for detector in detectors:
+        assert computes_with(detector) == set(detector.libraries) - {"numpy"}, detector.name
+    assert "opencv-python-headless" in ClassicalDetector.libraries and "torch" in DohDetector.libraries
+    code = ("import sys; from hrp_pipeline.detect.classical import ClassicalDetector, ClassicalConfig; "
+            "ClassicalDetector(ClassicalConfig()).code_version; print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False"]
