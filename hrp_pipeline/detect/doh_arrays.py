@@ -30,7 +30,6 @@ import numpy as np
 from hrp_pipeline.config import SHARE, section
 from hrp_pipeline.data import ClipStore
 from hrp_pipeline.detect.base import ClipInfo, Detector, file_fingerprint
-
 from hrp_pipeline.detect.doh import DetectionInputError, frame_hands, scale_points
 from hrp_pipeline.detect.types import LEFT, RIGHT, ClipDetections, HandDetection
 
@@ -287,7 +286,7 @@ class DohArraysDetector(Detector):
 
     def check_inputs(self, clips: list[ClipInfo]) -> list[str]:
         if not self.folder.is_dir():
-            raise DetectionInputError(f"detect.path {self.folder} is not a folder (of <clip_id>.npz files)")
+            raise DetectionInputError(f"detect.doh_arrays.path {self.folder} is not a folder (of <clip_id>.npz files)")
         without = [c.clip_id for c in clips if not detection_file(self.folder, c.clip_id).is_file()]
         if clips and len(without) == len(clips):
             example = detection_file(self.folder, clips[0].clip_id)

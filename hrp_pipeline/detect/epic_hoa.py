@@ -392,4 +392,4 @@ class EpicHoaDetector(Detector):
 
     def detect(self, clip: ClipInfo, store: ClipStore) -> ClipDetections:
         return import_clip(self.folder, self.video_id(clip), clip.start_sec, clip.fps, clip.n_frames,
-                                    clip.frame_hw, self.config, clip_id=clip.clip_id)
+                           clip.frame_hw, self.config, clip_id=clip.clip_id)

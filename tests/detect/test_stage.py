@@ -278,3 +278,11 @@ def test_a_detectors_key_names_the_libraries_its_code_computes_with():
             "ClassicalDetector(ClassicalConfig()).code_version; print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False"]
+
+
+def test_the_importers_name_their_own_path_param_when_it_is_no_folder(tmp_path):
+    from hrp_pipeline.detect.doh import DetectionInputError
+    from hrp_pipeline.detect.doh_arrays import DohArraysConfig, DohArraysDetector
+
+    with pytest.raises(DetectionInputError, match=r"^detect\.doh_arrays\.path .* is not a folder"):
+        DohArraysDetector(DohArraysConfig(), tmp_path / "missing").check_inputs([])
