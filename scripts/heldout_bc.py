@@ -1,10 +1,11 @@
 """Held-out demos: does the policy's input let the BC head generalise to an episode it has not seen?
 
 A rollout screen costs about an hour here and resolves about 0.1; this asks a narrower question in
-minutes. For every row (encoder, or reference: ``proprio``, ``pose``, ``random``) and task, the
-policy head is trained exactly as ``train-policy`` trains it (``policy.*`` of params.yaml: steps,
-batch, learning rate, dropout, the GMM head, the seed's batches) on the demos of all but a fold of
-episodes, and scored on the held-out fold's frames: the mean negative log-likelihood of the demo
+about half an hour (the three image tasks, 2 workers, a slow 2-core host). For every row (encoder,
+or reference: ``proprio``, ``pose``, ``random``) and task, the policy head is trained with
+``train-policy``'s recipe (``policy.*`` of params.yaml: steps, batch, Adam's learning rate and
+weight decay, dropout, the GMM head, the seed's batches; Adam unfused here) on the demos of all
+but a fold of episodes, and scored on the held-out fold's frames: the mean negative log-likelihood of the demo
 actions, and the mean squared error of the most likely mode's mean (env units). Folds by episode
 (``--folds``, as the probe's), never by frame: frames of one demo are never both fitted and scored.
 The embeddings are the frozen policy's own (:func:`hrp_pipeline.policy.train.embed_demos`), the
@@ -38,8 +39,8 @@ from hrp_pipeline.encoders.checkpoints import load_encoder
 from hrp_pipeline.evaluation import IMAGE_TASKS
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, PROPRIO, BCPolicy, augment_seeds, bc_loss
-from hrp_pipeline.policy.train import (RANDOM_ENCODER_SEED_OFFSET, EmbeddingCache, PolicyConfig, embed_demos, random_encoder_like,
-                                       resolved_precision)
+from hrp_pipeline.policy.train import (RANDOM_ENCODER_SEED_OFFSET, EmbeddingCache, PolicyConfig, embed_demos,
+                                       random_encoder_like, resolved_precision)
 from hrp_pipeline.probe import _episode_of_rows
 from hrp_pipeline.sim.state import pose_features
 from hrp_pipeline.training import LoopConfig, train_loop
@@ -57,14 +58,14 @@ def row_features(row: str, encoders: dict[str, Path], demos_task: Path, config: 
         return np.zeros((demos["actions"].shape[0], 0), np.float32)
     if row == "pose":
         return pose_features(demos["states"][:])
-    encoder = load_encoder(encoders[row if row != "random" else next(iter(encoders))], "native")
-    if row == "random":
-        encoder = random_encoder_like(encoder, seed + RANDOM_ENCODER_SEED_OFFSET)
     cache = EmbeddingCache(EMBEDDING_CACHE_DIR)  # train-policy's
     key = cache.key(encoders[row], demos_task, config.embed_bf16) if row != "random" else None
     found = cache.get(key) if key else None
     if found is not None:
         return found.numpy()
+    encoder = load_encoder(encoders[row if row != "random" else next(iter(encoders))], "native")
+    if row == "random":
+        encoder = random_encoder_like(encoder, seed + RANDOM_ENCODER_SEED_OFFSET)
     policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=config.embed_bf16)
     embedding = embed_demos(policy, demos["images"][:])
     if key:

@@ -42,7 +42,7 @@ def test_an_input_that_codes_the_goal_generalises_and_an_episode_fingerprint_doe
     as good as the goal itself."""
     heldout_scores = _script().heldout_scores
     groups, goal, proprio, actions = _episodes()
-    config = PolicyConfig(steps=150, hidden=(64,), dropout=0.0, modes=1, lr=1e-2)
+    config = PolicyConfig(steps=100, hidden=(32,), dropout=0.0, modes=1, lr=1e-2)
     code = goal @ np.random.default_rng(1).normal(size=(2, 6)).astype(np.float32)
     fingerprint = np.eye(12, dtype=np.float32)[groups]
     nothing = np.zeros((len(groups), 0), np.float32)
