@@ -49,11 +49,12 @@ from stages.common import encoder_options, stage_params
 REFERENCE_ROWS = ("proprio", "pose", "random")
 
 
-def row_features(row: str, encoders: dict[str, Path], demos_task: Path, config: PolicyConfig, seed: int) -> np.ndarray:
-    """``(N, D)`` policy input besides proprio of ``row`` for one task's demos: an encoder's frozen
-    embedding (read from train-policy's embedding cache where it holds it), ``random`` (the first
-    encoder's architecture, policy seed ``seed``), ``pose``, or ``proprio`` (no columns)."""
-    demos = zarr_stores.open_demos(demos_task)
+def row_features(row: str, encoders: dict[str, Path], demos, demos_task: Path, config: PolicyConfig,
+                 seed: int) -> np.ndarray:
+    """``(N, D)`` policy input besides proprio of ``row`` for one task's demos (``demos``, the open
+    store at ``demos_task``): an encoder's frozen embedding (read from train-policy's embedding
+    cache where it holds it), ``random`` (the first encoder's architecture, policy seed ``seed``),
+    ``pose``, or ``proprio`` (no columns)."""
     if row == "proprio":
         return np.zeros((demos["actions"].shape[0], 0), np.float32)
     if row == "pose":
@@ -78,7 +79,7 @@ def score_cell(context: dict, cell: tuple[str, str]) -> dict[str, float]:
     task, row = cell
     demos_task = zarr_stores.demos_path(context["demos"], task)
     demos = zarr_stores.open_demos(demos_task)
-    features = row_features(row, context["encoders"], demos_task, context["config"], context["seed"])
+    features = row_features(row, context["encoders"], demos, demos_task, context["config"], context["seed"])
     return heldout_scores(features, demos["proprio"][:], demos["actions"][:],
                           _episode_of_rows(demos["episode_ends"][:]), context["config"], context["folds"],
                           context["seed"])
