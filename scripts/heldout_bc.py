@@ -60,18 +60,16 @@ def row_features(row: str, encoders: dict[str, Path], demos, demos_task: Path, c
     if row == "pose":
         return pose_features(demos["states"][:])
     cache = EmbeddingCache(EMBEDDING_CACHE_DIR)  # train-policy's
+
+    def embed():  # the encoder is loaded only when the cache does not hold its embedding
+        encoder = load_encoder(encoders[row if row != "random" else next(iter(encoders))], "native")
+        if row == "random":
+            encoder = random_encoder_like(encoder, seed + RANDOM_ENCODER_SEED_OFFSET)
+        policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=config.embed_bf16)
+        return embed_demos(policy, demos["images"][:])
+
     key = cache.key(encoders[row], demos_task, config.embed_bf16) if row != "random" else None
-    found = cache.get(key) if key else None
-    if found is not None:
-        return found.numpy()
-    encoder = load_encoder(encoders[row if row != "random" else next(iter(encoders))], "native")
-    if row == "random":
-        encoder = random_encoder_like(encoder, seed + RANDOM_ENCODER_SEED_OFFSET)
-    policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=config.embed_bf16)
-    embedding = embed_demos(policy, demos["images"][:])
-    if key:
-        cache.put(key, embedding)
-    return embedding.numpy()
+    return cache.get_or_embed(key, embed).numpy()
 
 
 def score_cell(context: dict, cell: tuple[str, str]) -> dict[str, float]:

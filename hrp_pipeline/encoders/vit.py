@@ -279,7 +279,11 @@ class VisionTransformer(nn.Module):
 
     def init_weights(self) -> None:
         """timm's default initialisation: truncated normal (std 0.02) for ``pos_embed`` and the
-        linear weights, zero biases, ``cls_token`` ~ N(0, 1e-6), LayerNorms at identity."""
+        linear weights, zero biases, ``cls_token`` ~ N(0, 1e-6), LayerNorms at identity. Nothing on
+        the meta device, where a checkpoint's weights replace them: drawing there takes no random
+        numbers, but torch's meta path for ``normal_`` imports ``torch._dynamo`` (3 s of every load)."""
+        if self.cls_token.is_meta:
+            return
         nn.init.trunc_normal_(self.pos_embed, std=0.02)
         nn.init.normal_(self.cls_token, std=1e-6)
         for module in self.modules():

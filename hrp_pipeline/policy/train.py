@@ -21,7 +21,7 @@ policies are the same for any number of workers and in any order.
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, ClassVar
@@ -167,6 +167,16 @@ class EmbeddingCache:
         atomic.replace_atomically(self.path(key), lambda tmp: safetensors.torch.save_file(
             {"embedding": embedding.contiguous()}, tmp))
 
+    def get_or_embed(self, key: str | None, embed: Callable[[], torch.Tensor]) -> torch.Tensor:
+        """The embedding kept under ``key``, or ``embed()``'s, then kept (``key`` None: nothing is
+        read or kept, as for a random-init encoder)."""
+        found = self.get(key) if key else None
+        if found is None:
+            found = embed()
+            if key:
+                self.put(key, found)
+        return found
+
 
 def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, task: str, out_dir: Path,
                      seed: int = 0, log=None, stop_at: int | None = None, reference: str | None = None,
@@ -198,19 +208,16 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     elif encoder is not None:
         # Once per frame, cached for all steps; computed as act_batch() computes it at evaluation.
         # Embedding draws no random numbers, so a cached one leaves the training exactly as it was.
-        key = cache.key(encoder_dir, zarr_stores.demos_path(demos_dir, task), config.embed_bf16) \
-            if cache is not None and reference is None else None
-        found = cache.get(key) if key else None
-        data[EMBEDDING] = embed_demos(policy, images) if found is None else found
-        if key and found is None:
-            cache.put(key, data[EMBEDDING])
+        def embedding(embed: Callable[[], torch.Tensor], copies: int = 0) -> torch.Tensor:
+            if cache is None or reference is not None:
+                return embed()
+            return cache.get_or_embed(cache.key(encoder_dir, zarr_stores.demos_path(demos_dir, task),
+                                                config.embed_bf16, copies), embed)
+
+        data[EMBEDDING] = embedding(lambda: embed_demos(policy, images))
         if config.frozen_copies:
-            key = cache.key(encoder_dir, zarr_stores.demos_path(demos_dir, task), config.embed_bf16,
-                            config.frozen_copies) if cache is not None and reference is None else None
-            found = cache.get(key) if key else None
-            copies = embed_augmented_copies(policy, images, config.frozen_copies) if found is None else found
-            if key and found is None:
-                cache.put(key, copies)
+            copies = embedding(lambda: embed_augmented_copies(policy, images, config.frozen_copies),
+                               config.frozen_copies)
             data[EMBEDDING] = torch.cat([data[EMBEDDING][None], copies])  # (1 + copies, N, D): the plain one first
     n = len(actions)
     variants = 1 + config.frozen_copies if EMBEDDING in data and data[EMBEDDING].ndim == 3 else 0

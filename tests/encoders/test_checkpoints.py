@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -28,6 +30,7 @@ from hrp_pipeline.encoders import (
     read_native_metadata,
     save_native,
 )
+from tests.helpers import REPO
 from tests.encoders.test_vit import (
     assert_close,
     images,
@@ -416,6 +419,19 @@ def test_native_round_trip_is_bit_identical(tmp_path, fmt):
         torch.testing.assert_close(output(loaded, x), output(original, x), atol=0, rtol=0)
         for (name, a), (_, b) in zip(loaded.state_dict().items(), original.state_dict().items(), strict=True):
             assert torch.equal(a, b), name
+
+
+def test_loading_draws_no_random_numbers_and_imports_no_dynamo(tmp_path):
+    # The model is built on the meta device and its weights replaced: an initialisation there would
+    # draw nothing, and its normal_ would import torch._dynamo (3 s of every evaluate and probe).
+    directory = save_native(load_encoder(save({"model": {**timm_state(), **mae_extras()}}, tmp_path / "mae.pth"),
+                                         "mae"), tmp_path / "native")
+    code = ("import sys, torch; from hrp_pipeline.encoders import load_encoder; torch.manual_seed(0); "
+            f"state = torch.get_rng_state(); load_encoder({str(directory)!r}, 'native'); "
+            "print(torch.equal(state, torch.get_rng_state()), 'torch._dynamo' in sys.modules)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["True", "False"]
 
 
 def test_native_metadata_is_checked(tmp_path):
