@@ -6,8 +6,9 @@ or reference: ``proprio``, ``pose``, ``random``) and task, the policy head is tr
 ``train-policy``'s recipe (``policy.*`` of params.yaml: steps, batch, Adam's learning rate and
 weight decay, dropout, the GMM head, the seed's batches; Adam unfused here) on the demos of all
 but a fold of episodes, and scored on the held-out fold's frames: the mean negative log-likelihood of the demo
-actions, and the mean squared error of the most likely mode's mean (env units). Folds by episode
-(``--folds``, as the probe's), never by frame: frames of one demo are never both fitted and scored.
+actions, and the mean squared error of the most likely mode's mean (env units). Folds by episode,
+never by frame: ``--folds`` runs of consecutive episodes (the probe's number of folds, not its
+GroupKFold split), so frames of one demo are never both fitted and scored.
 The embeddings are the frozen policy's own (:func:`hrp_pipeline.policy.train.embed_demos`), the
 random-init encoder that of policy seed ``--seed`` (as ``train-policy --reference random`` draws it).
 Given a study's per-rollout rows (``--episodes``), it also prints the rank correlation of the
