@@ -209,6 +209,8 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   weight_decay: 0.0001
   hidden: [512, 512]
   dropout: 0.2
+  embed_dropout: 0.0       # dropout on the image embedding's columns as the head reads them (not proprio, not the
+                           #   pose reference's): a ridge-like penalty (0: none, the paper's head; docs/experiments.md)
   modes: 5                 # GMM modes
   augment: true            # random resized crop + blur (finetune mode)
   frozen_copies: 0         # frozen mode: also embed each demo frame this many times augmented (crop + blur),

@@ -81,19 +81,20 @@ def score_cell(context: dict, cell: tuple[str, str]) -> dict[str, float]:
     features = row_features(row, context["encoders"], demos, demos_task, context["config"], context["seed"])
     return heldout_scores(features, demos["proprio"][:], demos["actions"][:],
                           _episode_of_rows(demos["episode_ends"][:]), context["config"], context["folds"],
-                          context["seed"])
+                          context["seed"], 0.0 if row in ("proprio", "pose") else context["config"].embed_dropout)
 
 
 def heldout_scores(features: np.ndarray, proprio: np.ndarray, actions: np.ndarray, groups: np.ndarray,
-                   config: PolicyConfig, folds: int, seed: int) -> dict[str, float]:
-    """Mean held-out NLL and action MSE over ``folds`` folds of the episodes (``groups``)."""
+                   config: PolicyConfig, folds: int, seed: int, embed_dropout: float = 0.0) -> dict[str, float]:
+    """Mean held-out NLL and action MSE over ``folds`` folds of the episodes (``groups``);
+    ``embed_dropout`` on ``features`` as train-policy's ``policy.embed_dropout`` (image rows only)."""
     episodes = np.unique(groups)
     nll, mse = [], []
     for held in np.array_split(episodes, min(folds, len(episodes))):
         test, train = np.isin(groups, held), ~np.isin(groups, held)
         torch.manual_seed(seed)
         policy = BCPolicy(features.shape[1], proprio.shape[1], actions.shape[1], config.hidden, config.dropout,
-                          config.modes)
+                          config.modes, embed_dropout=embed_dropout)
         policy.fit_normaliser(proprio[train], actions[train])
         data = {EMBEDDING: torch.from_numpy(features[train]), PROPRIO: torch.from_numpy(proprio[train]),
                 ACTION: torch.from_numpy(actions[train])}

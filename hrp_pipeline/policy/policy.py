@@ -76,6 +76,9 @@ class BCPolicy(nn.Module):
         min_std: the GMM's std floor, also its evaluation std.
         embed_bf16: a frozen encoder embeds through a bfloat16 copy of its weights
             (:meth:`embed_frozen`); ignored when fine-tuning.
+        embed_dropout: in training, dropout on the embedding's columns after the input
+            normalisation (never on proprio): a ridge-like penalty on what the head reads from
+            the embedding (0: none, the paper's head).
     """
 
     def __init__(
@@ -92,6 +95,7 @@ class BCPolicy(nn.Module):
         augment: bool | AugmentConfig | None = True,
         min_std: float = 1e-4,
         embed_bf16: bool = False,
+        embed_dropout: float = 0.0,
     ) -> None:
         super().__init__()
         if not isinstance(embed_dim, int) or embed_dim < 0 or (embed_dim == 0 and encoder is not None):
@@ -102,6 +106,8 @@ class BCPolicy(nn.Module):
             raise ValueError(f"proprio_dim must be an int >= 0, got {proprio_dim!r}")
         if not 0 <= dropout < 1:
             raise ValueError(f"dropout must be in [0, 1), got {dropout}")
+        if not 0 <= embed_dropout < 1 or (embed_dropout and embed_dim == 0):
+            raise ValueError(f"embed_dropout must be in [0, 1) and needs an embedding, got {embed_dropout}")
         if any(int(h) < 1 for h in hidden):
             raise ValueError(f"hidden widths must be positive, got {tuple(hidden)}")
         if finetune_encoder and encoder is None:
@@ -110,6 +116,7 @@ class BCPolicy(nn.Module):
             raise ValueError(f"encoder.out_dim {encoder.out_dim} (pool {encoder.pool!r}) != embed_dim {embed_dim}")
         self.embed_dim = embed_dim
         self.proprio_dim = proprio_dim
+        self.embed_dropout = float(embed_dropout)
         self.action_dim = action_dim
         self.finetune_encoder = bool(finetune_encoder)
         self.embed_bf16 = bool(embed_bf16) and not self.finetune_encoder
@@ -281,7 +288,11 @@ class BCPolicy(nn.Module):
         x = embedding.float()
         if self.proprio_dim:
             x = torch.cat([x, self.normalise_proprio(batch[PROPRIO]).to(x.device)], dim=1)
-        return self.mlp(self.input_norm(x))
+        x = self.input_norm(x)
+        if self.embed_dropout and self.training:  # (no draws at 0: the same batches, masks and weights)
+            dropped = nn.functional.dropout(x[:, : self.embed_dim], self.embed_dropout, training=True)
+            x = torch.cat([dropped, x[:, self.embed_dim :]], dim=1)
+        return self.mlp(x)
 
     def forward(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
                 ) -> tuple[torch.Tensor, dict[str, float]]:

@@ -62,6 +62,9 @@ class PolicyConfig:
     weight_decay: Annotated[float, at_least(0)] = 1e-4
     hidden: Annotated[tuple[int, ...], Check(lambda h: all(n >= 1 for n in h), "must be layer widths >= 1")] = (512, 512)
     dropout: Annotated[float, within(0, 1, low_open=False, high_open=True)] = 0.2
+    #: dropout on the image embedding's columns as the head reads them (not proprio, not the pose
+    #: reference's numbers): a ridge-like penalty on the embedding (0: none, the paper's head)
+    embed_dropout: Annotated[float, within(0, 1, low_open=False, high_open=True)] = 0.0
     modes: Annotated[int, at_least(1)] = 5
     augment: bool = True  # random resized crop + blur (finetune mode; frozen embeddings are fixed)
     #: frozen mode: each demo frame also embedded this many times augmented (crop + blur, as
@@ -198,7 +201,8 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     embed_dim = POSE_DIM if reference == "pose" else encoder.out_dim if encoder else 0
     policy = BCPolicy(embed_dim, proprio.shape[1], actions.shape[1], config.hidden,
                       config.dropout, config.modes, encoder=encoder, finetune_encoder=finetune,
-                      augment=config.augment and finetune, embed_bf16=config.embed_bf16)
+                      augment=config.augment and finetune, embed_bf16=config.embed_bf16,
+                      embed_dropout=config.embed_dropout if encoder is not None else 0.0)
     policy.fit_normaliser(proprio, actions)
     data = {PROPRIO: torch.from_numpy(proprio), ACTION: torch.from_numpy(actions)}
     if finetune:

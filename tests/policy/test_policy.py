@@ -217,6 +217,34 @@ def test_normaliser_maps_actions_to_unit_range_and_back():
     torch.testing.assert_close(norm_p[:, 1], torch.zeros(3))  # constant proprio column: std 1, centred
 
 
+def test_embed_dropout_drops_embedding_columns_only_and_only_in_training():
+    batch = toy_data(256, seed=3)
+    policy = BCPolicy(D, hidden=(8,), dropout=0.0, embed_dropout=0.5)
+    policy.fit_normaliser(batch["proprio"], batch["action"])
+    policy.mlp = torch.nn.Identity()  # look at what the MLP is given
+    policy.train()
+    seen = policy.features(batch)
+    norm = torch.nn.BatchNorm1d(D + P)  # the input normalisation, in training mode: batch statistics
+    expected = norm(torch.cat([batch["embedding"], policy.normalise_proprio(batch["proprio"])], dim=1)).detach()
+    torch.testing.assert_close(seen[:, D:], expected[:, D:])  # proprio: never dropped
+    kept = seen[:, :D] != 0
+    assert 0.4 < kept.float().mean() < 0.6
+    torch.testing.assert_close(seen[:, :D][kept], 2 * expected[:, :D][kept])  # inverted dropout: kept x 1/(1-p)
+    policy.eval()
+    torch.testing.assert_close(policy.features(batch), norm.eval()(torch.cat(
+        [batch["embedding"], policy.normalise_proprio(batch["proprio"])], dim=1)).detach())
+    # At 0 (the default) the head draws no random numbers for it: the same training as before.
+    plain = BCPolicy(D, hidden=(8,), dropout=0.0)
+    plain.fit_normaliser(batch["proprio"], batch["action"])
+    state = torch.get_rng_state()
+    plain.features(batch)
+    assert torch.equal(state, torch.get_rng_state())
+    with pytest.raises(ValueError, match="embed_dropout"):
+        BCPolicy(0, proprio_dim=P, embed_dropout=0.5)  # no embedding to drop
+    with pytest.raises(ValueError, match="embed_dropout"):
+        BCPolicy(D, embed_dropout=1.0)
+
+
 def test_loss_and_act_refuse_an_unfitted_normaliser():
     policy = BCPolicy(D, hidden=(8,))
     batch = toy_data(4, seed=0)
