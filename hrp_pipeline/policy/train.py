@@ -253,8 +253,10 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
         save_native(encoder, out / RANDOM_ENCODER_DIR, source={"init": "random", "like": str(encoder_dir),
                                                                 "seed": seed + RANDOM_ENCODER_SEED_OFFSET})
     # workers changes how the stage runs, not the policy: it is not part of the policy's record.
-    # frozen_copies is recorded only when used: a policy without copies keeps the record it had.
-    unrecorded = ("workers",) if config.frozen_copies else ("workers", "frozen_copies")
+    # frozen_copies and embed_dropout are recorded only when used: a policy without them keeps the
+    # record it had.
+    unrecorded = ("workers", *(() if config.frozen_copies else ("frozen_copies",)),
+                  *(() if config.embed_dropout else ("embed_dropout",)))
     meta = {"task": task, "seed": seed, "encoder_dir": str(encoder_dir), "reference": reference,
             "config": result_fields(config, *unrecorded), "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
             "embed_dim": embed_dim, "proprio_dim": int(proprio.shape[1]),

@@ -255,3 +255,30 @@ def test_frozen_copies_train_on_augmented_embeddings_cached_once(tmp_path):
     meta = json.loads(without[weights.with_name("policy.json")])
     assert "frozen_copies" not in meta["config"] and json.loads(found[weights.with_name("policy.json")])[
         "config"]["frozen_copies"] == 2
+
+
+def test_embed_dropout_trains_other_policies_and_is_recorded_only_when_used(tmp_path):
+    """policy.embed_dropout: the stage's image policies train with it (other weights than without),
+    the pose ceiling does not (its numbers are not an image embedding: the same weights), and a
+    policy without it keeps the record it had (no embed_dropout key)."""
+    from hrp_pipeline.policy.train import PolicyConfig, train_policies
+    from hrp_pipeline.sim.config import SimConfig
+    from hrp_pipeline.sim.demos import run_demos
+
+    run_demos(SimConfig(tasks=(TASK,), image_size=32, demos_per_task=1, workers=1), tmp_path / "demos")
+    torch.manual_seed(0)
+    save_native(VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32), tmp_path / "base")
+
+    def train(out: str, embed_dropout: float, reference: str | None = None) -> tuple[bytes, dict]:
+        config = PolicyConfig(steps=20, batch_size=8, hidden=(16, 16), bf16=False, log_every=10, workers=1,
+                              embed_dropout=embed_dropout)
+        train_policies(config, tmp_path / "base", tmp_path / "demos", (TASK,), tmp_path / out, seed=0,
+                       reference=reference)
+        folder = tmp_path / out / TASK
+        return (folder / "policy.safetensors").read_bytes(), json.loads((folder / "policy.json").read_text())
+
+    plain, plain_meta = train("plain", 0.0)
+    dropped, dropped_meta = train("dropped", 0.5)
+    assert plain != dropped
+    assert "embed_dropout" not in plain_meta["config"] and dropped_meta["config"]["embed_dropout"] == 0.5
+    assert train("pose", 0.0, "pose")[0] == train("pose-dropped", 0.5, "pose")[0]
