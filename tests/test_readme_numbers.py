@@ -53,6 +53,9 @@ SCREENS = {  # a README sentence on a kept screen (however the README wraps it) 
     "0.13 against base's 0.24, -0.11 (-0.26 to +0.03, p = 0.20)": ("mix", "mix", "base"),
     "0.13 against 0.15 for random-init, -0.02 (-0.11 to +0.07, p = 0.82": ("mix", "mix", "random"),
     "base read 0.33 against 0.28 for random-init, +0.05 (-0.06 to +0.15, p = 0.45": ("steps5k", "base", "random"),
+    "edrop read 0.22 against 0.15 for its random-init encoder, +0.07 (-0.04 to +0.19, p = 0.31":
+        ("edrop", "edrop", "edrop_random"),
+    "-0.02 over base (p = 0.86": ("edrop", "edrop", "base"),
 }
 
 
