@@ -40,8 +40,8 @@ from hrp_pipeline.encoders.checkpoints import load_encoder
 from hrp_pipeline.evaluation import IMAGE_TASKS
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, PROPRIO, BCPolicy, augment_seeds, bc_loss
-from hrp_pipeline.policy.train import (RANDOM_ENCODER_SEED_OFFSET, EmbeddingCache, PolicyConfig, embed_demos,
-                                       random_encoder_like, resolved_precision)
+from hrp_pipeline.policy.train import (RANDOM_ENCODER_SEED_OFFSET, WITHOUT_ENCODER, EmbeddingCache, PolicyConfig,
+                                       embed_demos, random_encoder_like, resolved_precision)
 from hrp_pipeline.probe import _episode_of_rows
 from hrp_pipeline.sim.state import pose_features
 from hrp_pipeline.training import LoopConfig, train_loop
@@ -81,7 +81,7 @@ def score_cell(context: dict, cell: tuple[str, str]) -> dict[str, float]:
     features = row_features(row, context["encoders"], demos, demos_task, context["config"], context["seed"])
     return heldout_scores(features, demos["proprio"][:], demos["actions"][:],
                           _episode_of_rows(demos["episode_ends"][:]), context["config"], context["folds"],
-                          context["seed"], 0.0 if row in ("proprio", "pose") else context["config"].embed_dropout)
+                          context["seed"], 0.0 if row in WITHOUT_ENCODER else context["config"].embed_dropout)
 
 
 def heldout_scores(features: np.ndarray, proprio: np.ndarray, actions: np.ndarray, groups: np.ndarray,
