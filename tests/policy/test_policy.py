@@ -225,14 +225,14 @@ def test_embed_dropout_drops_embedding_columns_only_and_only_in_training():
     policy.train()
     seen = policy.features(batch)
     norm = torch.nn.BatchNorm1d(D + P)  # the input normalisation, in training mode: batch statistics
-    expected = norm(torch.cat([batch["embedding"], policy.normalise_proprio(batch["proprio"])], dim=1)).detach()
+    inputs = torch.cat([batch["embedding"], policy.normalise_proprio(batch["proprio"])], dim=1)
+    expected = norm(inputs).detach()
     torch.testing.assert_close(seen[:, D:], expected[:, D:])  # proprio: never dropped
     kept = seen[:, :D] != 0
     assert 0.4 < kept.float().mean() < 0.6
     torch.testing.assert_close(seen[:, :D][kept], 2 * expected[:, :D][kept])  # inverted dropout: kept x 1/(1-p)
     policy.eval()
-    torch.testing.assert_close(policy.features(batch), norm.eval()(torch.cat(
-        [batch["embedding"], policy.normalise_proprio(batch["proprio"])], dim=1)).detach())
+    torch.testing.assert_close(policy.features(batch), norm.eval()(inputs).detach())
     # At 0 (the default) the head draws no random numbers for it: the same training as before.
     plain = BCPolicy(D, hidden=(8,), dropout=0.0)
     plain.fit_normaliser(batch["proprio"], batch["action"])
