@@ -6,6 +6,10 @@ The reader API opens every artifact in one call::
     clips = load_clips("data/clips")
     clips.manifest            # pandas DataFrame, one row per clip
     clips.frames(clip_id)     # (T, H, W, 3) uint8 RGB
+
+The readers live in :mod:`hrp_pipeline.data` and are imported on first use: ``import
+hrp_pipeline`` (and so every ``hrp-pipeline`` command, ``--help`` included) does not pay for
+pandas and zarr until something reads an artifact.
 """
 
 from hrp_pipeline.rendering import configure_mujoco_gl
@@ -14,20 +18,23 @@ from hrp_pipeline.rendering import configure_mujoco_gl
 # module of ours (or a user's notebook cell after `import hrp_pipeline`) imports it.
 configure_mujoco_gl()
 
-from hrp_pipeline.data import (  # noqa: E402
-    ClipStore,
-    load_clips,
-    read_clip_qa,
-    read_detections,
-    read_ground_truth,
-    read_labels,
-    read_manifest,
-    read_rejects,
-)
-
 __version__ = "0.1.0"
 
-__all__ = [
+_READERS = (
     "ClipStore", "load_clips", "read_clip_qa", "read_detections", "read_ground_truth", "read_labels", "read_manifest",
-    "read_rejects", "__version__",
-]
+    "read_rejects",
+)
+__all__ = [*_READERS, "__version__"]
+
+
+def __getattr__(name: str):
+    """The readers of :mod:`hrp_pipeline.data`, imported when first asked for (PEP 562)."""
+    if name in _READERS:
+        from hrp_pipeline import data
+
+        return getattr(data, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *_READERS})

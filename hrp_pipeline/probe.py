@@ -96,18 +96,13 @@ def cross_validated_r2(features: np.ndarray, targets: dict[str, np.ndarray], gro
     return scores
 
 
-def _episode_of_rows(episode_ends: np.ndarray) -> np.ndarray:
-    ends = np.asarray(episode_ends, np.int64)
-    return np.repeat(np.arange(len(ends)), np.diff(np.concatenate([[0], ends])))
-
-
 def probe_task(embed, demos_path: Path, config: ProbeConfig) -> dict[str, float | None]:
     """R^2 per target on one task's demos; ``embed`` maps ``(N, S, S, 3)`` uint8 frames to ``(N, D)``."""
     from hrp_pipeline import zarr_stores
 
     demos = zarr_stores.open_demos(demos_path)
     rows = np.arange(0, demos["actions"].shape[0], config.frame_stride)
-    groups = _episode_of_rows(demos["episode_ends"][:])[rows]
+    groups = zarr_stores.episode_of_rows(demos["episode_ends"][:])[rows]
     if len(np.unique(groups)) < MIN_EPISODES:
         # Too few demos to hold one out by episode (a tiny test config): no score, said so.
         print(f"probe: {demos_path.name} has {len(np.unique(groups))} demos, fewer than {MIN_EPISODES}: "

@@ -196,6 +196,12 @@ def demos_path(root: Path, task: str) -> Path:
     return Path(root) / f"{task}.zarr"
 
 
+def episode_of_rows(episode_ends: np.ndarray) -> np.ndarray:
+    """``(N,)`` the episode of each row of a demos store, from its ``episode_ends``."""
+    ends = np.asarray(episode_ends, np.int64)
+    return np.repeat(np.arange(len(ends)), np.diff(np.concatenate([[0], ends])))
+
+
 def write_demos(path: Path, images: np.ndarray, proprio: np.ndarray, actions: np.ndarray,
                 episode_ends: np.ndarray, states: np.ndarray, attrs: dict) -> None:
     group = zarr.open_group(str(path), mode="w")

@@ -39,10 +39,9 @@ from hrp_pipeline.contract import EMBEDDING_CACHE_DIR
 from hrp_pipeline.encoders.checkpoints import load_encoder
 from hrp_pipeline.evaluation import IMAGE_TASKS
 from hrp_pipeline.parallel import map_in_workers
-from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, PROPRIO, BCPolicy, augment_seeds, bc_loss
-from hrp_pipeline.policy.train import (RANDOM_ENCODER_SEED_OFFSET, WITHOUT_ENCODER, EmbeddingCache, PolicyConfig,
-                                       embed_demos, random_encoder_like, resolved_precision)
-from hrp_pipeline.probe import _episode_of_rows
+from hrp_pipeline.policy.policy import ACTION, EMBEDDING, PROPRIO, BCPolicy, bc_loss
+from hrp_pipeline.policy.train import (RANDOM_ENCODER_SEED_OFFSET, EmbeddingCache, PolicyConfig, batch_sampler,
+                                       embed_demos, embed_dropout_for, random_encoder_like, resolved_precision)
 from hrp_pipeline.sim.state import pose_features
 from hrp_pipeline.training import LoopConfig, train_loop
 from stages.common import encoder_options, stage_params
@@ -80,8 +79,8 @@ def score_cell(context: dict, cell: tuple[str, str]) -> dict[str, float]:
     demos = zarr_stores.open_demos(demos_task)
     features = row_features(row, context["encoders"], demos, demos_task, context["config"], context["seed"])
     return heldout_scores(features, demos["proprio"][:], demos["actions"][:],
-                          _episode_of_rows(demos["episode_ends"][:]), context["config"], context["folds"],
-                          context["seed"], 0.0 if row in WITHOUT_ENCODER else context["config"].embed_dropout)
+                          zarr_stores.episode_of_rows(demos["episode_ends"][:]), context["config"], context["folds"],
+                          context["seed"], embed_dropout_for(context["config"], row))
 
 
 def heldout_scores(features: np.ndarray, proprio: np.ndarray, actions: np.ndarray, groups: np.ndarray,
@@ -98,15 +97,8 @@ def heldout_scores(features: np.ndarray, proprio: np.ndarray, actions: np.ndarra
         policy.fit_normaliser(proprio[train], actions[train])
         data = {EMBEDDING: torch.from_numpy(features[train]), PROPRIO: torch.from_numpy(proprio[train]),
                 ACTION: torch.from_numpy(actions[train])}
-
-        def make_batch(step: int, generator: torch.Generator, data=data) -> dict[str, torch.Tensor]:
-            index = torch.randint(0, len(data[ACTION]), (config.batch_size,), generator=generator)
-            batch = {k: v[index] for k, v in data.items()}
-            batch[AUG_SEED] = augment_seeds(config.batch_size, generator)
-            return batch
-
         optimizer = torch.optim.Adam(policy.trainable_parameters(), lr=config.lr, weight_decay=config.weight_decay)
-        train_loop(policy, optimizer, make_batch, bc_loss,
+        train_loop(policy, optimizer, batch_sampler(data, config.batch_size), bc_loss,
                    LoopConfig(config.steps, config.batch_size, seed, False, config.steps, config.steps))
         policy.eval()
         batch = {EMBEDDING: torch.from_numpy(features[test]), PROPRIO: torch.from_numpy(proprio[test]),

@@ -8,7 +8,8 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from hrp_pipeline.probe import ProbeConfig, _episode_of_rows, cross_validated_r2
+from hrp_pipeline.probe import ProbeConfig, cross_validated_r2
+from hrp_pipeline.zarr_stores import episode_of_rows
 
 
 def _episodes(n_episodes=8, per=30, seed=0):
@@ -46,7 +47,7 @@ def test_a_constant_target_has_no_score_and_few_episodes_are_refused():
     assert cross_validated_r2(rng.normal(size=(len(groups), 5)), targets, groups)["goal"] is None
     with pytest.raises(ValueError, match="at least 3 episodes"):
         cross_validated_r2(rng.normal(size=(20, 5)), {k: v[:20] for k, v in targets.items()}, np.repeat([0, 1], 10))
-    assert list(_episode_of_rows(np.array([2, 5]))) == [0, 0, 1, 1, 1]
+    assert list(episode_of_rows(np.array([2, 5]))) == [0, 0, 1, 1, 1]
     with pytest.raises(ValueError, match="folds"):
         ProbeConfig(folds=1)
 

@@ -49,6 +49,7 @@ from hrp_pipeline.training import LoopConfig, train_loop
 ENCODER_MODES = ("frozen", "finetune")
 REFERENCES = ("proprio", "random", "pose")
 WITHOUT_ENCODER = ("proprio", "pose")  # references that read no image
+
 RANDOM_ENCODER_DIR = "encoder"  # inside a ``random`` reference policy's directory
 RANDOM_ENCODER_SEED_OFFSET = 7_919  # its weights' seed: policy seed + this
 
@@ -181,6 +182,32 @@ class EmbeddingCache:
         return found
 
 
+def embed_dropout_for(config: PolicyConfig, reference: str | None) -> float:
+    """The ``policy.embed_dropout`` a policy of ``reference`` trains with: ``config``'s for a row
+    that reads an image embedding, 0 for one that reads none (no image, or the true pose)."""
+    return 0.0 if reference in WITHOUT_ENCODER else config.embed_dropout
+
+
+def batch_sampler(data: dict[str, torch.Tensor], batch_size: int,
+                  variants: int = 0) -> Callable[[int, torch.Generator], dict[str, torch.Tensor]]:
+    """``make_batch(step, generator)`` for :func:`train_loop`: ``batch_size`` rows of ``data``
+    drawn with replacement, and the batch's augmentation seeds. ``variants`` > 0: ``data``'s
+    embedding is ``(variants, N, D)`` (the plain one, then augmented copies), one of them drawn
+    per row."""
+    n = len(data[ACTION])
+
+    def make_batch(step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        index = torch.randint(0, n, (batch_size,), generator=generator)
+        batch = {k: v[index] for k, v in data.items() if k != EMBEDDING or not variants}
+        if variants:  # one of the frame's embeddings, plain or an augmented copy
+            batch[EMBEDDING] = data[EMBEDDING][torch.randint(0, variants, (batch_size,), generator=generator), index]
+        batch[AUG_SEED] = augment_seeds(batch_size, generator)
+        return batch
+
+    return make_batch
+
+
+
 def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, task: str, out_dir: Path,
                      seed: int = 0, log=None, stop_at: int | None = None, reference: str | None = None,
                      cache: EmbeddingCache | None = None) -> dict:
@@ -202,7 +229,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     policy = BCPolicy(embed_dim, proprio.shape[1], actions.shape[1], config.hidden,
                       config.dropout, config.modes, encoder=encoder, finetune_encoder=finetune,
                       augment=config.augment and finetune, embed_bf16=config.embed_bf16,
-                      embed_dropout=config.embed_dropout if encoder is not None else 0.0)
+                      embed_dropout=embed_dropout_for(config, reference))
     policy.fit_normaliser(proprio, actions)
     data = {PROPRIO: torch.from_numpy(proprio), ACTION: torch.from_numpy(actions)}
     if finetune:
@@ -225,15 +252,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
             data[EMBEDDING] = torch.cat([data[EMBEDDING][None], copies])  # (1 + copies, N, D): the plain one first
     n = len(actions)
     variants = 1 + config.frozen_copies if EMBEDDING in data and data[EMBEDDING].ndim == 3 else 0
-
-    def make_batch(step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:
-        index = torch.randint(0, n, (config.batch_size,), generator=generator)
-        batch = {k: v[index] for k, v in data.items() if k != EMBEDDING or not variants}
-        if variants:  # one of the frame's embeddings, plain or an augmented copy
-            batch[EMBEDDING] = data[EMBEDDING][torch.randint(0, variants, (config.batch_size,), generator=generator),
-                                               index]
-        batch[AUG_SEED] = augment_seeds(config.batch_size, generator)
-        return batch
+    make_batch = batch_sampler(data, config.batch_size, variants)
 
     # fused: one kernel for all parameters (about a third of a frozen-mode step on the CPU otherwise).
     optimizer = torch.optim.Adam(policy.trainable_parameters(), lr=config.lr, weight_decay=config.weight_decay,
@@ -253,10 +272,10 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
         save_native(encoder, out / RANDOM_ENCODER_DIR, source={"init": "random", "like": str(encoder_dir),
                                                                 "seed": seed + RANDOM_ENCODER_SEED_OFFSET})
     # workers changes how the stage runs, not the policy: it is not part of the policy's record.
-    # frozen_copies and embed_dropout are recorded only when used: a policy without them keeps the
-    # record it had.
+    # frozen_copies and embed_dropout are recorded only when used (embed_dropout: not by a row
+    # without an image embedding): a policy without them keeps the record it had.
     unrecorded = ("workers", *(() if config.frozen_copies else ("frozen_copies",)),
-                  *(() if config.embed_dropout else ("embed_dropout",)))
+                  *(() if embed_dropout_for(config, reference) else ("embed_dropout",)))
     meta = {"task": task, "seed": seed, "encoder_dir": str(encoder_dir), "reference": reference,
             "config": result_fields(config, *unrecorded), "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
             "embed_dim": embed_dim, "proprio_dim": int(proprio.shape[1]),

@@ -259,8 +259,8 @@ def test_frozen_copies_train_on_augmented_embeddings_cached_once(tmp_path):
 
 def test_embed_dropout_trains_other_policies_and_is_recorded_only_when_used(tmp_path):
     """policy.embed_dropout: the stage's image policies train with it (other weights than without),
-    the pose ceiling does not (its numbers are not an image embedding: the same weights), and a
-    policy without it keeps the record it had (no embed_dropout key)."""
+    the pose ceiling does not (its numbers are not an image embedding: the same weights, and the
+    same record), and a policy without it keeps the record it had (no embed_dropout key)."""
     from hrp_pipeline.policy.train import PolicyConfig, train_policies
     from hrp_pipeline.sim.config import SimConfig
     from hrp_pipeline.sim.demos import run_demos
@@ -281,4 +281,4 @@ def test_embed_dropout_trains_other_policies_and_is_recorded_only_when_used(tmp_
     dropped, dropped_meta = train("dropped", 0.5)
     assert plain != dropped
     assert "embed_dropout" not in plain_meta["config"] and dropped_meta["config"]["embed_dropout"] == 0.5
-    assert train("pose", 0.0, "pose")[0] == train("pose-dropped", 0.5, "pose")[0]
+    assert train("pose", 0.0, "pose") == train("pose-dropped", 0.5, "pose")
