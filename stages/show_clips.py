@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from hrp_pipeline.contract import CLIPS_DIR
-from hrp_pipeline.viz import write_contact_sheet
 from stages.common import user_errors
 
 
@@ -23,6 +22,8 @@ def main(
     ] = None,
 ) -> None:
     """Draw frames (rows: clips) with the synthetic ground truth where there is one, and detections."""
+    from hrp_pipeline.viz import write_contact_sheet  # pandas and OpenCV: not for every command's --help
+
     with user_errors():
         path = write_contact_sheet(clips, out, n_clips=n_clips, frames_per_clip=frames_per_clip, scale=scale,
                                    detections_dir=detections)

@@ -49,7 +49,6 @@ from hrp_pipeline.training import LoopConfig, train_loop
 ENCODER_MODES = ("frozen", "finetune")
 REFERENCES = ("proprio", "random", "pose")
 WITHOUT_ENCODER = ("proprio", "pose")  # references that read no image
-
 RANDOM_ENCODER_DIR = "encoder"  # inside a ``random`` reference policy's directory
 RANDOM_ENCODER_SEED_OFFSET = 7_919  # its weights' seed: policy seed + this
 
@@ -205,7 +204,6 @@ def batch_sampler(data: dict[str, torch.Tensor], batch_size: int,
         return batch
 
     return make_batch
-
 
 
 def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, task: str, out_dir: Path,
