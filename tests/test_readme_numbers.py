@@ -56,6 +56,8 @@ SCREENS = {  # a README sentence on a kept screen (however the README wraps it) 
     "edrop read 0.22 against 0.15 for its random-init encoder, +0.07 (-0.04 to +0.19, p = 0.31":
         ("edrop", "edrop", "edrop_random"),
     "-0.02 over base (p = 0.86": ("edrop", "edrop", "base"),
+    "read 0.23 against 0.24 for this study's base, -0.01 (-0.11 to +0.11, p = 1.0": ("current", "current", "base"),
+    "edrop read 0.22 against 0.23 for today's base, -0.01 (-0.12 to +0.09, p = 0.92": ("current", "edrop", "current"),
 }
 
 
