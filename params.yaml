@@ -211,6 +211,8 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   dropout: 0.2
   embed_dropout: 0.0       # dropout on the image embedding's columns as the head reads them (not proprio, not the
                            #   pose reference's): a ridge-like penalty (0: none, the paper's head; docs/experiments.md)
+  embed_components: 0      # frozen mode: the head reads the image embedding's first k principal components, fitted
+                           #   on the policy's own demo embeddings (0: the whole embedding, the paper's head)
   modes: 5                 # GMM modes
   augment: true            # random resized crop + blur (finetune mode)
   frozen_copies: 0         # frozen mode: also embed each demo frame this many times augmented (crop + blur),

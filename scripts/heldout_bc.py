@@ -41,7 +41,7 @@ from hrp_pipeline.evaluation import IMAGE_TASKS
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.policy.policy import ACTION, EMBEDDING, PROPRIO, BCPolicy, bc_loss
 from hrp_pipeline.policy.train import (RANDOM_ENCODER_SEED_OFFSET, EmbeddingCache, PolicyConfig, batch_sampler,
-                                       embed_demos, embed_dropout_for, random_encoder_like, resolved_precision)
+                                       embed_demos, image_head_options, random_encoder_like, resolved_precision)
 from hrp_pipeline.sim.state import pose_features
 from hrp_pipeline.training import LoopConfig, train_loop
 from stages.common import encoder_options, stage_params
@@ -80,21 +80,23 @@ def score_cell(context: dict, cell: tuple[str, str]) -> dict[str, float]:
     features = row_features(row, context["encoders"], demos, demos_task, context["config"], context["seed"])
     return heldout_scores(features, demos["proprio"][:], demos["actions"][:],
                           zarr_stores.episode_of_rows(demos["episode_ends"][:]), context["config"], context["folds"],
-                          context["seed"], embed_dropout_for(context["config"], row))
+                          context["seed"], image_head_options(context["config"], row))
 
 
 def heldout_scores(features: np.ndarray, proprio: np.ndarray, actions: np.ndarray, groups: np.ndarray,
-                   config: PolicyConfig, folds: int, seed: int, embed_dropout: float = 0.0) -> dict[str, float]:
+                   config: PolicyConfig, folds: int, seed: int, head_options: dict | None = None) -> dict[str, float]:
     """Mean held-out NLL and action MSE over ``folds`` folds of the episodes (``groups``);
-    ``embed_dropout`` on ``features`` as train-policy's ``policy.embed_dropout`` (image rows only)."""
+    ``head_options`` (:func:`image_head_options`: ``embed_dropout``, ``embed_components``) read
+    ``features`` as train-policy's image rows do (the projection fitted on each training split)."""
     episodes = np.unique(groups)
     nll, mse = [], []
     for held in np.array_split(episodes, min(folds, len(episodes))):
         test, train = np.isin(groups, held), ~np.isin(groups, held)
         torch.manual_seed(seed)
         policy = BCPolicy(features.shape[1], proprio.shape[1], actions.shape[1], config.hidden, config.dropout,
-                          config.modes, embed_dropout=embed_dropout)
+                          config.modes, **(head_options or {}))
         policy.fit_normaliser(proprio[train], actions[train])
+        policy.fit_projection(torch.from_numpy(features[train]))
         data = {EMBEDDING: torch.from_numpy(features[train]), PROPRIO: torch.from_numpy(proprio[train]),
                 ACTION: torch.from_numpy(actions[train])}
         optimizer = torch.optim.Adam(policy.trainable_parameters(), lr=config.lr, weight_decay=config.weight_decay)

@@ -79,6 +79,10 @@ class BCPolicy(nn.Module):
         embed_dropout: in training, dropout on the embedding's columns after the input
             normalisation (never on proprio): a ridge-like penalty on what the head reads from
             the embedding (0: none, the paper's head).
+        embed_components: read the embedding through its first ``embed_components`` principal
+            components (of the standardised columns), fitted on the training embeddings (:meth:`fit_projection`) before the
+            input normalisation: the head sees that many numbers of the image, not ``embed_dim``
+            (0: the whole embedding, the paper's head; frozen mode only).
     """
 
     def __init__(
@@ -96,6 +100,7 @@ class BCPolicy(nn.Module):
         min_std: float = 1e-4,
         embed_bf16: bool = False,
         embed_dropout: float = 0.0,
+        embed_components: int = 0,
     ) -> None:
         super().__init__()
         if not isinstance(embed_dim, int) or embed_dim < 0 or (embed_dim == 0 and encoder is not None):
@@ -108,6 +113,10 @@ class BCPolicy(nn.Module):
             raise ValueError(f"dropout must be in [0, 1), got {dropout}")
         if not 0 <= embed_dropout < 1 or (embed_dropout and embed_dim == 0):
             raise ValueError(f"embed_dropout must be in [0, 1) and needs an embedding, got {embed_dropout}")
+        if not isinstance(embed_components, int) or not 0 <= embed_components <= embed_dim \
+                or (embed_components and finetune_encoder):
+            raise ValueError(f"embed_components must be an int in [0, embed_dim={embed_dim}], with a frozen "
+                             f"encoder, got {embed_components!r}")
         if any(int(h) < 1 for h in hidden):
             raise ValueError(f"hidden widths must be positive, got {tuple(hidden)}")
         if finetune_encoder and encoder is None:
@@ -117,6 +126,7 @@ class BCPolicy(nn.Module):
         self.embed_dim = embed_dim
         self.proprio_dim = proprio_dim
         self.embed_dropout = float(embed_dropout)
+        self.embed_components = embed_components
         self.action_dim = action_dim
         self.finetune_encoder = bool(finetune_encoder)
         self.embed_bf16 = bool(embed_bf16) and not self.finetune_encoder
@@ -131,7 +141,7 @@ class BCPolicy(nn.Module):
             encoder.requires_grad_(False)
             encoder.eval()
 
-        in_dim = embed_dim + proprio_dim
+        in_dim = (embed_components or embed_dim) + proprio_dim
         self.input_norm = nn.BatchNorm1d(in_dim)
         layers: list[nn.Module] = []
         width = in_dim
@@ -147,6 +157,11 @@ class BCPolicy(nn.Module):
         self.register_buffer("action_low", -torch.ones(action_dim))
         self.register_buffer("action_high", torch.ones(action_dim))
         self.register_buffer("normaliser_fitted", torch.tensor(False))
+        if embed_components:  # the projection (persistent: saved and loaded with the weights)
+            self.register_buffer("embed_mean", torch.zeros(embed_dim))
+            self.register_buffer("embed_std", torch.ones(embed_dim))
+            self.register_buffer("embed_basis", torch.zeros(embed_dim, embed_components))
+            self.register_buffer("projection_fitted", torch.tensor(False))
         self._act_generator: torch.Generator | None = None
 
     # -- modes and parameters ----------------------------------------------------------------
@@ -187,6 +202,30 @@ class BCPolicy(nn.Module):
         self.action_low.copy_(actions_t.min(dim=0).values)
         self.action_high.copy_(actions_t.max(dim=0).values)
         self.normaliser_fitted.fill_(True)
+
+    @torch.no_grad()
+    def fit_projection(self, embeddings: torch.Tensor) -> None:
+        """Store the mean, the spread and the first ``embed_components`` principal directions of the
+        training embeddings ``(N, embed_dim)``, each column standardised first as the input
+        normalisation would (a no-op without ``embed_components``). Deterministic: the SVD of the
+        standardised rows, each direction's sign fixed so its largest entry is positive."""
+        if not self.embed_components:
+            return
+        x = _as_tensor(embeddings, "embeddings", self.embed_dim).double()
+        if x.shape[0] < 2:
+            raise ValueError(f"fitting {self.embed_components} components needs at least 2 embeddings, got {x.shape[0]}")
+        mean = x.mean(dim=0)
+        std = x.std(dim=0, unbiased=False)
+        std = torch.where(std < _TINY, torch.ones_like(std), std)
+        _, _, vh = torch.linalg.svd((x - mean) / std, full_matrices=False)
+        basis = vh[: self.embed_components].T  # (D, k); fewer rows than k leave zero columns
+        k = basis.shape[1]
+        signs = torch.sign(basis.gather(0, basis.abs().argmax(dim=0, keepdim=True)))
+        self.embed_mean.copy_(mean.float())
+        self.embed_std.copy_(std.float())
+        self.embed_basis.zero_()
+        self.embed_basis[:, :k] = (basis * torch.where(signs == 0, 1.0, signs)).float()
+        self.projection_fitted.fill_(True)
 
     def _action_centre_half(self) -> tuple[torch.Tensor, torch.Tensor]:
         centre = (self.action_high + self.action_low) / 2
@@ -271,6 +310,18 @@ class BCPolicy(nn.Module):
                 encoder.train()
         return torch.cat(out) if out else torch.zeros(0, self.embed_dim)
 
+    def _head_inputs(self, embedding: torch.Tensor, proprio: torch.Tensor | None) -> torch.Tensor:
+        """What the input normalisation reads: the embedding (standardised and projected, with ``embed_components``)
+        and the normalised proprio, side by side, as float32."""
+        x = embedding.float()
+        if self.embed_components:
+            if not bool(self.projection_fitted):
+                raise RuntimeError("the policy's projection is not fitted: call fit_projection(embeddings) first")
+            x = ((x - self.embed_mean) / self.embed_std) @ self.embed_basis
+        if self.proprio_dim:
+            x = torch.cat([x, self.normalise_proprio(proprio).to(x.device)], dim=1)
+        return x
+
     def features(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
         """The MLP's output ``(B, hidden[-1])`` for a batch (embedding or image, plus proprio)."""
         if self.embed_dim == 0:
@@ -285,13 +336,11 @@ class BCPolicy(nn.Module):
             embedding = batch[EMBEDDING]
             if embedding.ndim != 2 or embedding.shape[1] != self.embed_dim:
                 raise ValueError(f"expected embeddings (B, {self.embed_dim}), got {tuple(embedding.shape)}")
-        x = embedding.float()
-        if self.proprio_dim:
-            x = torch.cat([x, self.normalise_proprio(batch[PROPRIO]).to(x.device)], dim=1)
-        x = self.input_norm(x)
+        x = self.input_norm(self._head_inputs(embedding, batch.get(PROPRIO)))
         if self.embed_dropout and self.training:  # (no draws at 0: the same batches, masks and weights)
-            dropped = nn.functional.dropout(x[:, : self.embed_dim], self.embed_dropout, training=True)
-            x = torch.cat([dropped, x[:, self.embed_dim :]], dim=1)
+            width = self.embed_components or self.embed_dim
+            dropped = nn.functional.dropout(x[:, :width], self.embed_dropout, training=True)
+            x = torch.cat([dropped, x[:, width:]], dim=1)
         return self.mlp(x)
 
     def forward(self, batch: Mapping[str, torch.Tensor], generator: torch.Generator | None = None
@@ -379,10 +428,8 @@ class BCPolicy(nn.Module):
             m = min(EMBED_CHUNK, n - start)
             chunk = {k: torch.cat([v, v[-1:].expand(EMBED_CHUNK - m, *v.shape[1:])]) if m < EMBED_CHUNK else v
                      for k, v in chunk.items()}
-            x = chunk[EMBEDDING].float() if self.embed_dim else torch.zeros(EMBED_CHUNK, 0,
-                                                                             device=self.action_low.device)
-            if self.proprio_dim:
-                x = torch.cat([x, self.normalise_proprio(chunk[PROPRIO]).to(x.device)], dim=1)
-            params = self.head.params(self.mlp(self.input_norm(x)), low_noise=True)
+            embedding = chunk[EMBEDDING] if self.embed_dim else torch.zeros(EMBED_CHUNK, 0, device=self.action_low.device)
+            params = self.head.params(self.mlp(self.input_norm(self._head_inputs(embedding, chunk.get(PROPRIO)))),
+                                      low_noise=True)
             out.append(GMMParams(*(p[:m] for p in params)))
         return GMMParams(*(torch.cat([o[j] for o in out]) for j in range(3)))

@@ -65,6 +65,9 @@ class PolicyConfig:
     #: dropout on the image embedding's columns as the head reads them (not proprio, not the pose
     #: reference's numbers): a ridge-like penalty on the embedding (0: none, the paper's head)
     embed_dropout: Annotated[float, within(0, 1, low_open=False, high_open=True)] = 0.0
+    #: frozen mode: the head reads the image embedding through its first this many principal
+    #: components, fitted on the policy's own demo embeddings (0: the whole embedding, the paper's head)
+    embed_components: Annotated[int, at_least(0)] = 0
     modes: Annotated[int, at_least(1)] = 5
     augment: bool = True  # random resized crop + blur (finetune mode; frozen embeddings are fixed)
     #: frozen mode: each demo frame also embedded this many times augmented (crop + blur, as
@@ -181,10 +184,15 @@ class EmbeddingCache:
         return found
 
 
-def embed_dropout_for(config: PolicyConfig, reference: str | None) -> float:
-    """The ``policy.embed_dropout`` a policy of ``reference`` trains with: ``config``'s for a row
-    that reads an image embedding, 0 for one that reads none (no image, or the true pose)."""
-    return 0.0 if reference in WITHOUT_ENCODER else config.embed_dropout
+#: The options of how the head reads an image embedding: only a row that reads one uses them.
+IMAGE_HEAD_OPTIONS = ("embed_dropout", "embed_components")
+
+
+def image_head_options(config: PolicyConfig, reference: str | None) -> dict[str, float | int]:
+    """The :data:`IMAGE_HEAD_OPTIONS` a policy of ``reference`` trains with, as :class:`BCPolicy`
+    keywords: ``config``'s for a row that reads an image embedding, 0 for one that reads none (no
+    image, or the true pose)."""
+    return {name: 0 if reference in WITHOUT_ENCODER else getattr(config, name) for name in IMAGE_HEAD_OPTIONS}
 
 
 def batch_sampler(data: dict[str, torch.Tensor], batch_size: int,
@@ -227,7 +235,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
     policy = BCPolicy(embed_dim, proprio.shape[1], actions.shape[1], config.hidden,
                       config.dropout, config.modes, encoder=encoder, finetune_encoder=finetune,
                       augment=config.augment and finetune, embed_bf16=config.embed_bf16,
-                      embed_dropout=embed_dropout_for(config, reference))
+                      **image_head_options(config, reference))
     policy.fit_normaliser(proprio, actions)
     data = {PROPRIO: torch.from_numpy(proprio), ACTION: torch.from_numpy(actions)}
     if finetune:
@@ -248,6 +256,7 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
             copies = embedding(lambda: embed_augmented_copies(policy, images, config.frozen_copies),
                                config.frozen_copies)
             data[EMBEDDING] = torch.cat([data[EMBEDDING][None], copies])  # (1 + copies, N, D): the plain one first
+        policy.fit_projection(data[EMBEDDING] if data[EMBEDDING].ndim == 2 else data[EMBEDDING][0])
     n = len(actions)
     variants = 1 + config.frozen_copies if EMBEDDING in data and data[EMBEDDING].ndim == 3 else 0
     make_batch = batch_sampler(data, config.batch_size, variants)
@@ -270,10 +279,10 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
         save_native(encoder, out / RANDOM_ENCODER_DIR, source={"init": "random", "like": str(encoder_dir),
                                                                 "seed": seed + RANDOM_ENCODER_SEED_OFFSET})
     # workers changes how the stage runs, not the policy: it is not part of the policy's record.
-    # frozen_copies and embed_dropout are recorded only when used (embed_dropout: not by a row
-    # without an image embedding): a policy without them keeps the record it had.
+    # frozen_copies and the image-head options are recorded only when used (the latter: not by a
+    # row without an image embedding): a policy without them keeps the record it had.
     unrecorded = ("workers", *(() if config.frozen_copies else ("frozen_copies",)),
-                  *(() if embed_dropout_for(config, reference) else ("embed_dropout",)))
+                  *(name for name, value in image_head_options(config, reference).items() if not value))
     meta = {"task": task, "seed": seed, "encoder_dir": str(encoder_dir), "reference": reference,
             "config": result_fields(config, *unrecorded), "n_frames": n, "n_episodes": int(demos["episode_ends"].shape[0]),
             "embed_dim": embed_dim, "proprio_dim": int(proprio.shape[1]),
@@ -388,7 +397,7 @@ def load_policy(policy_dir: Path, encoder_dir: Path | None = None) -> BCPolicy |
     finetune = config.encoder_mode == "finetune" and encoder is not None
     policy = BCPolicy(meta["embed_dim"], meta["proprio_dim"], meta["action_dim"], config.hidden, config.dropout,
                       config.modes, encoder=encoder, finetune_encoder=finetune, augment=False,
-                      embed_bf16=config.embed_bf16)
+                      embed_bf16=config.embed_bf16, embed_components=config.embed_components)
     try:
         state = safetensors.torch.load_file(policy_dir / POLICY_WEIGHTS)
     except (safetensors.SafetensorError, OSError) as err:

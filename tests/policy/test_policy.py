@@ -245,6 +245,57 @@ def test_embed_dropout_drops_embedding_columns_only_and_only_in_training():
         BCPolicy(D, embed_dropout=1.0)
 
 
+def test_embed_components_read_the_embedding_through_its_principal_components():
+    """policy.embed_components: the head reads the standardised embedding through the first k right
+    singular vectors of the standardised training embeddings (fixed signs), not the embedding;
+    proprio stays as it is."""
+    k = 3
+    batch = toy_data(256, seed=4)
+    # Embeddings with k strong directions and weak noise: the fit must find those k directions.
+    g = torch.Generator().manual_seed(5)
+    directions = torch.linalg.qr(torch.randn(D, k, generator=g)).Q  # (D, k), orthonormal
+    scale = torch.linspace(0.5, 2.0, D)  # columns of unequal spread: standardised before the fit
+    batch["embedding"] = (torch.randn(256, k, generator=g) * torch.tensor([5.0, 3.0, 2.0]) @ directions.T
+                          + 0.01 * torch.randn(256, D, generator=g)) * scale + 7.0
+    policy = BCPolicy(D, hidden=(8,), dropout=0.0, embed_components=k)
+    policy.fit_normaliser(batch["proprio"], batch["action"])
+    with pytest.raises(RuntimeError, match="projection is not fitted"):
+        policy.features(batch)
+    policy.fit_projection(batch["embedding"])
+    basis = policy.embed_basis
+    torch.testing.assert_close(basis.T @ basis, torch.eye(k), atol=1e-5, rtol=0)
+    # Spans the planted directions, strongest first.
+    standardised = (batch["embedding"] - batch["embedding"].mean(0)) / batch["embedding"].std(0, unbiased=False)
+    torch.testing.assert_close(policy.embed_std, batch["embedding"].std(0, unbiased=False), atol=1e-4, rtol=1e-4)
+    residual = standardised - standardised @ basis @ basis.T  # what the k components leave: the noise only
+    assert float(residual.pow(2).sum() / standardised.pow(2).sum()) < 1e-3
+    spread = (standardised @ basis).var(0)
+    assert bool((spread[:-1] > spread[1:]).all())
+    assert bool((basis.gather(0, basis.abs().argmax(0, keepdim=True)) > 0).all())  # the sign rule
+    torch.testing.assert_close(policy.embed_mean, batch["embedding"].mean(0), atol=1e-5, rtol=1e-5)
+    policy.mlp = torch.nn.Identity()
+    policy.eval()
+    projected = standardised @ basis
+    inputs = torch.cat([projected, policy.normalise_proprio(batch["proprio"])], dim=1)
+    torch.testing.assert_close(policy.features(batch), policy.input_norm(inputs), atol=1e-5, rtol=1e-5)
+    # Saved and loaded with the weights.
+    again = BCPolicy(D, hidden=(8,), dropout=0.0, embed_components=k)
+    again.load_state_dict(policy.state_dict(), strict=False)
+    torch.testing.assert_close(again.embed_basis, basis)
+    # 0 (the default): no projection, no buffers, the paper's head.
+    assert "embed_basis" not in BCPolicy(D).state_dict()
+    BCPolicy(D).fit_projection(batch["embedding"])  # a no-op
+    with pytest.raises(ValueError, match="embed_components"):
+        BCPolicy(D, embed_components=D + 1)
+    with pytest.raises(ValueError, match="embed_components"):
+        BCPolicy(0, proprio_dim=P, embed_components=2)
+    encoder = tiny_encoder()
+    with pytest.raises(ValueError, match="embed_components"):
+        BCPolicy(encoder.out_dim, encoder=encoder, finetune_encoder=True, embed_components=2)
+    with pytest.raises(ValueError, match="at least 2"):
+        BCPolicy(D, embed_components=k).fit_projection(batch["embedding"][:1])
+
+
 def test_loss_and_act_refuse_an_unfitted_normaliser():
     policy = BCPolicy(D, hidden=(8,))
     batch = toy_data(4, seed=0)

@@ -8,6 +8,7 @@ import sys
 
 import safetensors.torch
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -257,28 +258,44 @@ def test_frozen_copies_train_on_augmented_embeddings_cached_once(tmp_path):
         "config"]["frozen_copies"] == 2
 
 
-def test_embed_dropout_trains_other_policies_and_is_recorded_only_when_used(tmp_path):
-    """policy.embed_dropout: the stage's image policies train with it (other weights than without),
-    the pose ceiling does not (its numbers are not an image embedding: the same weights, and the
-    same record), and a policy without it keeps the record it had (no embed_dropout key)."""
-    from hrp_pipeline.policy.train import PolicyConfig, train_policies
+@pytest.mark.parametrize("option, value", [("embed_dropout", 0.5), ("embed_components", 4)])
+def test_image_head_options_train_other_policies_and_are_recorded_only_when_used(tmp_path, option, value):
+    """policy.embed_dropout and policy.embed_components: the stage's image policies train with them
+    (other weights than without) and record them, a policy without them keeps the record it had (no
+    key), and the pose ceiling and the no-image floor do not use them (their numbers are not an
+    image embedding: the same weights and record). The loaded policy acts through what it trained
+    with (embed_components: the projection, fitted on its own demo embeddings)."""
+    from hrp_pipeline import zarr_stores
+    from hrp_pipeline.policy.train import PolicyConfig, embed_demos, train_policies
     from hrp_pipeline.sim.config import SimConfig
     from hrp_pipeline.sim.demos import run_demos
 
-    run_demos(SimConfig(tasks=(TASK,), image_size=32, demos_per_task=1, workers=1), tmp_path / "demos")
+    run_demos(SimConfig(tasks=(TASK,), image_size=32, demos_per_task=2, workers=1), tmp_path / "demos")
     torch.manual_seed(0)
     save_native(VisionTransformer(embed_dim=32, depth=1, num_heads=2, image_size=32), tmp_path / "base")
 
-    def train(out: str, embed_dropout: float, reference: str | None = None) -> tuple[bytes, dict]:
-        config = PolicyConfig(steps=20, batch_size=8, hidden=(16, 16), bf16=False, log_every=10, workers=1,
-                              embed_dropout=embed_dropout)
+    def train(out: str, options: dict, reference: str | None = None) -> tuple[bytes, dict]:
+        config = PolicyConfig(steps=20, batch_size=8, hidden=(16, 16), bf16=False, embed_bf16=False, log_every=10,
+                              workers=1, **options)
         train_policies(config, tmp_path / "base", tmp_path / "demos", (TASK,), tmp_path / out, seed=0,
                        reference=reference)
         folder = tmp_path / out / TASK
         return (folder / "policy.safetensors").read_bytes(), json.loads((folder / "policy.json").read_text())
 
-    plain, plain_meta = train("plain", 0.0)
-    dropped, dropped_meta = train("dropped", 0.5)
-    assert plain != dropped
-    assert "embed_dropout" not in plain_meta["config"] and dropped_meta["config"]["embed_dropout"] == 0.5
-    assert train("pose", 0.0, "pose") == train("pose-dropped", 0.5, "pose")
+    plain, plain_meta = train("plain", {})
+    changed, changed_meta = train("changed", {option: value})
+    assert plain != changed
+    assert option not in plain_meta["config"] and changed_meta["config"][option] == value
+    for reference in ("pose", "proprio"):
+        assert train(f"{reference}-plain", {}, reference) == train(f"{reference}-changed", {option: value}, reference)
+
+    policy = load_policy(tmp_path / "changed" / TASK)
+    demos = zarr_stores.open_demos(zarr_stores.demos_path(tmp_path / "demos", TASK))
+    images, proprio = demos["images"][:], demos["proprio"][:]
+    if option == "embed_components":
+        assert policy.embed_components == value and bool(policy.projection_fitted)
+        embedding = embed_demos(policy, images)
+        torch.testing.assert_close(policy.embed_mean, embedding.mean(0), atol=1e-4, rtol=1e-4)  # its own frames
+    action = policy.act({"image": images[5], "proprio": proprio[5]}, torch.Generator().manual_seed(0),
+                        mode="most_likely")
+    assert action.shape == (4,) and np.isfinite(action).all()
