@@ -211,8 +211,9 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   dropout: 0.2
   embed_dropout: 0.0       # dropout on the image embedding's columns as the head reads them (not proprio, not the
                            #   pose reference's): a ridge-like penalty (0: none, the paper's head; docs/experiments.md)
-  embed_components: 0      # frozen mode: the head reads the image embedding's first k principal components, fitted
-                           #   on the policy's own demo embeddings (0: the whole embedding, the paper's head)
+  embed_components: 16     # frozen mode: the head reads the image embedding's first k principal components (of the
+                           #   standardised columns), fitted on the policy's own demo embeddings (0: the whole
+                           #   embedding, the paper's head; 16 lifts the image tasks 0.23 -> 0.36: docs/experiments.md)
   modes: 5                 # GMM modes
   augment: true            # random resized crop + blur (finetune mode)
   frozen_copies: 0         # frozen mode: also embed each demo frame this many times augmented (crop + blur),

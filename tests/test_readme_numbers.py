@@ -58,6 +58,12 @@ SCREENS = {  # a README sentence on a kept screen (however the README wraps it) 
     "-0.02 over base (p = 0.86": ("edrop", "edrop", "base"),
     "read 0.23 against 0.24 for this study's base, -0.01 (-0.11 to +0.11, p = 1.0": ("current", "current", "base"),
     "edrop read 0.22 against 0.23 for today's base, -0.01 (-0.12 to +0.09, p = 0.92": ("current", "edrop", "current"),
+    "read 0.36 against 0.17 without them, +0.19 (+0.11 to +0.27, p = 0.0010": ("host", "pca16", "host"),
+    "0.36 against 0.12 for no image, +0.24 (+0.12 to +0.37, p = 0.0015": ("host", "pca16", "proprio"),
+    "read 0.29 against this study's 0.15 for random-init, +0.14 (+0.06 to +0.23, p = 0.0092":
+        ("host", "pca16_random", "random"),
+    "0.36 against 0.29 for random-init read through 16 components, +0.07 (-0.01 to +0.14, p = 0.14":
+        ("host", "pca16", "pca16_random"),
 }
 
 

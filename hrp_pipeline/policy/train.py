@@ -82,6 +82,11 @@ class PolicyConfig:
     #: What the train_policy stages read: this section, and which tasks' policies to train.
     PARAMS: ClassVar[tuple[str, ...]] = ("policy", "sim.tasks")
 
+    def __post_init__(self) -> None:
+        if self.encoder_mode == "finetune" and self.embed_components:
+            raise ConfigError(f"policy.embed_components={self.embed_components} projects a frozen embedding, but "
+                              "policy.encoder_mode is finetune: set policy.embed_components=0 with it")
+
     @classmethod
     def from_params(cls, params: Params) -> PolicyConfig:
         return from_mapping(cls, params.part("policy"), "policy")

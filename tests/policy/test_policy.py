@@ -294,6 +294,12 @@ def test_embed_components_read_the_embedding_through_its_principal_components():
         BCPolicy(encoder.out_dim, encoder=encoder, finetune_encoder=True, embed_components=2)
     with pytest.raises(ValueError, match="at least 2"):
         BCPolicy(D, embed_components=k).fit_projection(batch["embedding"][:1])
+    from hrp_pipeline.config import ConfigError
+    from hrp_pipeline.policy.train import PolicyConfig
+
+    with pytest.raises(ConfigError, match="set policy.embed_components=0"):  # one line, before any work
+        PolicyConfig(encoder_mode="finetune", embed_components=16)
+    PolicyConfig(encoder_mode="finetune")  # without it: the paper's head
 
 
 def test_loss_and_act_refuse_an_unfitted_normaliser():
