@@ -20,6 +20,7 @@ from hrp_pipeline.images import images_to_float, resize_square
 from hrp_pipeline.policy.augment import AugmentConfig
 from hrp_pipeline.policy.augment import augment as augment_images
 from hrp_pipeline.policy.gmm import GMMHead, GMMParams
+from hrp_pipeline.policy.projection import principal_directions
 
 __all__ = [
     "ACTION", "ACTION_BOUNDS", "AUG_SEED", "EMBED_CHUNK", "EMBEDDING", "IMAGE", "PROPRIO", "BCPolicy",
@@ -80,9 +81,10 @@ class BCPolicy(nn.Module):
             normalisation (never on proprio): a ridge-like penalty on what the head reads from
             the embedding (0: none, the paper's head).
         embed_components: read the embedding through its first ``embed_components`` principal
-            components (of the standardised columns), fitted on the training embeddings (:meth:`fit_projection`) before the
-            input normalisation: the head sees that many numbers of the image, not ``embed_dim``
-            (0: the whole embedding, the paper's head; frozen mode only).
+            components (of the standardised columns), fitted on the training embeddings
+            (:meth:`fit_projection`) before the input normalisation: the head sees that many
+            numbers of the image, not ``embed_dim`` (0: the whole embedding, the paper's head;
+            frozen mode only).
     """
 
     def __init__(
@@ -207,24 +209,14 @@ class BCPolicy(nn.Module):
     def fit_projection(self, embeddings: torch.Tensor) -> None:
         """Store the mean, the spread and the first ``embed_components`` principal directions of the
         training embeddings ``(N, embed_dim)``, each column standardised first as the input
-        normalisation would (a no-op without ``embed_components``). Deterministic: the SVD of the
-        standardised rows, each direction's sign fixed so its largest entry is positive."""
+        normalisation would (a no-op without ``embed_components``):
+        :func:`hrp_pipeline.policy.projection.principal_directions`."""
         if not self.embed_components:
             return
-        x = _as_tensor(embeddings, "embeddings", self.embed_dim).double()
-        if x.shape[0] < 2:
-            raise ValueError(f"fitting {self.embed_components} components needs at least 2 embeddings, got {x.shape[0]}")
-        mean = x.mean(dim=0)
-        std = x.std(dim=0, unbiased=False)
-        std = torch.where(std < _TINY, torch.ones_like(std), std)
-        _, _, vh = torch.linalg.svd((x - mean) / std, full_matrices=False)
-        basis = vh[: self.embed_components].T  # (D, k); fewer rows than k leave zero columns
-        k = basis.shape[1]
-        signs = torch.sign(basis.gather(0, basis.abs().argmax(dim=0, keepdim=True)))
-        self.embed_mean.copy_(mean.float())
-        self.embed_std.copy_(std.float())
-        self.embed_basis.zero_()
-        self.embed_basis[:, :k] = (basis * torch.where(signs == 0, 1.0, signs)).float()
+        x = _as_tensor(embeddings, "embeddings", self.embed_dim)
+        for buffer, value in zip((self.embed_mean, self.embed_std, self.embed_basis),
+                                 principal_directions(x, self.embed_components)):
+            buffer.copy_(value.float())
         self.projection_fitted.fill_(True)
 
     def _action_centre_half(self) -> tuple[torch.Tensor, torch.Tensor]:
