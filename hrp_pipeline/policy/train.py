@@ -257,11 +257,11 @@ def run_train_policy(config: PolicyConfig, encoder_dir: Path, demos_dir: Path, t
                                                 config.embed_bf16, copies), embed)
 
         data[EMBEDDING] = embedding(lambda: embed_demos(policy, images))
+        policy.fit_projection(data[EMBEDDING])  # on the plain embedding, before any copies join it
         if config.frozen_copies:
             copies = embedding(lambda: embed_augmented_copies(policy, images, config.frozen_copies),
                                config.frozen_copies)
             data[EMBEDDING] = torch.cat([data[EMBEDDING][None], copies])  # (1 + copies, N, D): the plain one first
-        policy.fit_projection(data[EMBEDDING] if data[EMBEDDING].ndim == 2 else data[EMBEDDING][0])
     n = len(actions)
     variants = 1 + config.frozen_copies if EMBEDDING in data and data[EMBEDDING].ndim == 3 else 0
     make_batch = batch_sampler(data, config.batch_size, variants)
