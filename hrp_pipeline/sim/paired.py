@@ -116,12 +116,14 @@ def cluster_test(clusters: Sequence[tuple[Sequence[bool], Sequence[bool]]], seed
     d, n = np.asarray(sums, float), np.asarray(sizes, float)
     delta = float(d.sum() / n.sum())
     rng = np.random.default_rng(seed)
-    if k <= EXACT_UP_TO:
+    exact = k <= EXACT_UP_TO
+    if exact:
         signs = 1 - 2 * ((np.arange(2**k)[:, None] >> np.arange(k)) & 1)
     else:
         signs = rng.choice([-1, 1], size=(RANDOM_FLIPS, k))
-    flipped = np.abs(signs @ d) / n.sum()
-    p_value = float(np.mean(flipped >= abs(delta) - 1e-12))
+    hits = int(np.sum(np.abs(signs @ d) / n.sum() >= abs(delta) - 1e-12))
+    # Random flips count the observed signs as one of them, so p is never 0 (Phipson & Smyth 2010).
+    p_value = hits / len(signs) if exact else (1 + hits) / (1 + len(signs))
     picks = rng.integers(0, k, size=(BOOTSTRAP_ROUNDS, k))
     boot = d[picks].sum(1) / n[picks].sum(1)
     low, high = (float(v) for v in np.quantile(boot, [0.025, 0.975]))
@@ -135,7 +137,7 @@ def cluster_test(clusters: Sequence[tuple[Sequence[bool], Sequence[bool]]], seed
     else:
         power = float(norm.cdf(EFFECT / se - z) + norm.cdf(-EFFECT / se - z))
     parts = _variance_parts(per_cluster, n, within) if k > 1 else None
-    smallest = 2.0 / 2**k if k <= EXACT_UP_TO else 1.0 / RANDOM_FLIPS
+    smallest = 2.0 / 2**k if exact else 1.0 / (1 + RANDOM_FLIPS)
     if smallest >= ALPHA:
         call = "too few clusters"
     else:

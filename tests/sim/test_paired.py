@@ -73,3 +73,17 @@ def test_cluster_test_by_hand():
     assert stats["ci_low"] == stats["ci_high"] == pytest.approx(0.5) and stats["power_at_0.05"] == 1.0
     # The same 24 pairs as one cluster would be "significant" to McNemar, not to the seed-aware test.
     assert cluster_test([cluster(12, 0, 24)])["verdict"] == "too few clusters"
+
+
+def test_random_flips_never_give_p_zero():
+    """Beyond 16 clusters the flips are drawn at random; the observed signs count as one of the
+    20,000 + 1, so 25 clusters all one way read p = 1 / 20,001 (the smallest it allows), not 0."""
+    from hrp_pipeline.sim.paired import RANDOM_FLIPS, cluster_test
+
+    clusters = [([True] * 12, [False] * 12)] * 25
+    stats = cluster_test(clusters)
+    assert stats["p_value"] == pytest.approx(1 / (1 + RANDOM_FLIPS)) == stats["smallest_p"]
+    assert stats["verdict"] == "better"
+    # A null difference on the same path: half the clusters each way, p near 1, never above it.
+    mixed = [([True] * 12, [False] * 12)] * 12 + [([False] * 12, [True] * 12)] * 12 + [([True] * 12, [True] * 12)]
+    assert 0.8 < cluster_test(mixed)["p_value"] <= 1.0
