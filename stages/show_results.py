@@ -13,12 +13,17 @@ def main(
     paired: Annotated[Path, typer.Option(help="The evaluate stage's paired test (HRP minus base).")] = Path(
         "metrics/eval_paired.json"),
     probe: Annotated[Path, typer.Option(help="The probe stage's R^2 table.")] = Path("metrics/probe.json"),
-    episodes: Annotated[Path | None, typer.Option(
+    episodes: Annotated[list[Path] | None, typer.Option(
         help="Recompute the success table and the paired tests from these per-rollout rows (evaluate's "
-             "metrics/eval_episodes.json, or a study's kept copy) instead of reading --metrics and --paired.")] = None,
+             "metrics/eval_episodes.json, or a study's kept copy) instead of reading --metrics and --paired; "
+             "repeat to pool the rows of several runs (e.g. a study and the seeds that extend it).")] = None,
     compare: Annotated[list[str] | None, typer.Option(
         help="With --episodes: also compare two rows, FIRST:SECOND (e.g. base:random, or a screened encoder's "
              "rows kept beside a study's: docs/experiments.md); repeat for several.")] = None,
+    tasks_kept: Annotated[list[str] | None, typer.Option(
+        "--tasks", help="With --episodes: only these tasks' rows, so that every pooled test is over them (e.g. "
+                        "--tasks assembly --tasks bin-picking --tasks hammer, the tasks a blind policy cannot "
+                        "solve); repeat for several.")] = None,
     plan_episodes: Annotated[int | None, typer.Option(
         min=1, help="For planning: give the (task, seed) clusters that power 0.8 for a 0.05 difference would "
                     "take at this many episodes per policy seed (default: the run's own), from these "
@@ -32,17 +37,20 @@ def main(
     from stages.common import user_errors
 
     pairs_asked = tuple(_pair(text) for text in compare or [])
-    if pairs_asked and episodes is None:
-        typer.secho("error: --compare needs --episodes (the comparisons are recomputed from the rows)",
-                    fg=typer.colors.RED, err=True)
-        raise typer.Exit(1)
-    source = episodes if episodes is not None else metrics
-    if not source.exists():
-        typer.secho(f"error: {source} does not exist (run `dvc repro` first)", fg=typer.colors.RED, err=True)
-        raise typer.Exit(1)
+    for given, flag in ((pairs_asked, "--compare"), (tasks_kept, "--tasks")):
+        if given and episodes is None:
+            typer.secho(f"error: {flag} needs --episodes (the tables and tests are recomputed from the rows)",
+                        fg=typer.colors.RED, err=True)
+            raise typer.Exit(1)
+    for source in episodes or [metrics]:
+        if not source.exists():
+            typer.secho(f"error: {source} does not exist (run `dvc repro` first)", fg=typer.colors.RED, err=True)
+            raise typer.Exit(1)
     with user_errors(ValueError):
-        if episodes is not None:
-            table, pairs = tables_from_episodes(read_json(episodes, list), pairs_asked)
+        if episodes:
+            rows = _pooled_rows(episodes)
+            named = ", ".join(map(str, episodes))
+            table, pairs = tables_from_episodes(_rows_of(rows, tasks_kept, named) if tasks_kept else rows, pairs_asked)
         else:
             table = read_json(metrics)
             pairs = read_json(paired, allow_empty=True) if paired.exists() else {}
@@ -67,3 +75,30 @@ def _pair(text: str) -> tuple[str, str]:
                     fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
     return first, second
+
+
+def _pooled_rows(paths: list[Path]) -> list[dict]:
+    """The rows of every file in ``paths``; a rollout (encoder, task, policy seed, episode) in two of
+    them is refused, since pooling would count it twice."""
+    from hrp_pipeline.contract import read_json
+
+    rows, seen = [], {}
+    for path in paths:
+        for row in read_json(path, list):
+            key = tuple(row.get(k) for k in ("encoder", "task", "policy_seed", "episode")) if isinstance(row, dict) else None
+            if key is not None and key in seen:
+                raise ValueError(f"{path} and {seen[key]} both hold the rollout {key} (encoder, task, policy seed, "
+                                 "episode): pool runs of other seeds or tasks only")
+            seen[key] = path
+            rows.append(row)
+    return rows
+
+
+def _rows_of(rows: list[dict], tasks: list[str], source: str) -> list[dict]:
+    """The rows of ``tasks`` (named as in the rows or as in ``sim.tasks``, e.g. ``hammer`` or ``hammer-v3``)."""
+    wanted = {task.removesuffix("-v3") for task in tasks}
+    have = sorted({row.get("task") for row in rows if isinstance(row, dict)} - {None})
+    missing = sorted(wanted - set(have))
+    if missing:
+        raise ValueError(f"--tasks {', '.join(missing)}: {source} has no rows of that task (its tasks: {', '.join(have)})")
+    return [row for row in rows if row.get("task") in wanted]
