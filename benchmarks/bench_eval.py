@@ -2,10 +2,12 @@
 
     .venv/bin/python benchmarks/bench_eval.py [--task drawer-open-v3] [--steps 100] [--rounds 3] [--batch 8]
                                               [--precision auto|bf16|fp32]
-                                              [--device cpu|cuda] [--no-cull]
+                                              [--device cpu|cuda] [--no-cull] [--components 16]
 
 A policy on the default encoder architecture (ViT-Ti/16 at 112 px, random weights: speed does
-not depend on training; ``--precision auto`` as the default ``policy.embed_bf16``) acts on every
+not depend on training; ``--precision auto`` as the default ``policy.embed_bf16``; the head reads
+``--components`` principal components of the embedding, 16 as the default
+``policy.embed_components``, 0 for the whole embedding) acts on every
 rendered frame through the evaluation harness (:func:`run_episodes`, ``--batch`` envs stepping
 together, as an evaluation worker does with ``sim.eval_batch``). The raw rate steps the same
 envs with zero actions and renders, without any policy, in the same process: one env for the
@@ -97,6 +99,8 @@ def main() -> None:
     parser.add_argument("--no-cull", action="store_true",
                         help="draw every mesh, also those outside the view (the same frames, slower: make_env's cull)")
     parser.add_argument("--pool", default="grid2kp", help="how the embedding is read (encoder.pool: cls | mean | grid2 | grid2kp)")
+    parser.add_argument("--components", type=int, default=16,
+                        help="principal components the head reads (policy.embed_components; 0: the whole embedding)")
     args = parser.parse_args()
     device = torch.device(args.device)
     if device.type == "cuda" and not torch.cuda.is_available():
@@ -106,7 +110,8 @@ def main() -> None:
     encoder = vit("tiny", image_size=112)
     encoder.pool = args.pool
     bf16 = resolve_bf16({"auto": "auto", "bf16": True, "fp32": False}[args.precision], device)
-    policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16)
+    policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16, embed_components=args.components)
+    policy.fit_projection(torch.randn(64, encoder.out_dim))  # speed does not depend on the fit either
     policy.fit_normaliser(np.random.default_rng(0).normal(size=(16, 4)), np.random.default_rng(1).uniform(-1, 1, (16, 4)))
     policy.to(device).eval()
     envs = [make_env(args.task, seed=0, image_size=args.image_size, cull=not args.no_cull) for _ in range(args.batch)]
@@ -128,7 +133,8 @@ def main() -> None:
     ratio_batched = float(np.median(np.divide(rates["batched"], rates["raw n"])))
     print(f"{args.task}, {args.image_size}x{args.image_size} frames{' (unculled)' if args.no_cull else ''}, "
           f"torch threads {args.threads}, "
-          f"embedding ({args.pool}) in {describe(bf16, device)}; medians of {args.rounds} rounds")
+          f"embedding ({args.pool}, head reads {args.components or 'all'} components) in {describe(bf16, device)}; "
+          f"medians of {args.rounds} rounds")
     print(f"raw env step + render, 1 env:               {median['raw 1']:7.1f} steps/s")
     print(f"evaluation rollout, 1 env:                  {median['single']:7.1f} steps/s = {ratio_single:.2f} x the raw rate")
     print(f"raw env step + render, {args.batch} envs in turn:     {median['raw n']:7.1f} steps/s")
