@@ -135,7 +135,10 @@ def test_compare_is_checked_in_one_line(tmp_path):
     runner = CliRunner()
     for args, message in ((["--compare", "base:random"], "--compare needs --episodes"),
                           (["--episodes", str(tmp_path / "rows.json"), "--compare", "base-random"], "expected FIRST:SECOND"),
-                          (["--episodes", str(tmp_path / "rows.json"), "--compare", "base:wide"], "no rows of wide")):
+                          (["--episodes", str(tmp_path / "rows.json"), "--compare", "base:wide"], "no rows of wide"),
+                          (["--tasks", "hammer"], "--tasks needs --episodes"),
+                          (["--episodes", str(tmp_path / "rows.json"), "--tasks", "drawer-open"],
+                           "--tasks drawer-open: " + str(tmp_path / "rows.json") + " has no rows of that task")):
         result = runner.invoke(app, ["show-results", "--probe", str(tmp_path / "none.json"), *args])
         assert result.exit_code == 1 and result.output.strip().splitlines()[-1].startswith("error: ")
         assert message in result.output and "Traceback" not in result.output
@@ -172,3 +175,37 @@ def test_a_screen_refuses_ingest_overrides_it_would_ignore(monkeypatch):
     monkeypatch.setattr(sys, "argv", ["screen_encoder.py", "mix", "ingest.mix_clips=8"])
     with pytest.raises(SystemExit, match="add --ingest"):
         screen_encoder.main()
+
+
+def test_tasks_keeps_only_their_rows_for_every_table_and_test(tmp_path):
+    """--tasks hammer (or hammer-v3) gives what a file of hammer's rows alone gives, byte for byte."""
+    rows = _rollouts("base") + _rollouts("random")
+    (tmp_path / "rows.json").write_text(json.dumps(rows))
+    (tmp_path / "hammer.json").write_text(json.dumps([r for r in rows if r["task"] == "hammer"]))
+    runner = CliRunner()
+    shown = {name: runner.invoke(app, ["show-results", "--probe", str(tmp_path / "none.json"), "--compare", "base:random",
+                                       "--episodes", str(tmp_path / file), *extra])
+             for name, file, extra in (("alone", "hammer.json", []), ("kept", "rows.json", ["--tasks", "hammer"]),
+                                       ("v3", "rows.json", ["--tasks", "hammer-v3"]), ("all", "rows.json", []))}
+    assert all(result.exit_code == 0 for result in shown.values()), [r.output for r in shown.values()]
+    assert shown["kept"].output == shown["alone"].output == shown["v3"].output
+    assert "assembly" in shown["all"].output and "assembly" not in shown["kept"].output
+
+
+def test_episodes_pools_the_rows_of_several_runs_and_refuses_a_rollout_twice(tmp_path):
+    """Two files of other seeds give what one file of all their rows gives; the same rollout in two
+    files is refused in one line."""
+    first, second = _rollouts("base", seeds=(0, 1)) + _rollouts("random", seeds=(0, 1)), \
+        _rollouts("base", seeds=(2,)) + _rollouts("random", seeds=(2,))
+    for name, rows in (("a", first), ("b", second), ("ab", first + second)):
+        (tmp_path / f"{name}.json").write_text(json.dumps(rows))
+    runner = CliRunner()
+    def show(*files):
+        return runner.invoke(app, ["show-results", "--probe", str(tmp_path / "none.json"), "--compare", "base:random",
+                                   *(arg for f in files for arg in ("--episodes", str(tmp_path / f"{f}.json")))])
+    pooled, whole = show("a", "b"), show("ab")
+    assert pooled.exit_code == whole.exit_code == 0, pooled.output
+    assert pooled.output == whole.output and "over 6 (task, seed) clusters" in pooled.output
+    twice = show("a", "ab")
+    assert twice.exit_code == 1 and twice.output.strip().splitlines()[-1].startswith("error: ")
+    assert "both hold the rollout" in twice.output and "Traceback" not in twice.output

@@ -13,7 +13,7 @@ import re
 
 import pytest
 
-from hrp_pipeline.evaluation import tables_from_episodes
+from hrp_pipeline.evaluation import IMAGE_TASKS, tables_from_episodes
 from tests.conftest import REPO
 
 ROWS = {  # README row label -> (kept experiment, comparison)
@@ -56,11 +56,11 @@ SCREENS = {  # a README sentence on a kept screen (however the README wraps it) 
     "edrop read 0.22 against 0.15 for its random-init encoder, +0.07 (-0.04 to +0.19, p = 0.31":
         ("edrop", "edrop", "edrop_random"),
     "-0.02 over base (p = 0.86": ("edrop", "edrop", "base"),
-    "read 0.23 against 0.24 for this study's base, -0.01 (-0.11 to +0.11, p = 1.0": ("current", "current", "base"),
-    "edrop read 0.22 against 0.23 for today's base, -0.01 (-0.12 to +0.09, p = 0.92": ("current", "edrop", "current"),
+    "read 0.23 against 0.24 for that study's base, -0.01 (-0.11 to +0.11, p = 1.0": ("current", "current", "base"),
+    "edrop read 0.22 against 0.23 for `current`'s base, -0.01 (-0.12 to +0.09, p = 0.92": ("current", "edrop", "current"),
     "read 0.36 against 0.17 without them, +0.19 (+0.11 to +0.27, p = 0.0010": ("host", "pca16", "host"),
     "0.36 against 0.12 for no image, +0.24 (+0.12 to +0.37, p = 0.0015": ("host", "pca16", "proprio"),
-    "read 0.29 against this study's 0.15 for random-init, +0.14 (+0.06 to +0.23, p = 0.0092":
+    "read 0.29 against the earlier study's 0.15 for random-init, +0.14 (+0.06 to +0.23, p = 0.0092":
         ("host", "pca16_random", "random"),
     "0.36 against 0.29 for random-init read through 16 components, +0.07 (-0.01 to +0.14, p = 0.14":
         ("host", "pca16", "pca16_random"),
@@ -73,20 +73,47 @@ def test_the_readme_screen_numbers_are_recomputed_from_the_kept_rollouts(sentenc
     assert sentence in " ".join((REPO / "README.md").read_text().split())  # line breaks read as spaces
     screen, first, second = SCREENS[sentence]
     rows = json.loads((REPO / "reports" / "study" / "screens" / screen / "eval_episodes.json").read_text())
+    _check_sentence(sentence, rows, first, second, interval_always=False)
+
+
+def _check_sentence(sentence: str, rows: list[dict], first: str, second: str, interval_always: bool) -> None:
+    """The sentence's numbers are FIRST − SECOND's over ``rows``: the difference and p; where it says
+    "against", the two success rates first and the interval (always, with ``interval_always``)."""
     table, pairs = tables_from_episodes(rows, ((first, second),))
     test = pairs[f"{first}-{second}"]["average"]["clustered"]
     numbers = re.findall(r"[-+]?\d+\.\d+", sentence)
     assert f"{test['delta']:+.2f}" in numbers
     assert f"{test['p_value']:#.2g}" in numbers  # printed as the study rows print it (0.080, not 0.08)
-    if "against" in sentence:  # the two success rates, pooled over the screen's tasks
+    if "against" in sentence:  # the two success rates, pooled over the rows' tasks
         assert numbers[:2] == [f"{table[first]['average']['mean']:.2f}", f"{table[second]['average']['mean']:.2f}"]
+    if "against" in sentence or interval_always:
         assert f"{test['ci_low']:+.2f} to {test['ci_high']:+.2f}" in sentence
 
 
+STUDY_TASKS = {  # a README sentence on kept studies' tasks that need the image -> (experiments pooled, FIRST, SECOND)
+    "base read 0.37 against 0.29 for random-init, +0.08 (+0.01 to +0.14, seed-aware p = 0.063":
+        (("study",), "base", "random"),
+    "base read 0.41 against 0.37 for random-init, +0.04 (-0.06 to +0.12, p = 0.52": (("seeds59",), "base", "random"),
+    "base read 0.39 against 0.33 for random-init, +0.06 (+0.00 to +0.11, p = 0.072":
+        (("study", "seeds59"), "base", "random"),
+    "HRP − base -0.01 (-0.06 to +0.04, p = 0.84": (("study", "seeds59"), "hrp", "base"),
+}
+
+
+@pytest.mark.parametrize("sentence", list(STUDY_TASKS))
+def test_the_readme_image_task_numbers_are_recomputed_from_the_kept_rollouts(sentence):
+    """As `show-results --tasks assembly --tasks bin-picking --tasks hammer` gives them."""
+    assert sentence in " ".join((REPO / "README.md").read_text().split())
+    experiments, first, second = STUDY_TASKS[sentence]
+    rows = [r for experiment in experiments
+            for r in json.loads((REPO / "reports" / "study" / experiment / "eval_episodes.json").read_text())]
+    _check_sentence(sentence, [r for r in rows if f"{r['task']}-v3" in IMAGE_TASKS], first, second, interval_always=True)
+
+
 PLANS = {  # a README sentence's planning figures -> (experiment, [(comparison, episodes per cluster, clusters)])
-    "about 77 (task, seed) clusters for HRP − base and 127 for base − random-init at 12 episodes each":
-        ("study", [("hrp-base", 12, 77), ("base-random", 12, 127)]),
-    "at 30 episodes, 53 and 98": ("study", [("hrp-base", 30, 53), ("base-random", 30, 98)]),
+    "about 61 (task, seed) clusters for HRP − base and 73 for base − random-init at 12 episodes each":
+        ("study", [("hrp-base", 12, 61), ("base-random", 12, 73)]),
+    "at 30 episodes, 33 and 41": ("study", [("hrp-base", 30, 33), ("base-random", 30, 41)]),
 }
 
 

@@ -231,12 +231,17 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   steps: 2000
   batch_size: 64
   lr: 0.001                # Adam. The paper's 1e-4 is for its 50K steps: at these 2,000 it undertrains (true-pose
-                           #   ceiling 0.62 -> 0.75 on the image tasks with 1e-3; docs/experiments.md, "The BC schedule")
+                           #   ceiling 0.62 -> 0.67-0.75 on the image tasks with 1e-3; docs/experiments.md, "The BC learning rate")
   weight_decay: 0.0001
   hidden:
   - 512
   - 512
   dropout: 0.2
+  embed_dropout: 0.0       # dropout on the image embedding's columns as the head reads them (not proprio, not the
+                           #   pose reference's): a ridge-like penalty (0: none, the paper's head; docs/experiments.md)
+  embed_components: 16     # frozen mode: the head reads the image embedding's first k principal components (of the
+                           #   standardised columns), fitted on the policy's own demo embeddings (0: the whole
+                           #   embedding, the paper's head; 16 lifts the image tasks 0.23 -> 0.36: docs/experiments.md)
   modes: 5                 # GMM modes
   augment: true            # random resized crop + blur (finetune mode)
   frozen_copies: 0         # frozen mode: also embed each demo frame this many times augmented (crop + blur),
