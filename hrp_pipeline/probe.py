@@ -170,12 +170,19 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
 
 
 def format_probe(table: dict, tasks: list[str]) -> str:
-    """The probe's R^2 as text: one line per (encoder, target), tasks as columns."""
+    """The probe's R^2 as text: one line per (encoder, target), ``tasks`` as columns, then their
+    average (recomputed over these tasks, so that a table shown for some of the probe's tasks
+    averages what it shows)."""
     short = [t.removesuffix("-v3") for t in tasks]
     width = max(10, *(len(s) for s in short))
     lines = ["probe R^2      " + "  ".join(f"{s:>{width}}" for s in short) + f"  {'average':>{width}}"]
     for name, row in table.items():
+        missing = [t for t in tasks if t not in row]
+        if missing:
+            raise ValueError(f"the probe has no {name!r} row for {', '.join(missing)} (its tasks: "
+                             f"{', '.join(t for t in row if t != 'average')}): give the --probe of these rollouts' run")
+        shown = {**{t: row[t] for t in tasks}, "average": _mean_row([row[t] for t in tasks])}
         for target in TARGETS:
-            cells = ["-" if row[k][target] is None else f"{row[k][target]:+.2f}" for k in [*tasks, "average"]]
+            cells = ["-" if shown[k][target] is None else f"{shown[k][target]:+.2f}" for k in [*tasks, "average"]]
             lines.append(f"{name:<7} {target:<6} " + "  ".join(f"{c:>{width}}" for c in cells))
     return "\n".join(lines)

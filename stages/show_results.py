@@ -57,14 +57,15 @@ def main(
         tasks = [k for k in next(iter(table.values())) if k != "average"]
         n = next(iter(table.values()))[tasks[0]]["n"]
         probes = read_json(probe, allow_empty=True) if probe.exists() else {}
+        probe_text = format_probe(probes, tasks) if probes else ""
     typer.echo(f"MetaWorld success rate, mean ± standard error over {n} rollouts (seeds x episodes) per task:")
     typer.echo(format_table(table, tasks))
     if pairs:
         typer.echo("Paired over (seed, start) pairs (exact McNemar, Newcombe 95% interval), then the seed-aware test:")
         typer.echo(format_paired(pairs, tasks, plan_episodes))
-    if probes:
+    if probe_text:
         typer.echo("Probe: R^2 of a ridge read-out of each position from the frozen embedding, on held-out episodes:")
-        typer.echo(format_probe(probes, tasks))
+        typer.echo(probe_text)
 
 
 def _pair(text: str) -> tuple[str, str]:

@@ -209,3 +209,27 @@ def test_episodes_pools_the_rows_of_several_runs_and_refuses_a_rollout_twice(tmp
     twice = show("a", "ab")
     assert twice.exit_code == 1 and twice.output.strip().splitlines()[-1].startswith("error: ")
     assert "both hold the rollout" in twice.output and "Traceback" not in twice.output
+
+
+def test_the_probe_table_averages_the_tasks_it_shows(tmp_path):
+    """With --tasks the probe's columns are those tasks and its average is theirs, not the stored
+    average over every task the probe ran on; a probe without a shown task is refused in one line."""
+    (tmp_path / "rows.json").write_text(json.dumps(_rollouts("base") + _rollouts("random")))
+    cell = {"object": 0.5, "goal": None, "hand": 0.25}
+    probe = {"base": {"assembly-v3": cell, "hammer-v3": {"object": 0.9, "goal": 0.1, "hand": 0.75},
+                      "drawer-open-v3": {"object": -0.9, "goal": -0.9, "hand": -0.9},
+                      "average": {"object": 0.17, "goal": -0.4, "hand": 0.03}}}
+    (tmp_path / "probe.json").write_text(json.dumps(probe))
+    runner = CliRunner()
+    result = runner.invoke(app, ["show-results", "--episodes", str(tmp_path / "rows.json"),
+                                 "--probe", str(tmp_path / "probe.json")])
+    assert result.exit_code == 0, result.output
+    lines = {tuple(line.split()[:2]): line.split()[2:] for line in result.output.splitlines() if line.startswith("base ")}
+    assert lines[("base", "object")] == ["+0.50", "+0.90", "+0.70"]  # assembly, hammer, their mean
+    assert lines[("base", "goal")] == ["-", "+0.10", "+0.10"]
+    del probe["base"]["hammer-v3"]
+    (tmp_path / "probe.json").write_text(json.dumps(probe))
+    refused = runner.invoke(app, ["show-results", "--episodes", str(tmp_path / "rows.json"),
+                                  "--probe", str(tmp_path / "probe.json")])
+    assert refused.exit_code == 1 and refused.output.strip().splitlines()[-1].startswith("error: ")
+    assert "no 'base' row for hammer-v3" in refused.output and "Traceback" not in refused.output
