@@ -109,6 +109,9 @@ def main() -> None:
     torch.manual_seed(0)
     encoder = vit("tiny", image_size=112)
     encoder.pool = args.pool
+    if not 0 <= args.components <= encoder.out_dim:
+        parser.error(f"--components {args.components}: between 0 (the whole embedding) and {encoder.out_dim}, "
+                     f"the width of the {args.pool} embedding")
     bf16 = resolve_bf16({"auto": "auto", "bf16": True, "fp32": False}[args.precision], device)
     policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16, embed_components=args.components)
     policy.fit_projection(torch.randn(64, encoder.out_dim))  # speed does not depend on the fit either

@@ -16,7 +16,8 @@ def main(
     episodes: Annotated[list[Path] | None, typer.Option(
         help="Recompute the success table and the paired tests from these per-rollout rows (evaluate's "
              "metrics/eval_episodes.json, or a study's kept copy) instead of reading --metrics and --paired; "
-             "repeat to pool the rows of several runs (e.g. a study and the seeds that extend it).")] = None,
+             "repeat to pool the rows of several runs of the same tasks and encoders (e.g. a study and the seeds "
+             "that extend it, with --tasks for the tasks both hold).")] = None,
     compare: Annotated[list[str] | None, typer.Option(
         help="With --episodes: also compare two rows, FIRST:SECOND (e.g. base:random, or a screened encoder's "
              "rows kept beside a study's: docs/experiments.md); repeat for several.")] = None,
@@ -48,9 +49,11 @@ def main(
             raise typer.Exit(1)
     with user_errors(ValueError):
         if episodes:
-            rows = _pooled_rows(episodes)
-            named = ", ".join(map(str, episodes))
-            table, pairs = tables_from_episodes(_rows_of(rows, tasks_kept, named) if tasks_kept else rows, pairs_asked)
+            table, pairs = tables_from_episodes(_pooled_rows(episodes, tasks_kept), pairs_asked)
+            differing = _params_that_differ(episodes)
+            if differing:
+                typer.secho(f"note: the pooled runs' params.yaml differ in {', '.join(differing)} (beyond seeds and "
+                            "sim.tasks): each table row pools runs of other settings", fg=typer.colors.YELLOW, err=True)
         else:
             table = read_json(metrics)
             pairs = read_json(paired, allow_empty=True) if paired.exists() else {}
@@ -78,27 +81,56 @@ def _pair(text: str) -> tuple[str, str]:
     return first, second
 
 
-def _pooled_rows(paths: list[Path]) -> list[dict]:
-    """The rows of every file in ``paths``; a rollout (encoder, task, policy seed, episode) in two of
-    them is refused, since pooling would count it twice."""
+def _pooled_rows(paths: list[Path], tasks: list[str] | None) -> list[dict]:
+    """The rows of every file in ``paths`` (of ``tasks`` only, where given). Pooled files must hold
+    the same tasks and encoders, so that every row of the tables pools the same runs; a rollout
+    (encoder, task, policy seed, episode) in two of them is refused, since pooling would count it twice."""
     from hrp_pipeline.contract import read_json
 
-    rows, seen = [], {}
+    rows, seen, held = [], {}, {}
     for path in paths:
-        for row in read_json(path, list):
-            key = tuple(row.get(k) for k in ("encoder", "task", "policy_seed", "episode")) if isinstance(row, dict) else None
-            if key is not None and key in seen:
+        kept = [row for row in read_json(path, list) if isinstance(row, dict)]
+        if tasks:
+            kept = _rows_of(kept, tasks, str(path))
+        held[path] = ({row.get("task") for row in kept}, {row.get("encoder") for row in kept})
+        for row in kept:
+            key = tuple(row.get(k) for k in ("encoder", "task", "policy_seed", "episode"))
+            if key in seen:
                 raise ValueError(f"{path} and {seen[key]} both hold the rollout {key} (encoder, task, policy seed, "
-                                 "episode): pool runs of other seeds or tasks only")
+                                 "episode): pool runs of other seeds only" if path != seen[key] else
+                                 f"{path} holds the rollout {key} twice (or was given twice)")
             seen[key] = path
-            rows.append(row)
+        rows.extend(kept)
+    first = paths[0]
+    for path, (task_set, encoder_set) in held.items():
+        for what, mine, theirs in (("tasks", task_set, held[first][0]), ("encoders", encoder_set, held[first][1])):
+            if mine != theirs:
+                common = sorted(mine & theirs - {None})
+                hint = (f"; add --tasks for the tasks both hold ({' '.join(f'--tasks {t}' for t in common)})"
+                        if what == "tasks" and common else "")
+                raise ValueError(f"{path} holds the {what} {', '.join(sorted(mine - {None}))} but {first} "
+                                 f"{', '.join(sorted(theirs - {None}))}: pooled runs must hold the same {what}{hint}")
     return rows
+
+
+def _params_that_differ(paths: list[Path]) -> list[str]:
+    """The params (flattened keys) in which the ``params.yaml`` files beside pooled ``paths`` differ,
+    other than ``seeds`` and ``sim.tasks`` (what pooling runs of other seeds and tasks varies); a
+    file without a ``params.yaml`` beside it (a run's own metrics/) is not compared."""
+    import yaml
+
+    from hrp_pipeline.report import flatten
+
+    kept = [flatten(yaml.safe_load(p.read_text()) or {}) for p in (path.parent / "params.yaml" for path in paths)
+            if p.is_file()] if len(paths) > 1 else []
+    keys = set().union(*kept) - {"seeds", "sim.tasks"} if kept else set()
+    return sorted(k for k in keys if len({repr(params.get(k)) for params in kept}) > 1)
 
 
 def _rows_of(rows: list[dict], tasks: list[str], source: str) -> list[dict]:
     """The rows of ``tasks`` (named as in the rows or as in ``sim.tasks``, e.g. ``hammer`` or ``hammer-v3``)."""
     wanted = {task.removesuffix("-v3") for task in tasks}
-    have = sorted({row.get("task") for row in rows if isinstance(row, dict)} - {None})
+    have = sorted({row.get("task") for row in rows} - {None})
     missing = sorted(wanted - set(have))
     if missing:
         raise ValueError(f"--tasks {', '.join(missing)}: {source} has no rows of that task (its tasks: {', '.join(have)})")

@@ -209,6 +209,19 @@ def test_episodes_pools_the_rows_of_several_runs_and_refuses_a_rollout_twice(tmp
     twice = show("a", "ab")
     assert twice.exit_code == 1 and twice.output.strip().splitlines()[-1].startswith("error: ")
     assert "both hold the rollout" in twice.output and "Traceback" not in twice.output
+    # Runs of other tasks or encoders are refused (their rows would pool unequal runs per task), and
+    # the tasks both hold are named: with them, the pooling goes on.
+    (tmp_path / "c.json").write_text(json.dumps(_rollouts("base", tasks=("hammer",), seeds=(3,))
+                                                + _rollouts("random", tasks=("hammer",), seeds=(3,))))
+    (tmp_path / "d.json").write_text(json.dumps(_rollouts("base", seeds=(3,))))
+    for files, message in ((("a", "c"), "add --tasks for the tasks both hold (--tasks hammer)"),
+                           (("a", "d"), "holds the encoders base but"), (("a", "a"), "(or was given twice)")):
+        refused = show(*files)
+        assert refused.exit_code == 1 and refused.output.strip().splitlines()[-1].startswith("error: ")
+        assert message in refused.output and "Traceback" not in refused.output, refused.output
+    kept = runner.invoke(app, ["show-results", "--probe", str(tmp_path / "none.json"), "--episodes", str(tmp_path / "a.json"),
+                               "--episodes", str(tmp_path / "c.json"), "--tasks", "hammer"])
+    assert kept.exit_code == 0 and "over 3 (task, seed) clusters" in kept.output, kept.output
 
 
 def test_the_probe_table_averages_the_tasks_it_shows(tmp_path):
@@ -233,3 +246,23 @@ def test_the_probe_table_averages_the_tasks_it_shows(tmp_path):
                                   "--probe", str(tmp_path / "probe.json")])
     assert refused.exit_code == 1 and refused.output.strip().splitlines()[-1].startswith("error: ")
     assert "no 'base' row for hammer-v3" in refused.output and "Traceback" not in refused.output
+
+
+def test_pooled_runs_of_other_params_are_named(tmp_path):
+    """Pooling runs whose params.yaml differ beyond seeds and sim.tasks says in which params."""
+    runner = CliRunner()
+    for name, seeds, lr in (("x", (0, 1), 0.001), ("y", (2,), 0.0001)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "eval_episodes.json").write_text(json.dumps(_rollouts("base", seeds=seeds)
+                                                                       + _rollouts("random", seeds=seeds)))
+        (tmp_path / name / "params.yaml").write_text(yaml.safe_dump({"seeds": list(seeds), "policy": {"lr": lr},
+                                                                     "sim": {"tasks": ["hammer-v3"]}}))
+    def show():
+        return runner.invoke(app, ["show-results", "--probe", str(tmp_path / "none.json"),
+                                   "--episodes", str(tmp_path / "x" / "eval_episodes.json"),
+                                   "--episodes", str(tmp_path / "y" / "eval_episodes.json")])
+    result = show()
+    assert result.exit_code == 0, result.output
+    assert "note: the pooled runs' params.yaml differ in policy.lr (beyond seeds" in result.output
+    (tmp_path / "y" / "params.yaml").write_text((tmp_path / "x" / "params.yaml").read_text().replace("- 1\n", ""))
+    assert "note:" not in show().output  # only the seeds differ
