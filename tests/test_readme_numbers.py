@@ -77,17 +77,23 @@ def test_the_readme_screen_numbers_are_recomputed_from_the_kept_rollouts(sentenc
 
 
 def _check_sentence(sentence: str, rows: list[dict], first: str, second: str, interval_always: bool) -> None:
-    """The sentence's numbers are FIRST − SECOND's over ``rows``: the difference and p; where it says
-    "against", the two success rates first and the interval (always, with ``interval_always``)."""
+    """The sentence's numbers are FIRST − SECOND's over ``rows``, each in its place: where it says
+    "against", the two success rates first; then the difference, the interval (where the sentence
+    has one: always, with ``interval_always`` or "against") and p last."""
     table, pairs = tables_from_episodes(rows, ((first, second),))
     test = pairs[f"{first}-{second}"]["average"]["clustered"]
     numbers = re.findall(r"[-+]?\d+\.\d+", sentence)
-    assert f"{test['delta']:+.2f}" in numbers
-    assert f"{test['p_value']:#.2g}" in numbers  # printed as the study rows print it (0.080, not 0.08)
-    if "against" in sentence:  # the two success rates, pooled over the rows' tasks
+    rates = 2 if "against" in sentence else 0
+    if rates:  # the two success rates, pooled over the rows' tasks
         assert numbers[:2] == [f"{table[first]['average']['mean']:.2f}", f"{table[second]['average']['mean']:.2f}"]
-    if "against" in sentence or interval_always:
-        assert f"{test['ci_low']:+.2f} to {test['ci_high']:+.2f}" in sentence
+    assert numbers[rates] == f"{test['delta']:+.2f}"
+    assert numbers[-1] == f"{test['p_value']:#.2g}"  # printed as the study rows print it (0.080, not 0.08)
+    if rates or interval_always:
+        assert len(numbers) == rates + 4
+    if len(numbers) == rates + 4:
+        assert numbers[rates + 1:rates + 3] == [f"{test['ci_low']:+.2f}", f"{test['ci_high']:+.2f}"]
+    else:
+        assert len(numbers) == rates + 2, f"unexpected numbers in {sentence!r}: {numbers}"
 
 
 STUDY_TASKS = {  # a README sentence on kept studies' tasks that need the image -> (experiments pooled, FIRST, SECOND)
@@ -113,7 +119,7 @@ def test_the_readme_image_task_numbers_are_recomputed_from_the_kept_rollouts(sen
 PLANS = {  # a README sentence's planning figures -> (experiment, [(comparison, episodes per cluster, clusters)])
     "about 61 (task, seed) clusters for HRP − base and 73 for base − random-init at 12 episodes each":
         ("study", [("hrp-base", 12, 61), ("base-random", 12, 73)]),
-    "at 30 episodes, 33 and 41": ("study", [("hrp-base", 30, 33), ("base-random", 30, 41)]),
+    "at 30 episodes each, 33 and 41 clusters": ("study", [("hrp-base", 30, 33), ("base-random", 30, 41)]),
 }
 
 

@@ -84,6 +84,17 @@ def test_random_flips_never_give_p_zero():
     stats = cluster_test(clusters)
     assert stats["p_value"] == pytest.approx(1 / (1 + RANDOM_FLIPS)) == stats["smallest_p"]
     assert stats["verdict"] == "better"
-    # A null difference on the same path: half the clusters each way, p near 1, never above it.
-    mixed = [([True] * 12, [False] * 12)] * 12 + [([False] * 12, [True] * 12)] * 12 + [([True] * 12, [True] * 12)]
-    assert 0.8 < cluster_test(mixed)["p_value"] <= 1.0
+    # 17 clusters of unequal differences: the random flips' p is the exact one (all 2^17 flips,
+    # enumerated here) up to Monte Carlo error, and of the form (1 + hits) / (1 + 20,000).
+    wins = [6, 5, 4, 3, 3, 2, 2, 1, 1, 0, 0, 0, 1, 0, 2, 0, 1]
+    losses = [0, 1, 1, 2, 0, 2, 1, 2, 0, 1, 0, 0, 0, 3, 0, 2, 0]
+    clusters = [([True] * w + [False] * (12 - w), [False] * w + [True] * l + [False] * (12 - w - l))
+                for w, l in zip(wins, losses)]
+    d = np.subtract(wins, losses)
+    signs = 1 - 2 * ((np.arange(2 ** len(d))[:, None] >> np.arange(len(d))) & 1)
+    exact = float(np.mean(np.abs(signs @ d) >= abs(d.sum())))
+    stats = cluster_test(clusters)
+    assert 0.02 < exact < 0.2  # neither end: a case where the flips' count matters
+    assert abs(stats["p_value"] - exact) < 4 * np.sqrt(exact * (1 - exact) / RANDOM_FLIPS)
+    hits = stats["p_value"] * (1 + RANDOM_FLIPS) - 1
+    assert hits == pytest.approx(round(hits), abs=1e-6)
