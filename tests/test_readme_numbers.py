@@ -103,6 +103,9 @@ STUDY_TASKS = {  # a README sentence on kept studies' tasks that need the image 
     "base read 0.39 against 0.33 for random-init, +0.06 (+0.00 to +0.11, p = 0.072":
         (("study", "seeds59"), "base", "random"),
     "HRP − base -0.01 (-0.06 to +0.04, p = 0.84": (("study", "seeds59"), "hrp", "base"),
+    "base read 0.36 against 0.32 for random-init, +0.05 (+0.01 to +0.08, p = 0.021":
+        (("study", "seeds59", "seeds1014", "seeds1519"), "base", "random"),
+    "HRP − base is -0.01 (-0.04 to +0.03, p = 0.69": (("study", "seeds59", "seeds1014", "seeds1519"), "hrp", "base"),
 }
 
 
