@@ -109,11 +109,11 @@ def main() -> None:
     torch.manual_seed(0)
     encoder = vit("tiny", image_size=112)
     encoder.pool = args.pool
-    if not 0 <= args.components <= encoder.out_dim:
-        parser.error(f"--components {args.components}: between 0 (the whole embedding) and {encoder.out_dim}, "
-                     f"the width of the {args.pool} embedding")
     bf16 = resolve_bf16({"auto": "auto", "bf16": True, "fp32": False}[args.precision], device)
-    policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16, embed_components=args.components)
+    try:  # BCPolicy checks the number of components against the embedding's width
+        policy = BCPolicy(encoder.out_dim, 4, 4, encoder=encoder, embed_bf16=bf16, embed_components=args.components)
+    except ValueError as error:
+        parser.error(f"--components {args.components}: {error}")
     policy.fit_projection(torch.randn(64, encoder.out_dim))  # speed does not depend on the fit either
     policy.fit_normaliser(np.random.default_rng(0).normal(size=(16, 4)), np.random.default_rng(1).uniform(-1, 1, (16, 4)))
     policy.to(device).eval()

@@ -95,10 +95,11 @@ def _pooled_rows(paths: list[Path], tasks: list[str] | None) -> list[dict]:
         held[path] = ({row.get("task") for row in kept}, {row.get("encoder") for row in kept})
         for row in kept:
             key = tuple(row.get(k) for k in ("encoder", "task", "policy_seed", "episode"))
+            if key in seen and seen[key] == path:
+                raise ValueError(f"{path} holds the rollout {key} twice (or was given twice)")
             if key in seen:
                 raise ValueError(f"{path} and {seen[key]} both hold the rollout {key} (encoder, task, policy seed, "
-                                 "episode): pool runs of other seeds only" if path != seen[key] else
-                                 f"{path} holds the rollout {key} twice (or was given twice)")
+                                 "episode): pool runs of other seeds only")
             seen[key] = path
         rows.extend(kept)
     first = paths[0]
@@ -121,9 +122,11 @@ def _params_that_differ(paths: list[Path]) -> list[str]:
 
     from hrp_pipeline.report import flatten
 
+    if len(paths) < 2:
+        return []
     kept = [flatten(yaml.safe_load(p.read_text()) or {}) for p in (path.parent / "params.yaml" for path in paths)
-            if p.is_file()] if len(paths) > 1 else []
-    keys = set().union(*kept) - {"seeds", "sim.tasks"} if kept else set()
+            if p.is_file()]
+    keys = set().union(*kept) - {"seeds", "sim.tasks"}
     return sorted(k for k in keys if len({repr(params.get(k)) for params in kept}) > 1)
 
 
