@@ -6,7 +6,7 @@ policy seed and the episode), without re-running the study's controls. This writ
 per-rollout file holding the screen's ``base`` rows renamed ``NAME`` and the study's rows of the
 same tasks (base, references, random), so that::
 
-    python scripts/keep_screen.py mae1000 SCREEN/eval_episodes.json reports/study/study/eval_episodes.json \\
+    python scripts/keep_screen.py mae1000 SCREEN/eval_episodes.json reports/study/mae200/study/eval_episodes.json \\
         --params SCREEN/params.yaml
     hrp-pipeline show-results --episodes reports/study/screens/mae1000/eval_episodes.json \\
         --compare mae1000:random --compare mae1000:base --compare mae1000:proprio
@@ -115,7 +115,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("name", help="the screened encoder's row name (no '-')")
     parser.add_argument("screen", type=Path, help="the screen's evaluate rows (eval_episodes.json)")
-    parser.add_argument("study", type=Path, help="the study's kept rows, e.g. reports/study/study/eval_episodes.json")
+    parser.add_argument("study", type=Path, help="the study's kept rows, e.g. reports/study/mae200/study/eval_episodes.json")
     parser.add_argument("--params", type=Path, help="the screen's params.yaml, kept beside the rows")
     parser.add_argument("--with-random", action="store_true",
                         help="keep the screen's own random-init rows as NAME_random (not checked against the study's)")

@@ -90,7 +90,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("name", help="the screened encoder's row name (no '-')")
     parser.add_argument("overrides", nargs="*", help="KEY=VALUE params of the change, e.g. encoder.mae.steps=1000")
-    parser.add_argument("--study", type=Path, default=Path("reports/study/study"), help="the kept study to pair with")
+    parser.add_argument("--study", type=Path, default=Path("reports/study/mae200/study"), help="the kept study to pair with")
     parser.add_argument("--with-random", action="store_true",
                         help="also train and roll out the random-init control on the changed encoder (for a change "
                              "that reads every encoder differently, e.g. encoder.pool): kept as NAME_random")

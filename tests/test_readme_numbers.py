@@ -17,10 +17,10 @@ from hrp_pipeline.evaluation import IMAGE_TASKS, tables_from_episodes
 from tests.conftest import REPO
 
 ROWS = {  # README row label -> (kept experiment, comparison)
-    "base − no image": ("study", "base-proprio"),
-    "base − random-init encoder": ("study", "base-random"),
-    "HRP − base": ("study", "hrp-base"),
-    "HRP on true labels − base (`study-truth`)": ("study-truth", "hrp-base"),
+    "base − no image": ("mae200/study", "base-proprio"),
+    "base − random-init encoder": ("mae200/study", "base-random"),
+    "HRP − base": ("mae200/study", "hrp-base"),
+    "HRP on true labels − base (`study-truth`)": ("mae200/study-truth", "hrp-base"),
 }
 
 
@@ -98,14 +98,14 @@ def _check_sentence(sentence: str, rows: list[dict], first: str, second: str, in
 
 STUDY_TASKS = {  # a README sentence on kept studies' tasks that need the image -> (experiments pooled, FIRST, SECOND)
     "base read 0.37 against 0.29 for random-init, +0.08 (+0.01 to +0.14, seed-aware p = 0.063":
-        (("study",), "base", "random"),
+        (("mae200/study",), "base", "random"),
     "base read 0.41 against 0.37 for random-init, +0.04 (-0.06 to +0.12, p = 0.52": (("seeds59",), "base", "random"),
     "base read 0.39 against 0.33 for random-init, +0.06 (+0.00 to +0.11, p = 0.072":
-        (("study", "seeds59"), "base", "random"),
-    "HRP − base -0.01 (-0.06 to +0.04, p = 0.84": (("study", "seeds59"), "hrp", "base"),
+        (("mae200/study", "seeds59"), "base", "random"),
+    "HRP − base -0.01 (-0.06 to +0.04, p = 0.84": (("mae200/study", "seeds59"), "hrp", "base"),
     "base read 0.36 against 0.32 for random-init, +0.05 (+0.01 to +0.08, p = 0.021":
-        (("study", "seeds59", "seeds1014", "seeds1519"), "base", "random"),
-    "HRP − base is -0.01 (-0.04 to +0.03, p = 0.69": (("study", "seeds59", "seeds1014", "seeds1519"), "hrp", "base"),
+        (("mae200/study", "seeds59", "seeds1014", "seeds1519"), "base", "random"),
+    "HRP − base is -0.01 (-0.04 to +0.03, p = 0.69": (("mae200/study", "seeds59", "seeds1014", "seeds1519"), "hrp", "base"),
 }
 
 
@@ -121,8 +121,8 @@ def test_the_readme_image_task_numbers_are_recomputed_from_the_kept_rollouts(sen
 
 PLANS = {  # a README sentence's planning figures -> (experiment, [(comparison, episodes per cluster, clusters)])
     "about 61 (task, seed) clusters for HRP − base and 73 for base − random-init at 12 episodes each":
-        ("study", [("hrp-base", 12, 61), ("base-random", 12, 73)]),
-    "at 30 episodes each, 33 and 41 clusters": ("study", [("hrp-base", 30, 33), ("base-random", 30, 41)]),
+        ("mae200/study", [("hrp-base", 12, 61), ("base-random", 12, 73)]),
+    "at 30 episodes each, 33 and 41 clusters": ("mae200/study", [("hrp-base", 30, 33), ("base-random", 30, 41)]),
 }
 
 
