@@ -17,10 +17,14 @@ from hrp_pipeline.evaluation import IMAGE_TASKS, tables_from_episodes
 from tests.conftest import REPO
 
 ROWS = {  # README row label -> (kept experiment, comparison)
-    "base − no image": ("mae200/study", "base-proprio"),
-    "base − random-init encoder": ("mae200/study", "base-random"),
-    "HRP − base": ("mae200/study", "hrp-base"),
-    "HRP on true labels − base (`study-truth`)": ("mae200/study-truth", "hrp-base"),
+    "base − no image": ("study", "base-proprio"),
+    "base − random-init encoder": ("study", "base-random"),
+    "HRP − base": ("study", "hrp-base"),
+    "HRP on true labels − base (`study-truth`)": ("study-truth", "hrp-base"),
+    "base − no image (200 steps)": ("mae200/study", "base-proprio"),
+    "base − random-init encoder (200 steps)": ("mae200/study", "base-random"),
+    "HRP − base (200 steps)": ("mae200/study", "hrp-base"),
+    "HRP on true labels − base (`study-truth`) (200 steps)": ("mae200/study-truth", "hrp-base"),
 }
 
 
@@ -64,6 +68,7 @@ SCREENS = {  # a README sentence on a kept screen (however the README wraps it) 
         ("host", "pca16_random", "random"),
     "0.36 against 0.29 for random-init read through 16 components, +0.07 (-0.01 to +0.14, p = 0.14":
         ("host", "pca16", "pca16_random"),
+    "+0.06 over the 200-step base (-0.02 to +0.15, p = 0.25": ("mae1000held", "mae1000held", "base"),
 }
 
 
@@ -106,6 +111,10 @@ STUDY_TASKS = {  # a README sentence on kept studies' tasks that need the image 
     "base read 0.36 against 0.32 for random-init, +0.05 (+0.01 to +0.08, p = 0.021":
         (("mae200/study", "seeds59", "seeds1014", "seeds1519"), "base", "random"),
     "HRP − base is -0.01 (-0.04 to +0.03, p = 0.69": (("mae200/study", "seeds59", "seeds1014", "seeds1519"), "hrp", "base"),
+    "base read 0.47 against 0.37 for random-init, +0.10 (+0.02 to +0.18, seed-aware p = 0.051":
+        (("study",), "base", "random"),
+    "on the image tasks -0.06 (-0.14 to +0.02, p = 0.21": (("study",), "hrp", "base"),
+    "on the image tasks -0.04 (-0.10 to +0.02, p = 0.25": (("study-truth",), "hrp", "base"),
 }
 
 
