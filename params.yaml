@@ -152,8 +152,9 @@ encoder:                   # the base encoder HRP starts from (stage base_encode
                            #   channel's spatial soft-argmax, 6x wider: the one under which pre-training
                            #   beats a random-init encoder; docs/experiments.md)
   mae:                     # the standard MAE recipe, at small scale
-    steps: 1000            # 200 before 2026-12-25: under the 16-component head 1,000 doubles pre-training's margin
-                           #   over a random-init encoder on the image tasks (docs/experiments.md, "A longer MAE under the 16-component head")
+    steps: 1000            # 200 before 2026-12-25: under the 16-component head 1,000 doubled pre-training's margin
+                           #   over a random-init encoder on the image tasks in its screen (seeds 0-4; docs/experiments.md,
+                           #   "A longer MAE under the 16-component head")
     batch_size: 32
     lr: 0.0005
     warmup_steps: 20

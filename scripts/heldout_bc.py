@@ -17,7 +17,7 @@ held-out error with the success rate, over the (row, task) cells both have and w
 number can stand in for rollouts::
 
     python scripts/heldout_bc.py --out reports/study/screens/heldout/heldout.json \\
-        --episodes reports/study/mae200/study/eval_episodes.json                     # after `make run`
+        --episodes reports/study/study/eval_episodes.json                            # after `make run`
 
 What it cannot show: closed-loop behaviour (a rollout visits states no demo visits, and errors
 compound); how far a lower error moves the success rate, beyond the printed correlation.

@@ -6,10 +6,10 @@ policy seed and the episode), without re-running the study's controls. This writ
 per-rollout file holding the screen's ``base`` rows renamed ``NAME`` and the study's rows of the
 same tasks (base, references, random), so that::
 
-    python scripts/keep_screen.py mae1000 SCREEN/eval_episodes.json reports/study/mae200/study/eval_episodes.json \\
+    python scripts/keep_screen.py NAME SCREEN/eval_episodes.json STUDY/eval_episodes.json \\
         --params SCREEN/params.yaml
-    hrp-pipeline show-results --episodes reports/study/screens/mae1000/eval_episodes.json \\
-        --compare mae1000:random --compare mae1000:base --compare mae1000:proprio
+    hrp-pipeline show-results --episodes reports/study/screens/NAME/eval_episodes.json \\
+        --compare NAME:random --compare NAME:base --compare NAME:proprio
 
 recomputes every number of the screen (docs/experiments.md, "Encoders above the blind floor").
 The screen's own rows of a reference the study also has (e.g. ``proprio``) must equal the

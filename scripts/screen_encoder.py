@@ -7,9 +7,13 @@ no-image floor as the check that the starts are the same. Its rows are then kept
 study's (scripts/keep_screen.py), so the changed encoder is compared pair for pair with the
 study's base, random-init encoder and floor, without re-running them::
 
-    python scripts/screen_encoder.py mae1000 encoder.mae.steps=1000      # after `make run`
-    hrp-pipeline show-results --episodes reports/study/screens/mae1000/eval_episodes.json \\
-        --compare mae1000:random --compare mae1000:base --compare mae1000:proprio
+    python scripts/screen_encoder.py mae2000 encoder.mae.steps=2000      # after `make run`
+    hrp-pipeline show-results --episodes reports/study/screens/mae2000/eval_episodes.json \\
+        --compare mae2000:random --compare mae2000:mae1000pc --compare mae2000:proprio
+
+By default it pairs with ``reports/study/screens/mae1000pc`` (policy seeds 0-4, where the screens
+choose; the study reads seeds 5-9): there ``mae1000pc`` is today's default base encoder, and
+``base`` / ``hrp`` are the 200-step ones of the study it was screened against.
 
 It runs in the checkout (reading ``data/clips`` and ``data/demos``), with the study's seeds,
 episodes and precision (read from the kept study's ``params.yaml``: a study run with float32
@@ -90,7 +94,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("name", help="the screened encoder's row name (no '-')")
     parser.add_argument("overrides", nargs="*", help="KEY=VALUE params of the change, e.g. encoder.mae.steps=1000")
-    parser.add_argument("--study", type=Path, default=Path("reports/study/mae200/study"), help="the kept study to pair with")
+    parser.add_argument("--study", type=Path, default=Path("reports/study/screens/mae1000pc"),
+                        help="the kept study (or kept screen) to pair with: its seeds, episodes and rows")
     parser.add_argument("--with-random", action="store_true",
                         help="also train and roll out the random-init control on the changed encoder (for a change "
                              "that reads every encoder differently, e.g. encoder.pool): kept as NAME_random")
