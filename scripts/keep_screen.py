@@ -115,7 +115,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("name", help="the screened encoder's row name (no '-')")
     parser.add_argument("screen", type=Path, help="the screen's evaluate rows (eval_episodes.json)")
-    parser.add_argument("study", type=Path, help="the study's kept rows, e.g. reports/study/mae200/study/eval_episodes.json")
+    parser.add_argument("study", type=Path, help="the study's kept rows, e.g. reports/study/screens/mae1000pc/eval_episodes.json "
+                        "(what scripts/screen_encoder.py pairs with by default)")
     parser.add_argument("--params", type=Path, help="the screen's params.yaml, kept beside the rows")
     parser.add_argument("--with-random", action="store_true",
                         help="keep the screen's own random-init rows as NAME_random (not checked against the study's)")
