@@ -33,8 +33,8 @@ test: setup
 # per-rollout rows are then kept in reports/study/ (git), where the README's study numbers come from.
 # Policy seeds 20-24, never rolled out before this study (the screens that chose the default,
 # scripts/screen_encoder.py, roll out seeds 0-4; earlier studies 5-19), on the three tasks that need
-# the image, 16 episodes each: reports/study/study/PLAN.md, docs/experiments.md ("The study").
-STUDY := -S 'seeds=[20,21,22,23,24]' -S sim.eval_episodes=16 -S 'sim.references=[proprio,pose,random]' -S 'sim.tasks=[assembly-v3,bin-picking-v3,hammer-v3]'
+# the image, 20 episodes each: reports/study/study/PLAN.md, docs/experiments.md ("The study").
+STUDY := -S 'seeds=[20,21,22,23,24]' -S sim.eval_episodes=20 -S 'sim.references=[proprio,pose,random]' -S 'sim.tasks=[assembly-v3,bin-picking-v3,hammer-v3]'
 study: setup
 	dvc exp run -n study $(STUDY)
 	dvc exp run -n study-truth $(STUDY) -S detect.detector=truth
