@@ -22,6 +22,7 @@ policy's MLP may use what a linear probe misses (or fail to use what it finds).
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Annotated, Callable, ClassVar
@@ -53,13 +54,20 @@ class ProbeConfig:
 
 def _ridge_predictions(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray,
                        alphas: tuple[float, ...]) -> list[np.ndarray]:
-    """One ridge fit per alpha (features standardised on the training rows): test predictions."""
-    from sklearn.linear_model import Ridge
-
+    """The test predictions of one ridge fit per alpha (with an intercept; features standardised
+    on the training rows), in the dual form, from one eigendecomposition of the Gram matrix of the
+    centred training rows: with ``A A^T = U diag(l) U^T``, the penalty ``alpha`` predicts
+    ``B A^T U diag(1 / (l + alpha)) U^T y`` (what :class:`sklearn.linear_model.Ridge` fits, to
+    rounding: tests/test_probe.py). Every alpha then costs two small products instead of a fit of
+    its own: the probe has far fewer frames than embedding columns (about 250 a task against 1,152)."""
     mean, std = x_train.mean(0), x_train.std(0)
     std = np.where(std < 1e-8, 1.0, std)
     a, b = (x_train - mean) / std, (x_test - mean) / std
-    return [Ridge(alpha=alpha).fit(a, y_train).predict(b) for alpha in alphas]
+    a_mean, y_mean = a.mean(0), y_train.mean(0)
+    a, b = a - a_mean, b - a_mean
+    eigenvalues, u = np.linalg.eigh(a @ a.T)
+    uty, test_u = u.T @ (y_train - y_mean), (b @ a.T) @ u
+    return [test_u @ (uty / (eigenvalues + alpha)[:, None]) + y_mean for alpha in alphas]
 
 
 def cross_validated_r2(features: np.ndarray, targets: dict[str, np.ndarray], groups: np.ndarray,
@@ -96,20 +104,39 @@ def cross_validated_r2(features: np.ndarray, targets: dict[str, np.ndarray], gro
     return scores
 
 
-def probe_task(embed, demos_path: Path, config: ProbeConfig) -> dict[str, float | None]:
-    """R^2 per target on one task's demos; ``embed`` maps ``(N, S, S, 3)`` uint8 frames to ``(N, D)``."""
+@dataclasses.dataclass(frozen=True)
+class ProbedDemos:
+    """The probed frames of one task's demos (every ``frame_stride``-th), with their episodes and
+    targets; ``frames`` None where there are too few demos to fold by episode."""
+
+    name: str
+    frames: np.ndarray | None
+    groups: np.ndarray
+    targets: dict[str, np.ndarray]
+
+
+def probed_demos(demos_path: Path, config: ProbeConfig) -> ProbedDemos:
+    """Read what the probe needs of one task's demos (only the probed frames)."""
     from hrp_pipeline import zarr_stores
 
     demos = zarr_stores.open_demos(demos_path)
     rows = np.arange(0, demos["actions"].shape[0], config.frame_stride)
     groups = zarr_stores.episode_of_rows(demos["episode_ends"][:])[rows]
     if len(np.unique(groups)) < MIN_EPISODES:
+        return ProbedDemos(demos_path.name, None, groups, {})
+    return ProbedDemos(demos_path.name, demos["images"].oindex[rows], groups,
+                       probe_targets(demos["states"].oindex[rows]))
+
+
+def probe_task(embed, demos: ProbedDemos, config: ProbeConfig) -> dict[str, float | None]:
+    """R^2 per target on one task's demos (:func:`probed_demos`); ``embed`` maps ``(N, S, S, 3)``
+    uint8 frames to ``(N, D)``."""
+    if demos.frames is None:
         # Too few demos to hold one out by episode (a tiny test config): no score, said so.
-        print(f"probe: {demos_path.name} has {len(np.unique(groups))} demos, fewer than {MIN_EPISODES}: "
+        print(f"probe: {demos.name} has {len(np.unique(demos.groups))} demos, fewer than {MIN_EPISODES}: "
               f"no R^2 (sim.demos_per_task >= {MIN_EPISODES} to probe)", file=sys.stderr)
         return {target: None for target in TARGETS}
-    features = embed(demos["images"].oindex[rows])  # only the probed frames are read
-    return cross_validated_r2(features, probe_targets(demos["states"].oindex[rows]), groups, config)
+    return cross_validated_r2(embed(demos.frames), demos.targets, demos.groups, config)
 
 
 def _mean_row(rows: list[dict[str, float | None]]) -> dict[str, float | None]:
@@ -157,14 +184,15 @@ def run_probe(config: ProbeConfig, encoders: dict[str, Path], demos_dir: Path, t
     embeds = embedders(encoders, bf16)
     for task in tasks:  # every task's demos are there and readable, before the first embedding
         zarr_stores.open_demos(zarr_stores.demos_path(demos_dir, task))
-    table: dict[str, dict] = {}
+    table: dict[str, dict] = {name: {} for name in embeds}
     with tqdm(total=len(embeds) * len(tasks), desc="probe: ridge read-outs", unit="task") as bar:
-        for name, embed in embeds.items():
-            table[name] = {}
-            for task in tasks:
-                table[name][task] = probe_task(embed, zarr_stores.demos_path(demos_dir, task), config)
+        for task in tasks:  # a task's frames are read once for every encoder
+            demos = probed_demos(zarr_stores.demos_path(demos_dir, task), config)
+            for name, embed in embeds.items():
+                table[name][task] = probe_task(embed, demos, config)
                 bar.update()
-            table[name]["average"] = _mean_row([table[name][t] for t in tasks])
+    for name in embeds:
+        table[name]["average"] = _mean_row([table[name][t] for t in tasks])
     atomic.write_json(out_path, table)
     return table
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from hrp_pipeline.probe import ProbeConfig, cross_validated_r2
+from hrp_pipeline.probe import ProbeConfig, _ridge_predictions, cross_validated_r2
 from hrp_pipeline.zarr_stores import episode_of_rows
 
 
@@ -19,6 +19,24 @@ def _episodes(n_episodes=8, per=30, seed=0):
     hand = rng.normal(size=(len(groups), 3))
     obj = rng.normal(size=(len(groups), 3))
     return groups, {"object": obj, "goal": goal, "hand": hand}, rng
+
+
+@pytest.mark.parametrize("n_rows", [30, 200])  # fewer rows than columns (the probe's case) and more
+def test_the_ridge_fits_are_sklearns(n_rows):
+    """One eigendecomposition for every penalty predicts what a Ridge fit per penalty predicts."""
+    from sklearn.linear_model import Ridge
+
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(n_rows + 20, 60)) * rng.uniform(0.1, 10, 60) + rng.normal(size=60)
+    x[:, 7] = 3.0  # a constant column, left as it is by the standardisation
+    y = x[:, :9] @ rng.normal(size=(9, 9)) + rng.normal(size=(n_rows + 20, 9)) + 5
+    train, test = slice(0, n_rows), slice(n_rows, None)
+    alphas = (0.1, 10.0, 1000.0)
+    mean, std = x[train].mean(0), x[train].std(0)
+    std = np.where(std < 1e-8, 1.0, std)
+    a, b = (x[train] - mean) / std, (x[test] - mean) / std
+    for alpha, predicted in zip(alphas, _ridge_predictions(x[train], y[train], x[test], alphas)):
+        np.testing.assert_allclose(predicted, Ridge(alpha=alpha).fit(a, y[train]).predict(b), rtol=1e-7, atol=1e-7)
 
 
 def test_a_linear_code_of_the_positions_scores_near_one_and_noise_near_zero():
