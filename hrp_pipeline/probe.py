@@ -55,19 +55,24 @@ class ProbeConfig:
 def _ridge_predictions(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray,
                        alphas: tuple[float, ...]) -> list[np.ndarray]:
     """The test predictions of one ridge fit per alpha (with an intercept; features standardised
-    on the training rows), in the dual form, from one eigendecomposition of the Gram matrix of the
-    centred training rows: with ``A A^T = U diag(l) U^T``, the penalty ``alpha`` predicts
-    ``B A^T U diag(1 / (l + alpha)) U^T y`` (what :class:`sklearn.linear_model.Ridge` fits, to
-    rounding: tests/test_probe.py). Every alpha then costs two small products instead of a fit of
-    its own: the probe has far fewer frames than embedding columns (about 250 a task against 1,152)."""
+    on the training rows), from one eigendecomposition per split: of the Gram matrix ``A A^T =
+    U diag(l) U^T`` of the centred training rows where they are fewer than the columns (the
+    probe's case: about 250 frames a task against 1,152 numbers), the penalty ``alpha`` then
+    predicting ``B A^T U diag(1 / (l + alpha)) U^T y``; else of ``A^T A = V diag(l) V^T``, predicting
+    ``B V diag(1 / (l + alpha)) V^T A^T y``. That is what :class:`sklearn.linear_model.Ridge`
+    fits, to rounding (tests/test_probe.py), with two small products per alpha instead of a fit."""
     mean, std = x_train.mean(0), x_train.std(0)
     std = np.where(std < 1e-8, 1.0, std)
     a, b = (x_train - mean) / std, (x_test - mean) / std
     a_mean, y_mean = a.mean(0), y_train.mean(0)
-    a, b = a - a_mean, b - a_mean
-    eigenvalues, u = np.linalg.eigh(a @ a.T)
-    uty, test_u = u.T @ (y_train - y_mean), (b @ a.T) @ u
-    return [test_u @ (uty / (eigenvalues + alpha)[:, None]) + y_mean for alpha in alphas]
+    a, b, y = a - a_mean, b - a_mean, y_train - y_mean
+    if len(a) <= a.shape[1]:  # dual
+        eigenvalues, u = np.linalg.eigh(a @ a.T)
+        right, left = u.T @ y, (b @ a.T) @ u
+    else:  # primal
+        eigenvalues, v = np.linalg.eigh(a.T @ a)
+        right, left = v.T @ (a.T @ y), b @ v
+    return [left @ (right / (eigenvalues + alpha)[:, None]) + y_mean for alpha in alphas]
 
 
 def cross_validated_r2(features: np.ndarray, targets: dict[str, np.ndarray], groups: np.ndarray,
