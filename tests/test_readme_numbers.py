@@ -17,10 +17,10 @@ from hrp_pipeline.evaluation import IMAGE_TASKS, tables_from_episodes
 from tests.conftest import REPO
 
 ROWS = {  # README row label -> (kept experiment, comparison)
-    "base − no image": ("study", "base-proprio"),
-    "base − random-init encoder": ("study", "base-random"),
-    "HRP − base": ("study", "hrp-base"),
-    "HRP on true labels − base (`study-truth`)": ("study-truth", "hrp-base"),
+    "base − no image": ("mae1000-5tasks/study", "base-proprio"),
+    "base − random-init encoder": ("mae1000-5tasks/study", "base-random"),
+    "HRP − base": ("mae1000-5tasks/study", "hrp-base"),
+    "HRP on true labels − base (`study-truth`)": ("mae1000-5tasks/study-truth", "hrp-base"),
     "base − no image (200 steps)": ("mae200/study", "base-proprio"),
     "base − random-init encoder (200 steps)": ("mae200/study", "base-random"),
     "HRP − base (200 steps)": ("mae200/study", "hrp-base"),
@@ -112,9 +112,9 @@ STUDY_TASKS = {  # a README sentence on kept studies' tasks that need the image 
         (("mae200/study", "seeds59", "seeds1014", "seeds1519"), "base", "random"),
     "HRP − base is -0.01 (-0.04 to +0.03, p = 0.69": (("mae200/study", "seeds59", "seeds1014", "seeds1519"), "hrp", "base"),
     "base read 0.47 against 0.37 for random-init, +0.10 (+0.02 to +0.18, seed-aware p = 0.051":
-        (("study",), "base", "random"),
-    "on the image tasks -0.06 (-0.14 to +0.02, p = 0.21": (("study",), "hrp", "base"),
-    "on the image tasks -0.04 (-0.10 to +0.02, p = 0.25": (("study-truth",), "hrp", "base"),
+        (("mae1000-5tasks/study",), "base", "random"),
+    "on the image tasks -0.06 (-0.14 to +0.02, p = 0.21": (("mae1000-5tasks/study",), "hrp", "base"),
+    "on the image tasks -0.04 (-0.10 to +0.02, p = 0.25": (("mae1000-5tasks/study-truth",), "hrp", "base"),
 }
 
 
