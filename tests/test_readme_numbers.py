@@ -17,10 +17,14 @@ from hrp_pipeline.evaluation import IMAGE_TASKS, tables_from_episodes
 from tests.conftest import REPO
 
 ROWS = {  # README row label -> (kept experiment, comparison)
-    "base − no image": ("mae1000-5tasks/study", "base-proprio"),
-    "base − random-init encoder": ("mae1000-5tasks/study", "base-random"),
-    "HRP − base": ("mae1000-5tasks/study", "hrp-base"),
-    "HRP on true labels − base (`study-truth`)": ("mae1000-5tasks/study-truth", "hrp-base"),
+    "base − no image": ("study", "base-proprio"),
+    "base − random-init encoder": ("study", "base-random"),
+    "HRP − base": ("study", "hrp-base"),
+    "HRP on true labels − base (`study-truth`)": ("study-truth", "hrp-base"),
+    "base − no image (five tasks)": ("mae1000-5tasks/study", "base-proprio"),
+    "base − random-init encoder (five tasks)": ("mae1000-5tasks/study", "base-random"),
+    "HRP − base (five tasks)": ("mae1000-5tasks/study", "hrp-base"),
+    "HRP on true labels − base (`study-truth`) (five tasks)": ("mae1000-5tasks/study-truth", "hrp-base"),
     "base − no image (200 steps)": ("mae200/study", "base-proprio"),
     "base − random-init encoder (200 steps)": ("mae200/study", "base-random"),
     "HRP − base (200 steps)": ("mae200/study", "hrp-base"),
@@ -115,7 +119,27 @@ STUDY_TASKS = {  # a README sentence on kept studies' tasks that need the image 
         (("mae1000-5tasks/study",), "base", "random"),
     "on the image tasks -0.06 (-0.14 to +0.02, p = 0.21": (("mae1000-5tasks/study",), "hrp", "base"),
     "on the image tasks -0.04 (-0.10 to +0.02, p = 0.25": (("mae1000-5tasks/study-truth",), "hrp", "base"),
+    "base read 0.38 against 0.27 for a random-init encoder of the same architecture read the same way, +0.12 (+0.02 to +0.22, seed-aware p = 0.040":
+        (("study",), "base", "random"),
+    "base read 0.42 against 0.31 for random-init, +0.11 (+0.04 to +0.18, seed-aware p = 0.0047":
+        (("mae1000-5tasks/study", "study"), "base", "random"),
+    "HRP − base is -0.00 (-0.06 to +0.06, p = 1.0": (("mae1000-5tasks/study", "study"), "hrp", "base"),
+    "HRP − random-init: +0.15 (+0.08 to +0.22, p = 0.0028": (("study",), "hrp", "random"),
 }
+
+#: The first pass of the study at seeds 20-24 (reports/study/study/PLAN.md, "Outcome"): its 16
+#: episodes per (task, seed), the kept rows' episodes 0-15.
+FIRST_PASS = {
+    "random-init +0.12 (+0.00 to +0.23, p = 0.079": ("study", "base", "random"),
+}
+
+
+@pytest.mark.parametrize("sentence", list(FIRST_PASS))
+def test_the_readme_first_pass_numbers_are_the_kept_rows_first_16_episodes(sentence):
+    assert sentence in " ".join((REPO / "README.md").read_text().split())
+    experiment, first, second = FIRST_PASS[sentence]
+    rows = json.loads((REPO / "reports" / "study" / experiment / "eval_episodes.json").read_text())
+    _check_sentence(sentence, [r for r in rows if r["episode"] < 16], first, second, interval_always=True)
 
 
 @pytest.mark.parametrize("sentence", list(STUDY_TASKS))
