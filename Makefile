@@ -14,7 +14,9 @@ setup: $(STAMP) system-deps
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@# pip's find-links/extra-index warnings are noise here; real errors still fail the target.
-	$(BIN)/python -m pip install --disable-pip-version-check -q -e '.[test]' 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }; test $${PIPESTATUS[0]} -eq 0
+	@# --no-compile: modules are byte-compiled when first imported, not all at install (measured on a
+	@# 2-core AMD EPYC: install 121 s -> 60 s, the first import of the stages' packages 4.5 s -> 8.9 s, once).
+	$(BIN)/python -m pip install --disable-pip-version-check --no-compile -q -e '.[test]' 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }; test $${PIPESTATUS[0]} -eq 0
 	@touch $@
 
 system-deps:

@@ -11,14 +11,12 @@ pre-training draws them:
 
 - one item at a time (``dataset[i]``, as the loader read before batched reads), whole batches
   (``dataset.batch``), and whole batches of uint8 items (``image_dtype="uint8"``, converted on
-  the GPU), in this process, with torch on one thread as in a worker, each read from the Zarr
-  store; and whole batches indexed from the store read into memory once (what a store of at most
-  ``IN_MEMORY_BYTES`` gets: the embedded default's); the four take turns over 5 rounds and the
-  medians are printed;
+  the GPU), in this process, with torch on one thread as in a worker; the three take turns over
+  5 rounds and the medians are printed;
 - ``dataset.loader(batch, num_workers=N)`` for each N and item dtype, as items/s in all and per
   worker process (the batches cross from the workers to this process through shared memory).
 
-Prints items/s, and the batched rates as ratios of the per-item one (the machine is shared).
+Prints items/s, and the batched rate as a ratio of the per-item one (the machine is shared).
 """
 
 from __future__ import annotations
@@ -33,7 +31,6 @@ import torch
 
 from hrp_pipeline import contract, zarr_stores
 
-from hrp_pipeline.pretrain import dataset as dataset_module
 from hrp_pipeline.pretrain.dataset import IMAGE_DTYPES, AffordanceDataset
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.pipeline import run_ingest
@@ -79,13 +76,9 @@ def bench_one_process(datasets: dict[str, AffordanceDataset], indices: np.ndarra
         "in batches": lambda part: [float_items.batch(part[s : s + batch]) for s in range(0, len(part), batch)],
         "in batches, uint8": lambda part: [datasets["uint8"].batch(part[s : s + batch])
                                            for s in range(0, len(part), batch)],
-        "in batches, from memory": lambda part: [datasets["memory"].batch(part[s : s + batch])
-                                                 for s in range(0, len(part), batch)],
     }
-    for name, dataset in datasets.items():  # open the store (the first batch reads it in memory or not)
-        dataset_module.IN_MEMORY_BYTES = 1 << 62 if name == "memory" else 0
-        dataset[0]
-    dataset_module.IN_MEMORY_BYTES = 0
+    for dataset in datasets.values():
+        dataset[0]  # open the store
     rates: dict[str, list[float]] = {name: [] for name in ways}
     per_round = len(indices) // rounds
     for r in range(rounds):
@@ -122,7 +115,6 @@ def main() -> None:
     parser.add_argument("--quality", type=int, default=95)
     args = parser.parse_args()
     torch.set_num_threads(1)  # as in a DataLoader worker
-    dataset_module.IN_MEMORY_BYTES = 0  # every store read from Zarr, batch by batch, but "from memory"
     for codec in args.codec:
         with tempfile.TemporaryDirectory(prefix="h15b-bench-dataset-") as tmp:
             root = Path(tmp)
@@ -130,17 +122,12 @@ def main() -> None:
             indices = np.random.default_rng(1).integers(0, n, args.items)
             name = codec if codec == "lossless" else f"{codec} q{args.quality}"
             print(f"{name}: {n // ROWS_PER_FRAME} frames of {args.size} px, items of {args.image_size} px, batches of {args.batch}")
-            datasets = {dtype: AffordanceDataset(root / "labels", root / "clips", args.image_size, dtype)
-                        for dtype in IMAGE_DTYPES}
-            datasets["memory"] = AffordanceDataset(root / "labels", root / "clips", args.image_size)
-            rates = bench_one_process(datasets, indices, args.batch)
+            rates = bench_one_process({dtype: AffordanceDataset(root / "labels", root / "clips", args.image_size, dtype)
+                                       for dtype in IMAGE_DTYPES}, indices, args.batch)
             single, batched = rates["one at a time"], rates["in batches"]
-            memory = rates["in batches, from memory"]
             print(f"  one process, float32 items: {single:.0f} items/s one at a time, {batched:.0f} items/s in "
                   f"batches ({batched / single:.2f}x); uint8 items in batches: {rates['in batches, uint8']:.0f} "
-                  f"items/s ({rates['in batches, uint8'] / single:.2f}x); float32 batches from the store in "
-                  f"memory: {memory:.0f} items/s ({memory / single:.2f}x, {memory / batched:.2f}x the batches "
-                  "read from Zarr)")
+                  f"items/s ({rates['in batches, uint8'] / single:.2f}x)")
             for workers in args.workers:
                 for dtype in IMAGE_DTYPES:
                     dataset = AffordanceDataset(root / "labels", root / "clips", args.image_size, dtype)

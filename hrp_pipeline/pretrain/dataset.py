@@ -48,26 +48,8 @@ async def _read_rows(frames: zarr.AsyncArray, rows: Sequence[int], concurrency: 
     return await asyncio.gather(*(read(row) for row in rows))
 
 
-#: A frame store of at most this many bytes (decoded) is read into memory once, and batches are
-#: then indexed from there: a batch read from Zarr costs about 58 ms for 32 frames on 2 cores, which
-#: was a fifth of an MAE step of the embedded default (1,024 frames, 50 MB). A bigger store (Ego4D)
-#: is read batch by batch as before. The frames are the same bytes either way.
-IN_MEMORY_BYTES = 1 << 30
-
-
-def frames_source(frames: zarr.Array, limit: int | None = None) -> zarr.Array | np.ndarray:
-    """``frames`` itself, or all of it as one array when it decodes to at most ``limit`` bytes
-    (default :data:`IN_MEMORY_BYTES`); :func:`read_frames` reads rows of either."""
-    limit = IN_MEMORY_BYTES if limit is None else limit
-    nbytes = int(np.prod(frames.shape, dtype=np.int64)) * np.dtype(frames.dtype).itemsize
-    return frames[...] if nbytes <= limit else frames
-
-
-def read_frames(frames: zarr.Array | np.ndarray, rows: Sequence[int], concurrency: int = READ_CONCURRENCY) -> np.ndarray:
-    """Rows ``rows`` of a frame store, (B, H, W, 3) uint8, read concurrently in one Zarr call (or
-    indexed, from a store read into memory by :func:`frames_source`)."""
-    if isinstance(frames, np.ndarray):
-        return frames[np.asarray(rows, dtype=np.int64)]
+def read_frames(frames: zarr.Array, rows: Sequence[int], concurrency: int = READ_CONCURRENCY) -> np.ndarray:
+    """Rows ``rows`` of a frame store, (B, H, W, 3) uint8, read concurrently in one Zarr call."""
     if len(rows) == 0:
         return np.empty((0, *frames.shape[1:]), dtype=frames.dtype)
     return np.stack(sync(_read_rows(frames.async_array, rows, concurrency)))
@@ -105,8 +87,7 @@ class AffordanceDataset(Dataset):
     GPU), ``contact``  (2 x modes), ``hand`` (2), ``object`` (4), and
     ``contact_mask`` / ``hand_mask`` / ``object_mask`` (float32 scalars, 0 or 1). Labels are
     normalised to the frame, so resizing the image leaves them unchanged. Frames are read lazily
-    from ``data/clips`` (each DataLoader worker opens the store itself), all at once on the first
-    batch when the store is small (:func:`frames_source`). :meth:`batch` gives the
+    from ``data/clips`` (each DataLoader worker opens the store itself). :meth:`batch` gives the
     same as stacking the items, in one read; :meth:`loader` is a DataLoader that uses it.
     """
 
@@ -130,8 +111,8 @@ class AffordanceDataset(Dataset):
                       for name in LABEL_NAMES}
 
     @cached_property
-    def _frames(self) -> zarr.Array | np.ndarray:
-        return frames_source(load_clips(self.clips_dir).frame_array)
+    def _frames(self) -> zarr.Array:
+        return load_clips(self.clips_dir).frame_array
 
     def __len__(self) -> int:
         return len(self.frame_rows)

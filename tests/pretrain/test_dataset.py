@@ -11,8 +11,7 @@ from skimage import data
 
 from hrp_pipeline import contract, zarr_stores
 
-from hrp_pipeline.pretrain import dataset as dataset_module
-from hrp_pipeline.pretrain.dataset import AffordanceDataset, PrefetchedBatches, frames_source, read_frames, to_float
+from hrp_pipeline.pretrain.dataset import AffordanceDataset, PrefetchedBatches, read_frames, to_float
 
 N_CLIPS, N_FRAMES, H, W = 3, 40, 48, 64
 
@@ -79,12 +78,9 @@ def store(request, tmp_path):
     return tmp_path, write_clips_and_labels(tmp_path, request.param)
 
 
-@pytest.mark.parametrize("in_memory", [True, False], ids=["in-memory", "streamed"])
 @pytest.mark.parametrize("size", [None, 32])
-def test_items_and_batches_are_the_plain_read(store, size, in_memory, monkeypatch):
+def test_items_and_batches_are_the_plain_read(store, size):
     root, labels = store
-    if not in_memory:  # a store over the limit: read from Zarr batch by batch
-        monkeypatch.setattr(dataset_module, "IN_MEMORY_BYTES", 0)
     dataset = AffordanceDataset(root / "labels", root / "clips", image_size=size)
     assert len(dataset) == len(labels)
     for i in (0, 5, len(labels) - 1):
@@ -129,12 +125,8 @@ def test_read_frames_is_indexing_the_store(store):
     root, _ = store
     frames = zarr_stores.open_frames(root / "clips" / "frames.zarr")
     rows = [119, 0, 64, 63, 0]
-    nbytes = N_CLIPS * N_FRAMES * H * W * 3
-    assert isinstance(frames_source(frames, nbytes), np.ndarray)  # at the limit: read into memory
-    assert frames_source(frames, nbytes - 1) is frames  # over it: the store itself
-    for source in (frames, frames_source(frames, nbytes)):
-        np.testing.assert_array_equal(read_frames(source, rows), np.stack([frames[r] for r in rows]))
-        assert read_frames(source, []).shape == (0, H, W, 3)
+    np.testing.assert_array_equal(read_frames(frames, rows), np.stack([frames[r] for r in rows]))
+    assert read_frames(frames, []).shape == (0, H, W, 3)
 
 
 def test_loader_workers_give_the_same_batches(store):
