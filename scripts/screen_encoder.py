@@ -12,7 +12,7 @@ study's base, random-init encoder and floor, without re-running them::
         --compare mae2000:random --compare mae2000:mae1000pc --compare mae2000:proprio
 
 By default it pairs with ``reports/study/screens/mae1000pc`` (policy seeds 0-4, where the screens
-choose; the study reads seeds 5-9): there ``mae1000pc`` is today's default base encoder, and
+choose; the studies read seeds 5-24): there ``mae1000pc`` is today's default base encoder, and
 ``base`` / ``hrp`` are the 200-step ones of the study it was screened against.
 
 It runs in the checkout (reading ``data/clips`` and ``data/demos``), with the study's seeds,

@@ -16,19 +16,16 @@ import pytest
 from hrp_pipeline.evaluation import IMAGE_TASKS, tables_from_episodes
 from tests.conftest import REPO
 
-ROWS = {  # README row label -> (kept experiment, comparison)
+COMPARISONS = {  # a study table's row label -> (experiment, comparison)
     "base − no image": ("study", "base-proprio"),
     "base − random-init encoder": ("study", "base-random"),
     "HRP − base": ("study", "hrp-base"),
     "HRP on true labels − base (`study-truth`)": ("study-truth", "hrp-base"),
-    "base − no image (five tasks)": ("mae1000-5tasks/study", "base-proprio"),
-    "base − random-init encoder (five tasks)": ("mae1000-5tasks/study", "base-random"),
-    "HRP − base (five tasks)": ("mae1000-5tasks/study", "hrp-base"),
-    "HRP on true labels − base (`study-truth`) (five tasks)": ("mae1000-5tasks/study-truth", "hrp-base"),
-    "base − no image (200 steps)": ("mae200/study", "base-proprio"),
-    "base − random-init encoder (200 steps)": ("mae200/study", "base-random"),
-    "HRP − base (200 steps)": ("mae200/study", "hrp-base"),
-    "HRP on true labels − base (`study-truth`) (200 steps)": ("mae200/study-truth", "hrp-base"),
+}
+KEPT = {"": "", " (five tasks)": "mae1000-5tasks/", " (200 steps)": "mae200/"}  # label suffix -> folder
+ROWS = {  # README row label -> (kept experiment, comparison)
+    label + suffix: (folder + experiment, comparison)
+    for suffix, folder in KEPT.items() for label, (experiment, comparison) in COMPARISONS.items()
 }
 
 
