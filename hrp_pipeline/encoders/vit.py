@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from contextlib import AbstractContextManager, nullcontext
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.nn.attention import SDPBackend, sdpa_kernel
 
 __all__ = [
     "ACTIVATIONS", "IMAGENET_MEAN", "IMAGENET_STD", "POOLS", "VIT_SIZES", "VisionTransformer",
-    "expected_layernorm_parameters", "layernorm_parameters", "resize_pos_embed", "vit",
+    "attention_kernels", "expected_layernorm_parameters", "layernorm_parameters", "resize_pos_embed", "vit",
 ]
 
 #: ImageNet statistics (RGB), used by the timm / MAE / DINO / VC-1 / MVP / HRP weights.
@@ -62,6 +64,20 @@ class QuickGELU(nn.Module):
         return x * torch.sigmoid(1.702 * x)
 
 
+def attention_kernels(x: torch.Tensor) -> AbstractContextManager:
+    """Where ``scaled_dot_product_attention`` of ``x``'s queries may run: PyTorch's math kernel on a
+    CPU while autograd records (training), else PyTorch's choice.
+
+    At this project's sequence lengths (13-50 tokens) the CPU flash kernel PyTorch picks is the
+    faster forward but has a backward about 3x slower than the math kernel's: the math kernel made
+    a bf16 MAE step of the default about 1.5x faster (docs/design.md, "Attention on the CPU").
+    Embedding without gradients (policies, evaluation, the probe) keeps the flash kernel.
+    """
+    if x.requires_grad and x.device.type == "cpu":
+        return sdpa_kernel(SDPBackend.MATH)
+    return nullcontext()
+
+
 class PatchEmbed(nn.Module):
     """Non-overlapping ``patch_size`` patches -> ``(B, N, D)``, patches in row-major order."""
 
@@ -91,7 +107,8 @@ class Attention(nn.Module):
         batch, length, dim = x.shape
         qkv = self.qkv(x).reshape(batch, length, 3, self.num_heads, dim // self.num_heads)
         q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, heads, L, head_dim)
-        out = F.scaled_dot_product_attention(q, k, v)
+        with attention_kernels(q):
+            out = F.scaled_dot_product_attention(q, k, v)
         return self.proj(out.transpose(1, 2).reshape(batch, length, dim))
 
 

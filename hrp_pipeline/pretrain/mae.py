@@ -14,7 +14,7 @@ import math
 import torch
 from torch import nn
 
-from hrp_pipeline.encoders.vit import VisionTransformer
+from hrp_pipeline.encoders.vit import VisionTransformer, attention_kernels
 
 
 def patchify(images: torch.Tensor, patch: int) -> torch.Tensor:
@@ -65,7 +65,9 @@ class MAE(nn.Module):
         full = self.mask_token.expand(b, n, -1).clone().to(x.dtype)
         full.scatter_(1, keep[..., None].expand(-1, -1, x.shape[-1]), x[:, 1:])
         x = torch.cat([x[:, :1], full], dim=1) + self.decoder_pos_embed.to(x.dtype)
-        x = self.decoder_pred(self.decoder_norm(self.decoder(x)))[:, 1:].float()
+        with attention_kernels(x):  # the decoder's attention, as the encoder's
+            x = self.decoder(x)
+        x = self.decoder_pred(self.decoder_norm(x))[:, 1:].float()
         target = patchify(pixels, self.encoder.patch_size).float()
         if self.norm_pix_loss:
             mean, var = target.mean(dim=-1, keepdim=True), target.var(dim=-1, keepdim=True)

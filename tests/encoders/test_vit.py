@@ -449,3 +449,59 @@ def test_spatial_soft_argmax_finds_a_peak():
     maps[0, 0, 2, 4] = 50.0  # bottom-right cell of channel 0; channel 1 stays flat
     out = spatial_soft_argmax(maps)
     torch.testing.assert_close(out, torch.tensor([[1.0, 0.0, 1.0, 0.0]]))
+
+
+def _attention_ops(model: torch.nn.Module, x: torch.Tensor, train: bool) -> set[str]:
+    from torch.profiler import profile
+
+    with profile() as prof:
+        if train:
+            model(x).sum().backward()
+        else:
+            with torch.no_grad():
+                model(x)
+    return {e.key for e in prof.key_averages() if "scaled_dot_product" in e.key}
+
+
+def test_training_on_cpu_runs_the_math_attention_kernel_and_embedding_the_flash_kernel():
+    # attention_kernels: a CPU step with gradients takes the math kernel (its backward is the fast
+    # one at these lengths), embedding without gradients the kernel PyTorch picks (flash).
+    torch.manual_seed(0)
+    model = vit("tiny", image_size=32)
+    x = torch.randn(2, 3, 32, 32)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        trained = _attention_ops(model, x, train=True)
+        embedded = _attention_ops(model, x, train=False)
+    assert not any("flash" in op for op in trained) and "aten::_scaled_dot_product_attention_math" in trained
+    assert any("flash" in op for op in embedded)
+
+
+def test_mae_decoder_trains_with_the_math_attention_kernel():
+    from torch.profiler import profile
+
+    from hrp_pipeline.pretrain.mae import MAE, random_masking
+
+    torch.manual_seed(0)
+    encoder = vit("tiny", image_size=32)
+    mae = MAE(encoder, decoder_dim=32, decoder_depth=1, decoder_heads=2)
+    pixels = torch.rand(2, 3, 32, 32)
+    keep, mask = random_masking(encoder.num_patches, 2, 0.75, torch.Generator().manual_seed(0))
+    with profile() as prof, torch.autocast("cpu", dtype=torch.bfloat16):
+        mae(encoder.normalise(pixels), keep, mask, pixels).backward()
+    ops = {e.key: e.count for e in prof.key_averages() if "scaled_dot_product" in e.key}
+    assert not any("flash" in op for op in ops)
+    assert ops["aten::_scaled_dot_product_attention_math"] == len(encoder.blocks) + 1  # and the decoder's layer
+
+
+def test_math_kernel_gradients_match_the_flash_kernel():
+    from torch.nn.attention import SDPBackend, sdpa_kernel
+
+    torch.manual_seed(0)
+    q, k, v = (torch.randn(2, 3, 13, 64, requires_grad=True) for _ in range(3))
+    grads = []
+    for backend in (SDPBackend.FLASH_ATTENTION, SDPBackend.MATH):
+        with sdpa_kernel(backend):
+            out = F.scaled_dot_product_attention(q, k, v)
+        grads.append((out, *torch.autograd.grad(out.square().sum(), (q, k, v))))
+    for flash, math_ in zip(*grads):
+        torch.testing.assert_close(flash, math_, rtol=1e-4, atol=1e-5)
