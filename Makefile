@@ -33,10 +33,10 @@ test: setup
 # The robot study of docs/experiments.md ("The study"): after `make run`, more policy seeds and
 # episodes with the random-init control, on detected and on true labels; the results and the
 # per-rollout rows are then kept in reports/study/ (git), where the README's study numbers come from.
-# Policy seeds 20-24, never rolled out before this study (the screens that chose the default,
-# scripts/screen_encoder.py, roll out seeds 0-4; earlier studies 5-19), on the three tasks that need
+# Policy seeds 25-29, never rolled out before this study (the screens that chose the default,
+# scripts/screen_encoder.py, roll out seeds 0-4; earlier studies 5-24), on the three tasks that need
 # the image, 20 episodes each: reports/study/study/PLAN.md, docs/experiments.md ("The study").
-STUDY := -S 'seeds=[20,21,22,23,24]' -S sim.eval_episodes=20 -S 'sim.references=[proprio,pose,random]' -S 'sim.tasks=[assembly-v3,bin-picking-v3,hammer-v3]'
+STUDY := -S 'seeds=[25,26,27,28,29]' -S sim.eval_episodes=20 -S 'sim.references=[proprio,pose,random]' -S 'sim.tasks=[assembly-v3,bin-picking-v3,hammer-v3]'
 study: setup
 	dvc exp run -n study $(STUDY)
 	dvc exp run -n study-truth $(STUDY) -S detect.detector=truth

@@ -22,7 +22,7 @@ COMPARISONS = {  # a study table's row label -> (experiment, comparison)
     "HRP − base": ("study", "hrp-base"),
     "HRP on true labels − base (`study-truth`)": ("study-truth", "hrp-base"),
 }
-KEPT = {"": "", " (five tasks)": "mae1000-5tasks/", " (200 steps)": "mae200/"}  # label suffix -> folder
+KEPT = {"": "mae1000-flash/", " (five tasks)": "mae1000-5tasks/", " (200 steps)": "mae200/"}  # label suffix -> folder
 ROWS = {  # README row label -> (kept experiment, comparison)
     label + suffix: (folder + experiment, comparison)
     for suffix, folder in KEPT.items() for label, (experiment, comparison) in COMPARISONS.items()
@@ -117,17 +117,17 @@ STUDY_TASKS = {  # a README sentence on kept studies' tasks that need the image 
     "on the image tasks -0.06 (-0.14 to +0.02, p = 0.21": (("mae1000-5tasks/study",), "hrp", "base"),
     "on the image tasks -0.04 (-0.10 to +0.02, p = 0.25": (("mae1000-5tasks/study-truth",), "hrp", "base"),
     "base read 0.38 against 0.27 for a random-init encoder of the same architecture read the same way, +0.12 (+0.02 to +0.22, seed-aware p = 0.040":
-        (("study",), "base", "random"),
+        (("mae1000-flash/study",), "base", "random"),
     "base read 0.42 against 0.31 for random-init, +0.11 (+0.04 to +0.18, seed-aware p = 0.0047":
-        (("mae1000-5tasks/study", "study"), "base", "random"),
-    "HRP − base is -0.00 (-0.06 to +0.06, p = 1.0": (("mae1000-5tasks/study", "study"), "hrp", "base"),
-    "HRP − random-init: +0.15 (+0.08 to +0.22, p = 0.0028": (("study",), "hrp", "random"),
+        (("mae1000-5tasks/study", "mae1000-flash/study"), "base", "random"),
+    "HRP − base is -0.00 (-0.06 to +0.06, p = 1.0": (("mae1000-5tasks/study", "mae1000-flash/study"), "hrp", "base"),
+    "HRP − random-init: +0.15 (+0.08 to +0.22, p = 0.0028": (("mae1000-flash/study",), "hrp", "random"),
 }
 
-#: The first pass of the study at seeds 20-24 (reports/study/study/PLAN.md, "Outcome"): its 16
-#: episodes per (task, seed), the kept rows' episodes 0-15.
+#: The first pass of the study at seeds 20-24 (reports/study/mae1000-flash/study/PLAN.md, "Outcome"):
+#: its 16 episodes per (task, seed), the kept rows' episodes 0-15.
 FIRST_PASS = {
-    "random-init +0.12 (+0.00 to +0.23, p = 0.079": ("study", "base", "random"),
+    "random-init +0.12 (+0.00 to +0.23, p = 0.079": ("mae1000-flash/study", "base", "random"),
 }
 
 
