@@ -5,18 +5,27 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 export PATH := $(abspath $(BIN)):$(PATH)
+# pip's find-links/extra-index warnings are noise here; real errors still fail the target.
+# --no-compile: modules are byte-compiled when first imported, not all at install (measured on a
+# 2-core AMD EPYC: install 121 s -> 60 s, the first import of the stages' packages 4.5 s -> 8.9 s, once).
+PIP_INSTALL = $(BIN)/python -m pip install --disable-pip-version-check --no-compile -q -e '$(1)' 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }; test $${PIPESTATUS[0]} -eq 0
 
-.PHONY: setup system-deps run test study clean-venv
+.PHONY: setup setup-test system-deps run test study clean-venv
 
+# setup: what the pipeline needs; setup-test adds the test extras (transformers, Jupyter's kernel,
+# pytest: about a tenth of the venv), so `make run` does not wait for them.
 setup: $(STAMP) system-deps
+setup-test: setup $(TEST_STAMP)
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	@# pip's find-links/extra-index warnings are noise here; real errors still fail the target.
-	@# --no-compile: modules are byte-compiled when first imported, not all at install (measured on a
-	@# 2-core AMD EPYC: install 121 s -> 60 s, the first import of the stages' packages 4.5 s -> 8.9 s, once).
-	$(BIN)/python -m pip install --disable-pip-version-check --no-compile -q -e '.[test]' 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }; test $${PIPESTATUS[0]} -eq 0
+	$(call PIP_INSTALL,.)
+	@touch $@
+
+$(TEST_STAMP): $(STAMP)
+	$(call PIP_INSTALL,.[test])
 	@touch $@
 
 system-deps:
@@ -27,7 +36,7 @@ run: setup
 	@hrp-pipeline show-results
 	@echo "Every experiment in the paper's tables: reports/results.md (ablations: docs/experiments.md)"
 
-test: setup
+test: setup-test
 	$(BIN)/python -m pytest
 
 # The robot study of docs/experiments.md ("The study"): after `make run`, more policy seeds and

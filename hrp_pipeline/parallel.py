@@ -67,3 +67,21 @@ def map_in_workers(
                                        initializer, *initargs)) as pool:
         call = functools.partial(_call, fn, context is not _NO_CONTEXT)
         yield from tqdm(pool.map(call, items), total=len(items), desc=desc, unit=unit)
+
+
+def map_long_first(
+    fn: Callable[[T], R],
+    items: Sequence[T],
+    long: Callable[[T], bool],
+    workers: int,
+    desc: str,
+    **kwargs: Any,
+) -> list[R]:
+    """:func:`map_in_workers` with the items ``long`` marks started before the others (each group in
+    its input order), the results in ``items``' order. A pool's wall time is then not one long item
+    started last while the other workers idle: short items fill the workers' last minutes."""
+    order = sorted(range(len(items)), key=lambda i: not long(items[i]))
+    results: list = [None] * len(items)
+    for i, result in zip(order, map_in_workers(fn, [items[i] for i in order], workers, desc, **kwargs), strict=True):
+        results[i] = result
+    return results

@@ -18,6 +18,7 @@ cached rollout is the rollout run again."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -26,7 +27,7 @@ import numpy as np
 from hrp_pipeline import atomic
 from hrp_pipeline.config import ConfigError
 from hrp_pipeline.hashing import code_fingerprint, folder_fingerprint, json_sha256
-from hrp_pipeline.parallel import map_in_workers
+from hrp_pipeline.parallel import map_long_first
 from hrp_pipeline.sim.config import SimConfig
 
 
@@ -120,12 +121,24 @@ def check_trained_on(encoders: dict[str, Path | None], policy_dirs: list[Path]) 
                              f"--encoder {name}={meta['encoder_dir']} (or re-train it: dvc repro)")
 
 
+#: Reference rows that read no image (policy.train.WITHOUT_ENCODER, not imported: no torch here):
+#: their rollouts step without rendering, a fraction of an image policy's cost.
+BLIND_REFERENCES = ("proprio", "pose")
+
+
+def _renders(job: EvalJob, encoders: dict[str, Path | None]) -> bool:
+    """Whether ``job``'s policy renders and embeds every step (an encoder's, or the random-init
+    reference's), as the blind references do not."""
+    return any(encoders.get(name) is not None or name not in BLIND_REFERENCES for name, _, _ in job.policies)
+
+
 def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path | None],
                   policies_root: Path, record: str = "", cache: RolloutCache | None = None) -> list[dict]:
     """Per (policy, task, seed) rows of per-episode outcomes; ``encoders`` maps a name to its
     encoder directory, or to ``None`` for a reference policy that carries its own (or none).
-    One job per (task, seed, policy) in worker processes (jobs of one task follow each other, so
-    a worker mostly keeps its envs); every policy of a (task, seed) runs from the same starts.
+    One job per (task, seed, policy) in worker processes, the jobs that render first (the long
+    ones), then the blind references' (within each, jobs of one task follow each other, so a worker
+    mostly keeps its envs); every policy of a (task, seed) runs from the same starts.
     With ``cache``, a rollout whose key it holds is not rolled out again (a recorded job rolls out
     its first start, whose frames make the GIF, and takes the others from the cache like any
     job); ``cache.hits`` counts them."""
@@ -152,8 +165,12 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
     worker = _Worker(config)
     try:
         runs = [job for job in todo if job.starts]
-        ran = iter(map_in_workers(_run_job, runs, config.workers, "evaluate: policy rollouts", _init,
-                                  unit="policy", context=worker) if runs else [])
+        # The jobs that render and embed every step start before the blind references' (each kind in
+        # task order, so a worker mostly keeps its envs). Outcomes do not depend on which worker runs
+        # a job or after what (docs/design.md): only the wall time does.
+        ran = iter(map_long_first(_run_job, runs, functools.partial(_renders, encoders=encoders), config.workers,
+                                  "evaluate: policy rollouts", initializer=_init, unit="policy", context=worker)
+                   if runs else ())
         rows = []
         for job, part, job_found, job_keys in zip(jobs, todo, found, keys):
             new = next(ran)[0] if part.starts else {"seeds": [], "successes": [], "steps": [], "frames": []}
