@@ -168,3 +168,16 @@ def test_the_readme_planning_figures_are_recomputed_from_the_kept_rollouts(sente
     _, pairs = tables_from_episodes(rows)
     for comparison, episodes, clusters in figures:
         assert clusters_needed(pairs[comparison]["average"]["clustered"], episodes) == clusters
+
+
+def test_the_readme_make_run_table_is_the_committed_result():
+    """The README's table under "The result of `make run`" is format_table of metrics/eval.json, line
+    for line (so the committed result and the README cannot drift apart)."""
+    from hrp_pipeline.evaluation import format_table
+
+    readme = (REPO / "README.md").read_text()
+    section = readme.split("## The result of `make run`", 1)[1]
+    block = section.split("```\n", 2)[1]
+    table = json.loads((REPO / "metrics" / "eval.json").read_text())
+    tasks = [task for task in table["base"] if task != "average"]
+    assert block.rstrip("\n") == format_table(table, tasks).rstrip("\n")
