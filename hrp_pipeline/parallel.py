@@ -76,12 +76,10 @@ def map_long_first(
     workers: int,
     desc: str,
     **kwargs: Any,
-) -> list[R]:
+) -> Iterator[tuple[int, R]]:
     """:func:`map_in_workers` with the items ``long`` marks started before the others (each group in
-    its input order), the results in ``items``' order. A pool's wall time is then not one long item
+    its input order): ``(index in items, result)`` pairs, in the order the items were started, each
+    as soon as it and those started before it are done. A pool's wall time is then not one long item
     started last while the other workers idle: short items fill the workers' last minutes."""
     order = sorted(range(len(items)), key=lambda i: not long(items[i]))
-    results: list = [None] * len(items)
-    for i, result in zip(order, map_in_workers(fn, [items[i] for i in order], workers, desc, **kwargs), strict=True):
-        results[i] = result
-    return results
+    yield from zip(order, map_in_workers(fn, [items[i] for i in order], workers, desc, **kwargs), strict=True)

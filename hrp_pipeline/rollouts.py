@@ -164,25 +164,30 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
             for job, job_found in zip(jobs, found)]
     worker = _Worker(config)
     try:
-        runs = [job for job in todo if job.starts]
+        ran = [k for k, part in enumerate(todo) if part.starts]  # the jobs that roll anything out
+        new: dict[int, dict] = {}  # job -> {start: outcome} of what it rolled out
+        frames: dict[int, list] = {}
         # The jobs that render and embed every step start before the blind references' (each kind in
         # task order, so a worker mostly keeps its envs). Outcomes do not depend on which worker runs
-        # a job or after what (docs/design.md): only the wall time does.
-        ran = iter(map_long_first(_run_job, runs, functools.partial(_renders, encoders=encoders), config.workers,
-                                  "evaluate: policy rollouts", initializer=_init, unit="policy", context=worker)
-                   if runs else ())
+        # a job or after what (docs/design.md): only the wall time does. Each job's rollouts enter
+        # the cache as it comes back, so an interrupted run keeps what it finished.
+        for i, (row,) in map_long_first(_run_job, [todo[k] for k in ran], functools.partial(_renders, encoders=encoders),
+                                          config.workers, "evaluate: policy rollouts", initializer=_init,
+                                          unit="policy", context=worker) if ran else ():
+            k = ran[i]
+            new[k] = {start: {"success": bool(success), "steps": int(steps)}
+                      for start, success, steps in zip(row["seeds"], row["successes"], row["steps"], strict=True)}
+            frames[k] = row["frames"]
+            for start, outcome in new[k].items() if use_cache else ():
+                cache.put(keys[k][start], outcome)
         rows = []
-        for job, part, job_found, job_keys in zip(jobs, todo, found, keys):
-            new = next(ran)[0] if part.starts else {"seeds": [], "successes": [], "steps": [], "frames": []}
-            outcomes = {**job_found, **{start: {"success": bool(success), "steps": int(steps)} for start, success, steps
-                                        in zip(new["seeds"], new["successes"], new["steps"], strict=True)}}
-            for start in part.starts if job_keys else ():  # job_keys: the cache is on
-                cache.put(job_keys[start], outcomes[start])
+        for k, (job, job_found) in enumerate(zip(jobs, found)):
+            outcomes = {**job_found, **new.get(k, {})}
             ((name, _, _),) = job.policies
             rows.append({"encoder": name, "task": job.task, "seed": job.seed,
                          "successes": [outcomes[s]["success"] for s in job.starts],
                          "steps": [outcomes[s]["steps"] for s in job.starts], "seeds": list(job.starts),
-                         "frames": new["frames"]})
+                         "frames": frames.get(k, [])})
         if use_cache:
             cache.hits += sum(len(job_found) for job_found in found)
         return rows

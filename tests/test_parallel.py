@@ -1,4 +1,4 @@
-"""map_long_first: the long items start first, the results come back in the items' order."""
+"""map_long_first: the long items start first; each result comes with its index in the items."""
 
 import time
 
@@ -18,14 +18,14 @@ def is_odd(item: int) -> bool:
 
 
 @pytest.mark.parametrize("workers", [1, 2])
-def test_results_in_input_order_whatever_ran_first(workers):
+def test_long_items_first_and_each_result_with_its_index(workers):
     items = [0, 1, 2, 3, 4, 5, 6]
-    results = map_long_first(stamped, items, is_odd, workers, "test")
-    assert [value for value, _ in results] == [i * i for i in items]
-    if workers == 1:  # one process: the long (odd) ones ran first, each group in input order
-        ran = sorted(items, key=lambda i: results[i][1])
-        assert ran == [1, 3, 5, 0, 2, 4, 6]
+    pairs = list(map_long_first(stamped, items, is_odd, workers, "test"))
+    assert [i for i, _ in pairs] == [1, 3, 5, 0, 2, 4, 6]  # started in this order, each group in input order
+    assert {i: value for i, (value, _) in pairs} == {i: i * i for i in items}
+    if workers == 1:  # one process: they also ran in that order
+        assert [ran for _, (_, ran) in pairs] == sorted(ran for _, (_, ran) in pairs)
 
 
 def test_no_items_no_work():
-    assert map_long_first(stamped, [], is_odd, 2, "test") == []
+    assert list(map_long_first(stamped, [], is_odd, 2, "test")) == []

@@ -22,7 +22,7 @@ COMPARISONS = {  # a study table's row label -> (experiment, comparison)
     "HRP − base": ("study", "hrp-base"),
     "HRP on true labels − base (`study-truth`)": ("study-truth", "hrp-base"),
 }
-KEPT = {"": "mae1000-flash/", " (five tasks)": "mae1000-5tasks/", " (200 steps)": "mae200/"}  # label suffix -> folder
+KEPT = {" (seeds 20-24)": "mae1000-flash/", " (five tasks)": "mae1000-5tasks/", " (200 steps)": "mae200/"}  # label suffix -> folder
 ROWS = {  # README row label -> (kept experiment, comparison)
     label + suffix: (folder + experiment, comparison)
     for suffix, folder in KEPT.items() for label, (experiment, comparison) in COMPARISONS.items()
