@@ -22,7 +22,7 @@ COMPARISONS = {  # a study table's row label -> (experiment, comparison)
     "HRP − base": ("study", "hrp-base"),
     "HRP on true labels − base (`study-truth`)": ("study-truth", "hrp-base"),
 }
-KEPT = {" (seeds 20-24)": "mae1000-flash/", " (five tasks)": "mae1000-5tasks/", " (200 steps)": "mae200/"}  # label suffix -> folder
+KEPT = {"": "", " (seeds 20-24)": "mae1000-flash/", " (five tasks)": "mae1000-5tasks/", " (200 steps)": "mae200/"}  # label suffix -> folder
 ROWS = {  # README row label -> (kept experiment, comparison)
     label + suffix: (folder + experiment, comparison)
     for suffix, folder in KEPT.items() for label, (experiment, comparison) in COMPARISONS.items()
@@ -102,6 +102,7 @@ def _check_sentence(sentence: str, rows: list[dict], first: str, second: str, in
         assert len(numbers) == rates + 2, f"unexpected numbers in {sentence!r}: {numbers}"
 
 
+THREE_STUDIES = ("mae1000-5tasks/study", "mae1000-flash/study", "study")  # the 1,000-step default's studies
 STUDY_TASKS = {  # a README sentence on kept studies' tasks that need the image -> (experiments pooled, FIRST, SECOND)
     "base read 0.37 against 0.29 for random-init, +0.08 (+0.01 to +0.14, seed-aware p = 0.063":
         (("mae200/study",), "base", "random"),
@@ -122,6 +123,14 @@ STUDY_TASKS = {  # a README sentence on kept studies' tasks that need the image 
         (("mae1000-5tasks/study", "mae1000-flash/study"), "base", "random"),
     "HRP − base is -0.00 (-0.06 to +0.06, p = 1.0": (("mae1000-5tasks/study", "mae1000-flash/study"), "hrp", "base"),
     "HRP − random-init: +0.15 (+0.08 to +0.22, p = 0.0028": (("mae1000-flash/study",), "hrp", "random"),
+    # The third study (reports/study/study/PLAN.md) and the pooled reading it fixed in advance.
+    "base read 0.39 against 0.28 for a random-init encoder of the same architecture read the same way, +0.11 (+0.03 to +0.19, seed-aware p = 0.023":
+        (("study",), "base", "random"),
+    "base read 0.41 against 0.29 for random-init, +0.11 (+0.06 to +0.16, seed-aware p = 0.00030":
+        (THREE_STUDIES, "base", "random"),
+    "HRP − base +0.02 (-0.03 to +0.07, p = 0.56": (THREE_STUDIES, "hrp", "base"),
+    "the three `study-truth` runs, +0.00 (-0.05 to +0.05, p = 1.0": (tuple(f"{s}-truth" for s in THREE_STUDIES), "hrp", "base"),
+    "HRP − random-init: +0.16 (+0.08 to +0.24, p = 0.0020": (("study",), "hrp", "random"),
 }
 
 #: The first pass of the study at seeds 20-24 (reports/study/mae1000-flash/study/PLAN.md, "Outcome"):
