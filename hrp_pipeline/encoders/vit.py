@@ -10,16 +10,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from contextlib import AbstractContextManager, nullcontext
 
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.nn.attention import SDPBackend, sdpa_kernel
+
+from hrp_pipeline.encoders.attention import attention_kernels
 
 __all__ = [
     "ACTIVATIONS", "IMAGENET_MEAN", "IMAGENET_STD", "POOLS", "VIT_SIZES", "VisionTransformer",
-    "attention_kernels", "expected_layernorm_parameters", "layernorm_parameters", "resize_pos_embed", "vit",
+    "expected_layernorm_parameters", "layernorm_parameters", "resize_pos_embed", "vit",
 ]
 
 #: ImageNet statistics (RGB), used by the timm / MAE / DINO / VC-1 / MVP / HRP weights.
@@ -63,21 +63,6 @@ class QuickGELU(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x * torch.sigmoid(1.702 * x)
 
-
-def attention_kernels(x: torch.Tensor) -> AbstractContextManager:
-    """Where ``scaled_dot_product_attention`` of ``x``'s queries may run: PyTorch's math kernel on a
-    CPU while autograd records (training), else PyTorch's choice.
-
-    At this project's sequence lengths (13-50 tokens) the CPU flash kernel PyTorch picks is the
-    faster forward, but its backward took 78 ms of a 225 ms bf16 MAE step of the default; with the
-    math kernel the step is 1.38x faster (docs/design.md, "Attention on the CPU"). Embedding
-    without gradients (policies, evaluation, the probe) keeps the flash kernel. ``sdpa_kernel``
-    sets a process-wide flag: an embedding on another thread during a training step would run
-    the math kernel too (slower, the same values to float rounding); nothing here does that.
-    """
-    if x.requires_grad and x.device.type == "cpu":
-        return sdpa_kernel(SDPBackend.MATH)
-    return nullcontext()
 
 
 class PatchEmbed(nn.Module):

@@ -14,7 +14,8 @@ import math
 import torch
 from torch import nn
 
-from hrp_pipeline.encoders.vit import VisionTransformer, attention_kernels
+from hrp_pipeline.encoders.attention import attention_kernels
+from hrp_pipeline.encoders.vit import VisionTransformer
 
 
 def patchify(images: torch.Tensor, patch: int) -> torch.Tensor:
