@@ -225,4 +225,5 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   embed_bf16: auto         # frozen mode: demos and live frames embedded with bfloat16 weights (auto | true | false)
   log_every: 100
   checkpoint_every: 1000
-  workers: 2               # processes training one stage's task policies at once (same policies for any number)
+  workers: 3               # processes training one stage's task policies at once (same policies for any number): 3 on
+                           #   2 cores finish 5 tasks in 2.5 policies' time instead of 3 (docs/stages.md, "Run time")
