@@ -7,7 +7,7 @@ the encoder and 50 in the decoder, AdamW, bf16 autocast by default) and a no-gra
 frames (bf16 weights, 50 tokens, one thread, as an evaluation worker embeds), each with
 ``scaled_dot_product_attention`` forced to PyTorch's flash kernel and to its math kernel, in turns
 over ``--rounds`` rounds. It prints the median ms per call of each and the ratios flash / math
-(above 1: math is faster). :func:`hrp_pipeline.encoders.vit.attention_kernels` takes the math
+(above 1: math is faster). :func:`hrp_pipeline.encoders.attention.attention_kernels` takes the math
 kernel where gradients are recorded on a CPU and leaves embedding to PyTorch's choice (flash):
 this benchmark is the measurement behind that rule (docs/design.md, "Attention on the CPU").
 """
@@ -33,7 +33,8 @@ KERNELS = {"flash": SDPBackend.FLASH_ATTENTION, "math": SDPBackend.MATH}
 
 
 def _forced(kernel: str):
-    """Every attention call in the block runs ``kernel`` (the project's own rule switched off)."""
+    """Every attention call in the block runs ``kernel``: the project's own rule switched off where
+    vit.py and mae.py call it (each module holds its own name for it)."""
     stack = contextlib.ExitStack()
     stack.enter_context(sdpa_kernel(KERNELS[kernel]))
     for module in (vit_module, mae_module):
