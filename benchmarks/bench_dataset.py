@@ -10,13 +10,14 @@ loader: they are in-memory tensors; the frames are what it reads). Then, for ran
 pre-training draws them:
 
 - one item at a time (``dataset[i]``, as the loader read before batched reads), whole batches
-  (``dataset.batch``), and whole batches of uint8 items (``image_dtype="uint8"``, converted on
-  the GPU), in this process, with torch on one thread as in a worker; the three take turns over
+  (``dataset.batch``), whole batches of uint8 items (``image_dtype="uint8"``, converted on
+  the GPU), all three read through Zarr as from a store over ``IN_MEMORY_BYTES``, and whole
+  batches from the store read into memory (as a store within it is), in this process, with torch on one thread as in a worker; the three take turns over
   5 rounds and the medians are printed;
 - ``dataset.loader(batch, num_workers=N)`` for each N and item dtype, as items/s in all and per
   worker process (the batches cross from the workers to this process through shared memory).
 
-Prints items/s, and the batched rate as a ratio of the per-item one (the machine is shared).
+Prints items/s, and the batched rates as ratios of the per-item one (the machine is shared).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import torch
 
 from hrp_pipeline import contract, zarr_stores
 
+from hrp_pipeline.pretrain import dataset as dataset_module
 from hrp_pipeline.pretrain.dataset import IMAGE_DTYPES, AffordanceDataset
 from hrp_pipeline.ingest.config import IngestConfig
 from hrp_pipeline.ingest.pipeline import run_ingest
@@ -76,6 +78,8 @@ def bench_one_process(datasets: dict[str, AffordanceDataset], indices: np.ndarra
         "in batches": lambda part: [float_items.batch(part[s : s + batch]) for s in range(0, len(part), batch)],
         "in batches, uint8": lambda part: [datasets["uint8"].batch(part[s : s + batch])
                                            for s in range(0, len(part), batch)],
+        "in batches, from memory": lambda part: [datasets["memory"].batch(part[s : s + batch])
+                                                 for s in range(0, len(part), batch)],
     }
     for dataset in datasets.values():
         dataset[0]  # open the store
@@ -115,6 +119,8 @@ def main() -> None:
     parser.add_argument("--quality", type=int, default=95)
     args = parser.parse_args()
     torch.set_num_threads(1)  # as in a DataLoader worker
+    # Every dataset reads through Zarr, as from a store over the limit, but the one "from memory".
+    dataset_module.IN_MEMORY_BYTES = 0
     for codec in args.codec:
         with tempfile.TemporaryDirectory(prefix="h15b-bench-dataset-") as tmp:
             root = Path(tmp)
@@ -122,12 +128,19 @@ def main() -> None:
             indices = np.random.default_rng(1).integers(0, n, args.items)
             name = codec if codec == "lossless" else f"{codec} q{args.quality}"
             print(f"{name}: {n // ROWS_PER_FRAME} frames of {args.size} px, items of {args.image_size} px, batches of {args.batch}")
-            rates = bench_one_process({dtype: AffordanceDataset(root / "labels", root / "clips", args.image_size, dtype)
-                                       for dtype in IMAGE_DTYPES}, indices, args.batch)
+            datasets = {dtype: AffordanceDataset(root / "labels", root / "clips", args.image_size, dtype)
+                        for dtype in IMAGE_DTYPES}
+            dataset_module.IN_MEMORY_BYTES = 1 << 62
+            datasets["memory"] = AffordanceDataset(root / "labels", root / "clips", args.image_size)
+            datasets["memory"][0]  # read into memory now, under this limit
+            dataset_module.IN_MEMORY_BYTES = 0
+            rates = bench_one_process(datasets, indices, args.batch)
             single, batched = rates["one at a time"], rates["in batches"]
             print(f"  one process, float32 items: {single:.0f} items/s one at a time, {batched:.0f} items/s in "
                   f"batches ({batched / single:.2f}x); uint8 items in batches: {rates['in batches, uint8']:.0f} "
-                  f"items/s ({rates['in batches, uint8'] / single:.2f}x)")
+                  f"items/s ({rates['in batches, uint8'] / single:.2f}x); float32 items in batches from memory: "
+                  f"{rates['in batches, from memory']:.0f} items/s ({rates['in batches, from memory'] / batched:.2f}x "
+                  "the batches through Zarr)")
             for workers in args.workers:
                 for dtype in IMAGE_DTYPES:
                     dataset = AffordanceDataset(root / "labels", root / "clips", args.image_size, dtype)

@@ -87,6 +87,10 @@ class ClipStore:
             raise IndexError(f"clip {clip_id!r} has {int(row.n_frames)} frames, asked for frame {index}")
         return self._read(int(row.frame_offset) + index)
 
+    def all_frames(self) -> np.ndarray:
+        """Every frame of the store, N x H x W x 3 uint8 RGB, in memory."""
+        return self._read(slice(None))
+
     def _read(self, where) -> np.ndarray:
         try:
             with zarr.config.set({"codec_pipeline.batch_size": READ_BATCH}):

@@ -2,8 +2,9 @@
 
 Reading is what limits the rate, not the labels (they are tensors in memory): one frame read
 through ``zarr.Array.__getitem__`` spends most of its time in Zarr's hand-off to its event-loop
-thread, not in decoding (measured in ``benchmarks/bench_dataset.py``). A batch is therefore read
-in one hand-off: the reads of all its frames run concurrently on Zarr's loop
+thread, not in decoding (measured in ``benchmarks/bench_dataset.py``). A store small enough
+(:data:`IN_MEMORY_BYTES`: the embedded default's) is therefore read into memory once, and batches
+are indexed from there. From a larger one a batch is read in one hand-off: the reads of all its frames run concurrently on Zarr's loop
 (``asyncio.gather`` over ``AsyncArray.getitem``, one chunk = one frame each), then the frames
 are converted to float once for the whole batch. The batched path is ``__getitems__`` (which
 ``torch.utils.data.DataLoader`` calls with the indices of a batch) and :meth:`batch`; a single
@@ -24,8 +25,7 @@ from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, S
 from zarr.core.sync import sync
 
 from hrp_pipeline import contract
-from hrp_pipeline.data import load_clips
-from hrp_pipeline.data import check_made_from, read_labels
+from hrp_pipeline.data import ClipStore, check_made_from, load_clips, read_labels
 from hrp_pipeline.images import images_to_float, resize_square
 
 LABEL_NAMES = ("contact", "hand", "object")
@@ -35,6 +35,13 @@ LABEL_NAMES = ("contact", "hand", "object")
 #: for the GIL between Zarr's threads (measured: 8 reads a batch of 64 1.6x faster than 1, and
 #: 1.8x faster than all 64 at once, on 2 cores).
 READ_CONCURRENCY = 8
+
+#: A frame store of at most this many bytes is read into memory whole, once, and batches are
+#: taken from there (:func:`batch_source`). Through Zarr every frame of a batch costs its own
+#: hand-off and decode: on 2 cores a batch of 32 took 55-62 ms of a 200-250 ms MAE step, and 8-10
+#: ms from memory (docs/design.md, "Frames in memory"). A larger store (Ego4D's) is read batch by
+#: batch, as above.
+IN_MEMORY_BYTES = 1 << 30
 IMAGE_DTYPES = ("float32", "uint8")
 
 
@@ -48,8 +55,18 @@ async def _read_rows(frames: zarr.AsyncArray, rows: Sequence[int], concurrency: 
     return await asyncio.gather(*(read(row) for row in rows))
 
 
-def read_frames(frames: zarr.Array, rows: Sequence[int], concurrency: int = READ_CONCURRENCY) -> np.ndarray:
-    """Rows ``rows`` of a frame store, (B, H, W, 3) uint8, read concurrently in one Zarr call."""
+def batch_source(store: ClipStore, max_bytes: int | None = None) -> zarr.Array | np.ndarray:
+    """What :func:`read_frames` takes batches of ``store``'s frames from: all of them in memory
+    when they fit in ``max_bytes`` (None: :data:`IN_MEMORY_BYTES`), else the Zarr array."""
+    frames = store.frame_array
+    return store.all_frames() if frames.nbytes <= (IN_MEMORY_BYTES if max_bytes is None else max_bytes) else frames
+
+
+def read_frames(frames: zarr.Array | np.ndarray, rows: Sequence[int], concurrency: int = READ_CONCURRENCY) -> np.ndarray:
+    """Rows ``rows`` of a frame store, (B, H, W, 3) uint8: indexed in memory (an array of
+    :func:`batch_source`), or read from Zarr concurrently in one call; the same values either way."""
+    if isinstance(frames, np.ndarray):
+        return frames[np.asarray(rows, dtype=np.intp)]
     if len(rows) == 0:
         return np.empty((0, *frames.shape[1:]), dtype=frames.dtype)
     return np.stack(sync(_read_rows(frames.async_array, rows, concurrency)))
@@ -86,8 +103,9 @@ class AffordanceDataset(Dataset):
     stored frame size; with ``image_dtype="uint8"``, uint8 0..255 for :func:`to_float` on the
     GPU), ``contact``  (2 x modes), ``hand`` (2), ``object`` (4), and
     ``contact_mask`` / ``hand_mask`` / ``object_mask`` (float32 scalars, 0 or 1). Labels are
-    normalised to the frame, so resizing the image leaves them unchanged. Frames are read lazily
-    from ``data/clips`` (each DataLoader worker opens the store itself). :meth:`batch` gives the
+    normalised to the frame, so resizing the image leaves them unchanged. Frames are read from
+    ``data/clips`` when first needed (into memory when the store is small: :func:`batch_source`;
+    each DataLoader worker opens the store itself). :meth:`batch` gives the
     same as stacking the items, in one read; :meth:`loader` is a DataLoader that uses it.
     """
 
@@ -111,8 +129,8 @@ class AffordanceDataset(Dataset):
                       for name in LABEL_NAMES}
 
     @cached_property
-    def _frames(self) -> zarr.Array:
-        return load_clips(self.clips_dir).frame_array
+    def _frames(self) -> zarr.Array | np.ndarray:
+        return batch_source(load_clips(self.clips_dir))
 
     def __len__(self) -> int:
         return len(self.frame_rows)

@@ -22,7 +22,7 @@ from hrp_pipeline.hashing import file_sha256, json_sha256
 from hrp_pipeline.images import resize_square
 from hrp_pipeline.precision import announce, precision_name, resolve_bf16
 from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
-from hrp_pipeline.pretrain.dataset import AffordanceDataset, PrefetchedBatches, read_frames
+from hrp_pipeline.pretrain.dataset import AffordanceDataset, PrefetchedBatches, batch_source, read_frames
 from hrp_pipeline.pretrain.hrp import AffordanceHeads, HRPModel, hrp_loss, select_trainable
 from hrp_pipeline.pretrain.mae import MAE, random_masking, warmup_cosine
 from hrp_pipeline.training import Distributed, DvcLiveLogger, LoopConfig, ensure_plots_dir, step_generator, train_loop
@@ -58,7 +58,7 @@ class FrameBatches:
     """Random frames of the ingested clips with MAE's augmentation (random resized crop + flip)."""
 
     def __init__(self, clips_dir: Path, image_size: int, batch_size: int, min_scale: float) -> None:
-        self.frames = load_clips(clips_dir).frame_array
+        self.frames = batch_source(load_clips(clips_dir))
         self.image_size, self.batch_size, self.min_scale = image_size, batch_size, min_scale
 
     def __call__(self, step: int, generator: torch.Generator) -> dict[str, torch.Tensor]:

@@ -11,7 +11,11 @@ from skimage import data
 
 from hrp_pipeline import contract, zarr_stores
 
-from hrp_pipeline.pretrain.dataset import AffordanceDataset, PrefetchedBatches, read_frames, to_float
+from hrp_pipeline.data import load_clips
+from hrp_pipeline.pretrain import dataset as dataset_module
+from hrp_pipeline.pretrain.dataset import AffordanceDataset, PrefetchedBatches, batch_source, read_frames, to_float
+from hrp_pipeline.pretrain.run import FrameBatches
+from hrp_pipeline.training import step_generator
 
 N_CLIPS, N_FRAMES, H, W = 3, 40, 48, 64
 
@@ -127,6 +131,28 @@ def test_read_frames_is_indexing_the_store(store):
     rows = [119, 0, 64, 63, 0]
     np.testing.assert_array_equal(read_frames(frames, rows), np.stack([frames[r] for r in rows]))
     assert read_frames(frames, []).shape == (0, H, W, 3)
+
+
+def test_a_small_store_is_read_into_memory_with_the_same_batches(store, monkeypatch):
+    root, _ = store
+    clips = load_clips(root / "clips")
+    in_memory = batch_source(clips)
+    assert isinstance(in_memory, np.ndarray) and in_memory.shape == clips.frame_array.shape
+    assert isinstance(batch_source(clips, max_bytes=clips.frame_array.nbytes - 1), zarr.Array)
+    rows = [119, 0, 64, 63, 0]
+    np.testing.assert_array_equal(read_frames(in_memory, rows), read_frames(clips.frame_array, rows))
+    assert read_frames(in_memory, []).shape == (0, H, W, 3)
+    # The dataset's and MAE's batches, from memory and (the store over the limit) through Zarr.
+    dataset, mae = AffordanceDataset(root / "labels", root / "clips", image_size=32), FrameBatches(root / "clips", 32, 4, 0.5)
+    dataset[0]  # the store is opened when first read
+    monkeypatch.setattr(dataset_module, "IN_MEMORY_BYTES", 0)
+    zarr_dataset, zarr_mae = AffordanceDataset(root / "labels", root / "clips", image_size=32), FrameBatches(root / "clips", 32, 4, 0.5)
+    assert isinstance(dataset._frames, np.ndarray) and isinstance(zarr_dataset._frames, zarr.Array)
+    assert isinstance(mae.frames, np.ndarray) and isinstance(zarr_mae.frames, zarr.Array)
+    for name, value in dataset.batch([5, 3, 5]).items():
+        torch.testing.assert_close(value, zarr_dataset.batch([5, 3, 5])[name], rtol=0, atol=0)
+    for name, value in mae(7, step_generator(0, 7)).items():
+        torch.testing.assert_close(value, zarr_mae(7, step_generator(0, 7))[name], rtol=0, atol=0)
 
 
 def test_loader_workers_give_the_same_batches(store):
