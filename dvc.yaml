@@ -190,6 +190,7 @@ stages:
       - hrp_pipeline/parallel.py
       - hrp_pipeline/__init__.py
       - hrp_pipeline/data.py
+      - hrp_pipeline/references.py
       - stages/__init__.py
       - stages/common.py
       - hrp_pipeline/threads.py
@@ -230,6 +231,7 @@ stages:
       - hrp_pipeline/sim/config.py
       - hrp_pipeline/sim/metaworld_env.py
       - hrp_pipeline/sim/state.py
+      - hrp_pipeline/references.py
       - stages/__init__.py
       - stages/common.py
       - hrp_pipeline/threads.py
@@ -269,6 +271,7 @@ stages:
       - hrp_pipeline/sim/config.py
       - hrp_pipeline/sim/metaworld_env.py
       - hrp_pipeline/sim/state.py
+      - hrp_pipeline/references.py
       - stages/__init__.py
       - stages/common.py
       - hrp_pipeline/threads.py
@@ -306,6 +309,7 @@ stages:
       - hrp_pipeline/encoders
       - hrp_pipeline/rendering.py
       - hrp_pipeline/training.py
+      - hrp_pipeline/references.py
       - stages/__init__.py
       - stages/common.py
       - hrp_pipeline/threads.py
@@ -363,6 +367,7 @@ stages:
       - hrp_pipeline/sim/config.py
       - hrp_pipeline/sim/metaworld_env.py
       - hrp_pipeline/training.py
+      - hrp_pipeline/references.py
       - stages/__init__.py
       - stages/common.py
       - hrp_pipeline/threads.py
@@ -416,6 +421,7 @@ stages:
       - hrp_pipeline/sim/experts.py
       - hrp_pipeline/sim/metaworld_env.py
       - hrp_pipeline/training.py
+      - hrp_pipeline/references.py
       - stages/__init__.py
       - stages/common.py
       - hrp_pipeline/threads.py

@@ -18,7 +18,6 @@ cached rollout is the rollout run again."""
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from hrp_pipeline import atomic
 from hrp_pipeline.config import ConfigError
 from hrp_pipeline.hashing import code_fingerprint, folder_fingerprint, json_sha256
 from hrp_pipeline.parallel import map_long_first
+from hrp_pipeline.references import WITHOUT_ENCODER
 from hrp_pipeline.sim.config import SimConfig
 
 
@@ -121,15 +121,11 @@ def check_trained_on(encoders: dict[str, Path | None], policy_dirs: list[Path]) 
                              f"--encoder {name}={meta['encoder_dir']} (or re-train it: dvc repro)")
 
 
-#: Reference rows that read no image (policy.train.WITHOUT_ENCODER, not imported: no torch here):
-#: their rollouts step without rendering, a fraction of an image policy's cost.
-BLIND_REFERENCES = ("proprio", "pose")
-
-
-def _renders(job: EvalJob, encoders: dict[str, Path | None]) -> bool:
+def _renders(job: EvalJob) -> bool:
     """Whether ``job``'s policy renders and embeds every step (an encoder's, or the random-init
-    reference's), as the blind references do not."""
-    return any(encoders.get(name) is not None or name not in BLIND_REFERENCES for name, _, _ in job.policies)
+    reference's), as the references without an encoder do not (an encoder's name is never a
+    reference's: ``encoder_options``' ``reserved`` in stages/common.py)."""
+    return any(name not in WITHOUT_ENCODER for name, _, _ in job.policies)
 
 
 def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str, Path | None],
@@ -171,7 +167,7 @@ def evaluate_rows(config: SimConfig, seeds: tuple[int, ...], encoders: dict[str,
         # task order, so a worker mostly keeps its envs). Outcomes do not depend on which worker runs
         # a job or after what (docs/design.md): only the wall time does. Each job's rollouts enter
         # the cache as it comes back, so an interrupted run keeps what it finished.
-        for i, (row,) in map_long_first(_run_job, [todo[k] for k in ran], functools.partial(_renders, encoders=encoders),
+        for i, (row,) in map_long_first(_run_job, [todo[k] for k in ran], _renders,
                                           config.workers, "evaluate: policy rollouts", initializer=_init,
                                           unit="policy", context=worker) if ran else ():
             k = ran[i]

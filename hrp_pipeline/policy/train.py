@@ -42,13 +42,12 @@ from hrp_pipeline.encoders.vit import VisionTransformer
 from hrp_pipeline.hashing import code_fingerprint, folder_fingerprint, json_sha256
 from hrp_pipeline.parallel import map_in_workers
 from hrp_pipeline.precision import AUTO, announce, resolve_bf16
+from hrp_pipeline.references import REFERENCES, WITHOUT_ENCODER
 from hrp_pipeline.policy.policy import ACTION, AUG_SEED, EMBEDDING, IMAGE, PROPRIO, BCPolicy, augment_seeds, bc_loss
 from hrp_pipeline.sim.state import POSE_DIM, pose_features
 from hrp_pipeline.training import LoopConfig, train_loop
 
 ENCODER_MODES = ("frozen", "finetune")
-REFERENCES = ("proprio", "random", "pose")
-WITHOUT_ENCODER = ("proprio", "pose")  # references that read no image
 RANDOM_ENCODER_DIR = "encoder"  # inside a ``random`` reference policy's directory
 RANDOM_ENCODER_SEED_OFFSET = 7_919  # its weights' seed: policy seed + this
 

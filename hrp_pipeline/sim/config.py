@@ -5,11 +5,8 @@ from __future__ import annotations
 from typing import Annotated, ClassVar
 
 from hrp_pipeline.config import Params, all_of, at_least, from_mapping, one_of, section, within
+from hrp_pipeline.references import REFERENCES
 from hrp_pipeline.sim.metaworld_env import ADDED_CAMERAS, HORIZON, STOCK_CAMERAS, TASKS
-
-
-#: Reference policies (hrp_pipeline.policy.train.REFERENCES; not imported: no torch here).
-REFERENCES = ("proprio", "random", "pose")
 
 
 @section

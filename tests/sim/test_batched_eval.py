@@ -140,11 +140,8 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
     assert [{**r, "frames": []} for r in warm] == [{**r, "frames": []} for r in cold] == rows
 
 
-def test_image_jobs_count_as_the_long_ones_and_the_blind_references_are_the_policy_stage_s():
-    from hrp_pipeline.policy.train import WITHOUT_ENCODER
-    from hrp_pipeline.rollouts import BLIND_REFERENCES, EvalJob, _renders
+def test_image_jobs_count_as_the_long_ones():
+    from hrp_pipeline.rollouts import EvalJob, _renders
 
-    assert BLIND_REFERENCES == WITHOUT_ENCODER
-    encoders = {"base": "models/base", "proprio": None, "pose": None, "random": None}
-    renders = {name: _renders(EvalJob(TASK, 0, ((name, "p", ""),), "", (0,)), encoders) for name in encoders}
+    renders = {name: _renders(EvalJob(TASK, 0, ((name, "p", ""),), "", (0,))) for name in ("base", "proprio", "pose", "random")}
     assert renders == {"base": True, "proprio": False, "pose": False, "random": True}
