@@ -183,7 +183,9 @@ pretrain:                  # HRP fine-tuning (stage pretrain -> models/hrp)
   log_every: 10
 
 sim:                       # MetaWorld v3 (CortexBench protocol, docs/reference.md section 7)
-  tasks: [assembly-v3, bin-picking-v3, button-press-topdown-v3, drawer-open-v3, hammer-v3]
+  tasks: [assembly-v3, bin-picking-v3, hammer-v3]  # the three a policy without the image cannot solve; the paper's
+                           #   five add button-press-topdown-v3 and drawer-open-v3, where no image reaches 0.4-0.7 and
+                           #   random features do as well as pre-trained ones (docs/experiments.md, "The default's tasks")
   camera: top_cap2         # the CortexBench camera (added programmatically), or a stock camera
   image_size: 128          # rendered frames; the policy resizes them to the encoder's size
   demos_per_task: 10       # successful scripted-expert demos kept per task
