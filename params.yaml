@@ -227,5 +227,5 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   embed_bf16: auto         # frozen mode: demos and live frames embedded with bfloat16 weights (auto | true | false)
   log_every: 100
   checkpoint_every: 1000
-  workers: 3               # processes training one stage's task policies at once (same policies for any number): 3 on
-                           #   2 cores finish 5 tasks in 2.5 policies' time instead of 3 (docs/stages.md, "Run time")
+  workers: 3               # processes training one stage's task policies at once (same policies for any number): on 2
+                           #   cores 3 finish 3 tasks in 1.5 policies' time instead of 2, 5 in 2.5 instead of 3 (docs/stages.md, "Run time")
