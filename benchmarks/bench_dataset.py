@@ -12,8 +12,8 @@ pre-training draws them:
 - one item at a time (``dataset[i]``, as the loader read before batched reads), whole batches
   (``dataset.batch``), whole batches of uint8 items (``image_dtype="uint8"``, converted on
   the GPU), all three read through Zarr as from a store over ``IN_MEMORY_BYTES``, and whole
-  batches from the store read into memory (as a store within it is), in this process, with torch on one thread as in a worker; the three take turns over
-  5 rounds and the medians are printed;
+  batches from the store read into memory (as a store within it is), in this process, with torch
+  on one thread as in a worker; the four take turns over 5 rounds and the medians are printed;
 - ``dataset.loader(batch, num_workers=N)`` for each N and item dtype, as items/s in all and per
   worker process (the batches cross from the workers to this process through shared memory).
 

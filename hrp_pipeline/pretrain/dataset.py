@@ -4,7 +4,8 @@ Reading is what limits the rate, not the labels (they are tensors in memory): on
 through ``zarr.Array.__getitem__`` spends most of its time in Zarr's hand-off to its event-loop
 thread, not in decoding (measured in ``benchmarks/bench_dataset.py``). A store small enough
 (:data:`IN_MEMORY_BYTES`: the embedded default's) is therefore read into memory once, and batches
-are indexed from there. From a larger one a batch is read in one hand-off: the reads of all its frames run concurrently on Zarr's loop
+are indexed from there. From a larger one a batch is read in one hand-off: the reads of all its
+frames run concurrently on Zarr's loop
 (``asyncio.gather`` over ``AsyncArray.getitem``, one chunk = one frame each), then the frames
 are converted to float once for the whole batch. The batched path is ``__getitems__`` (which
 ``torch.utils.data.DataLoader`` calls with the indices of a batch) and :meth:`batch`; a single
@@ -62,7 +63,8 @@ def batch_source(store: ClipStore, max_bytes: int | None = None) -> zarr.Array |
     return store.all_frames() if frames.nbytes <= (IN_MEMORY_BYTES if max_bytes is None else max_bytes) else frames
 
 
-def read_frames(frames: zarr.Array | np.ndarray, rows: Sequence[int], concurrency: int = READ_CONCURRENCY) -> np.ndarray:
+def read_frames(frames: zarr.Array | np.ndarray, rows: Sequence[int],
+                concurrency: int = READ_CONCURRENCY) -> np.ndarray:
     """Rows ``rows`` of a frame store, (B, H, W, 3) uint8: indexed in memory (an array of
     :func:`batch_source`), or read from Zarr concurrently in one call; the same values either way."""
     if isinstance(frames, np.ndarray):

@@ -143,10 +143,12 @@ def test_a_small_store_is_read_into_memory_with_the_same_batches(store, monkeypa
     np.testing.assert_array_equal(read_frames(in_memory, rows), read_frames(clips.frame_array, rows))
     assert read_frames(in_memory, []).shape == (0, H, W, 3)
     # The dataset's and MAE's batches, from memory and (the store over the limit) through Zarr.
-    dataset, mae = AffordanceDataset(root / "labels", root / "clips", image_size=32), FrameBatches(root / "clips", 32, 4, 0.5)
+    dataset = AffordanceDataset(root / "labels", root / "clips", image_size=32)
+    mae = FrameBatches(root / "clips", 32, 4, 0.5)
     dataset[0]  # the store is opened when first read
     monkeypatch.setattr(dataset_module, "IN_MEMORY_BYTES", 0)
-    zarr_dataset, zarr_mae = AffordanceDataset(root / "labels", root / "clips", image_size=32), FrameBatches(root / "clips", 32, 4, 0.5)
+    zarr_dataset = AffordanceDataset(root / "labels", root / "clips", image_size=32)
+    zarr_mae = FrameBatches(root / "clips", 32, 4, 0.5)
     assert isinstance(dataset._frames, np.ndarray) and isinstance(zarr_dataset._frames, zarr.Array)
     assert isinstance(mae.frames, np.ndarray) and isinstance(zarr_mae.frames, zarr.Array)
     for name, value in dataset.batch([5, 3, 5]).items():
