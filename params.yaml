@@ -183,9 +183,10 @@ pretrain:                  # HRP fine-tuning (stage pretrain -> models/hrp)
   log_every: 10
 
 sim:                       # MetaWorld v3 (CortexBench protocol, docs/reference.md section 7)
-  tasks: [assembly-v3, bin-picking-v3, hammer-v3]  # the three a policy without the image cannot solve; the paper's
-                           #   five add button-press-topdown-v3 and drawer-open-v3, where no image reaches 0.4-0.7 and
-                           #   random features do as well as pre-trained ones (docs/experiments.md, "The default's tasks")
+  tasks: [assembly-v3, bin-picking-v3, hammer-v3]  # the three a policy without the image cannot solve; the
+                           #   paper's five add button-press-topdown-v3 and drawer-open-v3, where no image reaches
+                           #   0.4-0.7 and random features do as well as pre-trained ones (docs/experiments.md,
+                           #   "The default's tasks")
   camera: top_cap2         # the CortexBench camera (added programmatically), or a stock camera
   image_size: 128          # rendered frames; the policy resizes them to the encoder's size
   demos_per_task: 10       # successful scripted-expert demos kept per task
@@ -227,5 +228,6 @@ policy:                    # behaviour cloning (docs/reference.md section 6), on
   embed_bf16: auto         # frozen mode: demos and live frames embedded with bfloat16 weights (auto | true | false)
   log_every: 100
   checkpoint_every: 1000
-  workers: 3               # processes training one stage's task policies at once (same policies for any number): on 2
-                           #   cores 3 finish 3 tasks in 1.5 policies' time instead of 2, 5 in 2.5 instead of 3 (docs/stages.md, "Run time")
+  workers: 3               # processes training one stage's task policies at once (same policies for any number):
+                           #   on 2 cores 3 finish 3 tasks in 1.5 policies' time instead of 2, 5 in 2.5 instead of 3
+                           #   (docs/stages.md, "Run time")

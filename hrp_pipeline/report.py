@@ -52,9 +52,9 @@ PAIRED_NOTE = ("The paired difference: every (policy seed, episode start) is eva
                "multiplicity, the pooled row (all tasks) is the primary comparison. McNemar treats the pairs as "
                "independent: it compares these trained policies. The experiments table's pooled Δ, interval, p "
                "and verdict are the seed-aware test instead: a sign-flip permutation test over (task, policy "
-               "seed) clusters, the unit trained once, with a cluster-bootstrap interval; one seed of five "
-               "tasks is 5 clusters, whose smallest possible p (0.0625) cannot reach 0.05 (\"too few "
-               "clusters\").")
+               "seed) clusters, the unit trained once, with a cluster-bootstrap interval; with k clusters the "
+               "smallest possible p is 2 / 2^k, so one seed of the default's three tasks (3 clusters, 0.25) "
+               "cannot reach 0.05 (\"too few clusters\").")
 SCHEMES = {"layernorm": "LayerNorm (Ours)", "all": "All Weights"}
 QA_KEYS = ("wrist_error_frac_median", "object_iou_median", "contact_error_frac_median",
            "homography_error_px_median", "n_samples")

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 import zarr
-from torch.utils.data import BatchSampler, DataLoader, Dataset, RandomSampler, Sampler, SequentialSampler
+from torch.utils.data import (BatchSampler, DataLoader, Dataset, RandomSampler, Sampler, SequentialSampler,
+                              get_worker_info)
 from zarr.core.sync import sync
 
 from hrp_pipeline import contract
@@ -107,7 +108,7 @@ class AffordanceDataset(Dataset):
     ``contact_mask`` / ``hand_mask`` / ``object_mask`` (float32 scalars, 0 or 1). Labels are
     normalised to the frame, so resizing the image leaves them unchanged. Frames are read from
     ``data/clips`` when first needed (into memory when the store is small: :func:`batch_source`;
-    each DataLoader worker opens the store itself). :meth:`batch` gives the
+    each DataLoader worker opens the store itself and reads it through Zarr). :meth:`batch` gives the
     same as stacking the items, in one read; :meth:`loader` is a DataLoader that uses it.
     """
 
@@ -132,7 +133,10 @@ class AffordanceDataset(Dataset):
 
     @cached_property
     def _frames(self) -> zarr.Array | np.ndarray:
-        return batch_source(load_clips(self.clips_dir))
+        store = load_clips(self.clips_dir)
+        # A DataLoader worker reads through Zarr: reading is what it is there for, and a copy of
+        # the store in every worker would multiply the memory by their number.
+        return store.frame_array if get_worker_info() is not None else batch_source(store)
 
     def __len__(self) -> int:
         return len(self.frame_rows)

@@ -18,7 +18,7 @@ from hrp_pipeline.config import result_fields
 from hrp_pipeline.data import load_clips
 from hrp_pipeline.encoders.checkpoints import load_encoder, save_native
 from hrp_pipeline.encoders.vit import VisionTransformer, vit
-from hrp_pipeline.hashing import file_sha256, json_sha256
+from hrp_pipeline.hashing import code_fingerprint, file_sha256, json_sha256
 from hrp_pipeline.images import resize_square
 from hrp_pipeline.precision import announce, precision_name, resolve_bf16
 from hrp_pipeline.pretrain.config import EncoderConfig, PretrainConfig
@@ -39,8 +39,11 @@ def file_digest(paths: list[Path]) -> str:
 
 
 def run_key(kind: str, config: dict, inputs: str) -> str:
-    """Names a training run: the same config on the same inputs resumes the same checkpoint."""
-    return json_sha256({"kind": kind, "config": config, "inputs": inputs})[:16]
+    """Names a training run: the same config on the same inputs, trained by the same code, resumes
+    the same checkpoint. The code is :func:`code_fingerprint`'s (the source this module imports,
+    the libraries' versions, torch's CPU path): after an edit a run starts over instead of
+    resuming, or finishing at once from, a checkpoint that other code wrote."""
+    return json_sha256({"kind": kind, "config": config, "inputs": inputs, "code": code_fingerprint(__name__)})[:16]
 
 
 def _resolve_precision(config, what: str, dist: Distributed):

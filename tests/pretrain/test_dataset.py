@@ -160,7 +160,7 @@ def test_a_small_store_is_read_into_memory_with_the_same_batches(store, monkeypa
 def test_loader_workers_give_the_same_batches(store):
     root, _ = store
     dataset = AffordanceDataset(root / "labels", root / "clips", image_size=32)
-    dataset[0]  # the parent has the store open before the workers start
+    dataset[0]  # the parent has the store in memory before the workers start; they read it through Zarr
 
     def epoch(workers):
         return list(dataset.loader(8, shuffle=True, num_workers=workers, generator=torch.Generator().manual_seed(5),

@@ -105,6 +105,17 @@ def test_loss_falls_on_learnable_labels():
     assert last < 0.5 * baseline, (baseline, last)
 
 
+def test_a_run_of_other_code_is_another_run(monkeypatch):
+    """A checkpoint is resumed only by the code that wrote it: an edit to the training code (here
+    its fingerprint) names another checkpoint, so a stale one is never finished from."""
+    from hrp_pipeline.pretrain import run
+
+    key = run.run_key("mae", {"steps": 10}, "inputs")
+    assert run.run_key("mae", {"steps": 10}, "inputs") == key
+    monkeypatch.setattr(run, "code_fingerprint", lambda module: "other code")
+    assert run.run_key("mae", {"steps": 10}, "inputs") != key
+
+
 def test_killed_run_resumes_to_the_same_result(tmp_path):
     def run(checkpoint, stop_at=None):
         model, logged = tiny_model(), []

@@ -143,5 +143,6 @@ def test_the_stage_rows_do_not_depend_on_workers_or_batch(tmp_path):
 def test_image_jobs_count_as_the_long_ones():
     from hrp_pipeline.rollouts import EvalJob, _renders
 
-    renders = {name: _renders(EvalJob(TASK, 0, ((name, "p", ""),), "", (0,))) for name in ("base", "proprio", "pose", "random")}
+    names = ("base", "proprio", "pose", "random")
+    renders = {name: _renders(EvalJob(TASK, 0, ((name, "p", ""),), "", (0,))) for name in names}
     assert renders == {"base": True, "proprio": False, "pose": False, "random": True}
